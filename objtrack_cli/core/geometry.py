@@ -1,0 +1,213 @@
+"""Camera geometry: lifting a 2D box to a world point, projecting it back, 2D and 3D IoU.
+
+Conventions: OpenCV optical frame (x right, y down, z forward), 4x4 world-from-camera
+poses, boxes as (x1, y1, x2, y2) in pixels with x2/y2 exclusive edges.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from objtrack_cli.core.types import Camera, Detection
+
+NEAR_PLANE_M = 0.05
+
+
+@dataclass(frozen=True)
+class Lift:
+    position: np.ndarray  # world, (3,)
+    distance: float  # optical-axis depth used, metres
+    size: tuple[float, float]  # metric width, height
+    method: str  # which estimate produced it (mean, median-inner, median-box)
+
+
+def clip_box(box, width: int, height: int) -> tuple[float, float, float, float]:
+    x1, y1, x2, y2 = box
+    return (
+        min(max(float(x1), 0.0), float(width)),
+        min(max(float(y1), 0.0), float(height)),
+        min(max(float(x2), 0.0), float(width)),
+        min(max(float(y2), 0.0), float(height)),
+    )
+
+
+def _pixel_bounds(box, width: int, height: int) -> tuple[int, int, int, int]:
+    x1, y1, x2, y2 = clip_box(box, width, height)
+    return int(np.floor(x1)), int(np.floor(y1)), int(np.ceil(x2)), int(np.ceil(y2))
+
+
+def _valid_depths(
+    depth: np.ndarray,
+    box,
+    mask: np.ndarray | None,
+    min_depth: float,
+    max_depth: float,
+) -> np.ndarray:
+    h, w = depth.shape
+    x1, y1, x2, y2 = _pixel_bounds(box, w, h)
+    if x2 <= x1 or y2 <= y1:
+        return np.empty(0, dtype=np.float32)
+    region = depth[y1:y2, x1:x2]
+    valid = np.isfinite(region) & (region >= min_depth) & (region <= max_depth)
+    if mask is not None:
+        valid &= mask[y1:y2, x1:x2]
+    return region[valid]
+
+
+def box_depth(
+    depth: np.ndarray,
+    det: Detection,
+    method: str,
+    *,
+    inner_fraction: float = 0.5,
+    min_depth: float = 0.1,
+    max_depth: float = 10.0,
+    min_valid: int = 8,
+) -> tuple[float, str] | str:
+    """Depth that stands for the object, or the reason there is none.
+
+    `mean` is the paper: the mean of all valid pixels of the box (or of the mask when the
+    detector gives one). On real sensors that mean mixes the object with the wall behind
+    it, which moves the point behind the object's front and makes the re-projected box
+    slide with parallax. `median-inner` takes the median of the central part of the box,
+    and falls back to the median of the whole box when the centre has no depth (TV screens,
+    glass, black plastic return none on Kinect/RealSense).
+    """
+    if method == "mean":
+        values = _valid_depths(depth, det.box, det.mask, min_depth, max_depth)
+        if values.size == 0:
+            return "no valid depth in box"
+        return float(values.mean(dtype=np.float64)), "mean"
+    if method != "median-inner":
+        raise ValueError(f"unknown lift method {method!r}")
+    x1, y1, x2, y2 = det.box
+    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
+    hw, hh = (x2 - x1) * inner_fraction / 2, (y2 - y1) * inner_fraction / 2
+    inner = _valid_depths(
+        depth, (cx - hw, cy - hh, cx + hw, cy + hh), det.mask, min_depth, max_depth
+    )
+    if inner.size >= min_valid:
+        return float(np.median(inner)), "median-inner"
+    whole = _valid_depths(depth, det.box, det.mask, min_depth, max_depth)
+    if whole.size >= min_valid:
+        return float(np.median(whole)), "median-box"
+    return "no valid depth in box"
+
+
+def backproject(u: float, v: float, z: float, K: np.ndarray) -> np.ndarray:
+    """Pixel (u, v) at optical depth z to a camera-frame point."""
+    return np.array([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
+
+
+def to_world(p_cam: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
+    return T_world_cam[:3, :3] @ p_cam + T_world_cam[:3, 3]
+
+
+def to_camera(p_world: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
+    R = T_world_cam[:3, :3]
+    return R.T @ (np.asarray(p_world, dtype=float) - T_world_cam[:3, 3])
+
+
+def project_point(p_world: np.ndarray, camera: Camera) -> tuple[float, float, float] | None:
+    """p = K [R|t] P, with [R|t] the camera-from-world transform. None behind the camera."""
+    pc = to_camera(p_world, camera.T_world_cam)
+    if pc[2] <= NEAR_PLANE_M:
+        return None
+    K = camera.K
+    return (K[0, 0] * pc[0] / pc[2] + K[0, 2], K[1, 1] * pc[1] / pc[2] + K[1, 2], float(pc[2]))
+
+
+def lift(
+    det: Detection,
+    depth: np.ndarray,
+    camera: Camera,
+    method: str = "mean",
+    *,
+    inner_fraction: float = 0.5,
+    min_depth: float = 0.1,
+    max_depth: float = 10.0,
+) -> Lift | str:
+    """Lift a detection to a world point: its depth back-projected at the box centre.
+
+    Also stores the object's metric extent from the box and that depth
+    (w_m = w_px * d / fx, h_m = h_px * d / fy): the paper re-projects a stored object
+    into later images, and this extent is what turns the projected centre into a box.
+    """
+    got = box_depth(
+        depth, det, method, inner_fraction=inner_fraction, min_depth=min_depth, max_depth=max_depth
+    )
+    if isinstance(got, str):
+        return got
+    z, used = got
+    x1, y1, x2, y2 = det.box
+    p_cam = backproject((x1 + x2) / 2, (y1 + y2) / 2, z, camera.K)
+    size = ((x2 - x1) * z / camera.fx, (y2 - y1) * z / camera.fy)
+    return Lift(to_world(p_cam, camera.T_world_cam), z, size, used)
+
+
+def project_box(
+    position: np.ndarray, size: tuple[float, float], camera: Camera
+) -> tuple[float, float, float, float] | None:
+    """Rebuild a stored object's 2D box in `camera`: its metric extent drawn at its projected centre.
+
+    The paper says only that the stored 3D location is projected with K[R|t]; it does not
+    say how the box is rebuilt. We keep the object's metric width/height and draw them,
+    fronto-parallel, at the projected centre, then clip to the image. Objects behind the
+    camera, or whose box lies wholly outside the image, get None (they are not in view).
+    """
+    got = project_point(position, camera)
+    if got is None:
+        return None
+    u, v, z = got
+    hw = size[0] * camera.fx / (2 * z)
+    hh = size[1] * camera.fy / (2 * z)
+    box = clip_box((u - hw, v - hh, u + hw, v + hh), camera.width, camera.height)
+    if box[2] - box[0] <= 0 or box[3] - box[1] <= 0:
+        return None
+    return box
+
+
+def iou_2d(a, b) -> float:
+    """Intersection over union of two xyxy boxes; 0 for empty or degenerate boxes."""
+    ix = min(a[2], b[2]) - max(a[0], b[0])
+    iy = min(a[3], b[3]) - max(a[1], b[1])
+    if ix <= 0 or iy <= 0:
+        return 0.0
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+def iou_2d_many(boxes: np.ndarray, box) -> np.ndarray:
+    """IoU of each row of an (N, 4) array with one box (used by NMS and the map)."""
+    ix = np.clip(np.minimum(boxes[:, 2], box[2]) - np.maximum(boxes[:, 0], box[0]), 0, None)
+    iy = np.clip(np.minimum(boxes[:, 3], box[3]) - np.maximum(boxes[:, 1], box[1]), 0, None)
+    inter = ix * iy
+    area = np.clip(boxes[:, 2] - boxes[:, 0], 0, None) * np.clip(boxes[:, 3] - boxes[:, 1], 0, None)
+    union = area + max(box[2] - box[0], 0) * max(box[3] - box[1], 0) - inter
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(union > 0, inter / union, 0.0)
+
+
+def world_aabb(
+    position: np.ndarray, size: tuple[float, float], T_world_cam: np.ndarray
+) -> np.ndarray:
+    """Axis-aligned world box (2, 3) of an observation: its camera-frame extent (w, h, and
+    min(w, h) for the unseen depth) rotated into the world."""
+    w, h = size
+    half = np.array([w, h, min(w, h)]) / 2
+    half_world = np.abs(T_world_cam[:3, :3]) @ half
+    return np.stack([position - half_world, position + half_world])
+
+
+def iou_3d(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two axis-aligned boxes given as (2, 3) [min, max] arrays."""
+    inter = np.clip(np.minimum(a[1], b[1]) - np.maximum(a[0], b[0]), 0, None)
+    vi = float(np.prod(inter))
+    if vi <= 0:
+        return 0.0
+    va = float(np.prod(a[1] - a[0]))
+    vb = float(np.prod(b[1] - b[0]))
+    return vi / (va + vb - vi)

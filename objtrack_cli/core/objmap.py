@@ -1,0 +1,445 @@
+"""The object map: the paper's Algorithm 1 and the rival policies behind one `update` call.
+
+What Algorithm 1 leaves open, and what we do:
+- A replaced object keeps its id: users track identities, and "replace" in the paper
+  means the stored record's content (class, score, position, box) becomes o_new's.
+- Several stored neighbours may overlap o_new. The literal loop would copy o_new into each
+  of them, leaving identical duplicates; we decide against the best-overlapping one only.
+- Two detections of one frame may both match one object unless `one_to_one` is set: the
+  paper's chair came back as two boxes ("traffic light" on top, "umbrella" below).
+- Every detection gets exactly one Decision: inserted, replaced, kept or skipped. Merges of
+  converged duplicates (robust preset) are extra Decisions with action "merged" and
+  detection_index -1.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from objtrack_cli.core import geometry as geo
+from objtrack_cli.core.objectness import depth_score, objectness
+from objtrack_cli.core.params import MapParams, preset
+from objtrack_cli.core.spatial import SpatialIndex
+from objtrack_cli.core.types import Camera, Decision, Detection, MapObject, Observation
+
+DEFAULT_NUM_CLASSES = 80
+_LOG_FLOOR = 1e-6
+
+
+def _extent(size: tuple[float, float]) -> float:
+    return max(size[0], size[1])
+
+
+def _add_log_probs(logs: dict[str, float], log_other: float, add: dict[str, float]) -> float:
+    """Add one detection's log probabilities to `logs` in place; return the new 'other' total.
+
+    A class first seen now starts from what every unseen class has accumulated so far.
+    """
+    rest = add["__other__"]
+    for name in add:
+        if name != "__other__":
+            logs.setdefault(name, log_other)
+    for name in logs:
+        logs[name] += add.get(name, rest)
+    return log_other + rest
+
+
+def _size_ratio(a: tuple[float, float], b: tuple[float, float]) -> float:
+    ea, eb = max(math.sqrt(a[0] * a[1]), 1e-6), max(math.sqrt(b[0] * b[1]), 1e-6)
+    return max(ea, eb) / min(ea, eb)
+
+
+class ObjectMap:
+    """Maintained objects, updated one frame of observations at a time."""
+
+    def __init__(
+        self,
+        params: MapParams | None = None,
+        class_names: Sequence[str] | None = None,
+    ) -> None:
+        self.params = (params or preset()).validate()
+        self.class_names = list(class_names) if class_names else None
+        self.objects: dict[int, MapObject] = {}
+        self._index = SpatialIndex(cell=1.0)
+        self._aabb: dict[int, np.ndarray] = {}
+        self._log_other: dict[int, float] = {}
+        self._next_id = 1
+
+    def __len__(self) -> int:
+        return len(self.objects)
+
+    # ------------------------------------------------------------------ public API
+    def observe(
+        self,
+        detections: Sequence[Detection],
+        depth: np.ndarray,
+        camera: Camera,
+        *,
+        frame_index: int = 0,
+        stamp_ns: int = 0,
+    ) -> tuple[list[Observation | None], list[Decision]]:
+        """Lift the detections of one frame with the configured depth estimate, then update."""
+        p = self.params
+        observations: list[Observation | None] = []
+        skipped: dict[int, str] = {}
+        for i, det in enumerate(detections):
+            why = self._reject(det, camera)
+            if why is None:
+                got = geo.lift(
+                    det,
+                    depth,
+                    camera,
+                    p.lift,
+                    inner_fraction=p.inner_fraction,
+                    min_depth=p.min_depth,
+                    max_depth=p.max_depth,
+                )
+                if isinstance(got, str):
+                    why = got
+            if why is not None:
+                skipped[i] = why
+                observations.append(None)
+                continue
+            box = geo.clip_box(det.box, camera.width, camera.height)
+            observations.append(
+                Observation(det, got.position, got.distance, got.size, stamp_ns, frame_index, box)
+            )
+        decisions = self.update(observations, camera, frame_index=frame_index, stamp_ns=stamp_ns)
+        for d in decisions:
+            if d.detection_index in skipped:
+                d.reason = skipped[d.detection_index]
+        return observations, decisions
+
+    def update(
+        self,
+        observations: Sequence[Observation | None],
+        camera: Camera,
+        *,
+        frame_index: int = 0,
+        stamp_ns: int = 0,
+    ) -> list[Decision]:
+        """Algorithm 1 (or the configured rival) for each observation of one frame.
+
+        None entries stand for detections that could not be lifted; they produce a
+        `skipped` decision so that decisions and detections stay one-to-one.
+        """
+        order = list(range(len(observations)))
+        if self.params.one_to_one:
+            order.sort(
+                key=lambda i: (-(observations[i].detection.score if observations[i] else 0), i)
+            )
+        matched: set[int] = set()
+        touched: list[int] = []
+        results: dict[int, Decision] = {}
+        for i in order:
+            obs = observations[i]
+            if obs is None:
+                results[i] = Decision(frame_index, stamp_ns, i, "skipped", reason="not lifted")
+                continue
+            decision = self._associate(obs, camera, i, matched)
+            results[i] = decision
+            if decision.object_id is not None:
+                matched.add(decision.object_id)
+                touched.append(decision.object_id)
+        decisions = [results[i] for i in range(len(observations))]
+        if self.params.merge_duplicates and touched:
+            decisions.extend(self._merge(sorted(set(touched)), camera, frame_index, stamp_ns))
+        return decisions
+
+    def snapshot(self) -> list[MapObject]:
+        return [self.objects[k] for k in sorted(self.objects)]
+
+    def projected_boxes(self, camera: Camera) -> dict[int, tuple[float, float, float, float]]:
+        """Every stored object's re-projected box in `camera` (for drawing)."""
+        out = {}
+        for oid in sorted(self.objects):
+            o = self.objects[oid]
+            box = geo.project_box(o.position, o.size, camera)
+            if box is not None:
+                out[oid] = box
+        return out
+
+    # ------------------------------------------------------------------ internals
+    def _reject(self, det: Detection, camera: Camera) -> str | None:
+        x1, y1, x2, y2 = det.box
+        if not all(map(math.isfinite, det.box)) or not math.isfinite(det.score):
+            return "non-finite box or score"
+        if x2 <= x1 or y2 <= y1:
+            return "empty box"
+        cx1, cy1, cx2, cy2 = geo.clip_box(det.box, camera.width, camera.height)
+        if cx2 <= cx1 or cy2 <= cy1:
+            return "box outside the image"
+        if det.score < self.params.min_score:
+            return f"score below min_score {self.params.min_score}"
+        return None
+
+    def _scores(self, obs: Observation) -> tuple[float, float, float]:
+        p = self.params
+        s_poc = float(min(max(obs.detection.score, 0.0), 1.0))
+        s_depth = depth_score(obs.distance, p.dmin, p.dmax, p.depth_score)
+        return objectness(s_poc, s_depth, p.alpha), s_poc, s_depth
+
+    def _gate(self, a: tuple[float, float], b: tuple[float, float]) -> float:
+        p = self.params
+        if p.association == "hybrid":
+            return max(p.gate, p.gate_scale * max(_extent(a), _extent(b)))
+        return p.gate
+
+    def _associate(
+        self, obs: Observation, camera: Camera, index: int, matched: set[int]
+    ) -> Decision:
+        p = self.params
+        s_new, s_poc, s_depth = self._scores(obs)
+        det = obs.detection
+        base = dict(s_new=s_new, s_poc=s_poc, s_depth=s_depth, new_class=det.class_name)
+        if not self.objects:
+            oid = self._insert(obs, s_new, s_poc, s_depth, camera)
+            return Decision(obs.frame_index, obs.stamp_ns, index, "inserted", oid, **base)
+
+        thr = p.iou_threshold
+        aabb_new = (
+            geo.world_aabb(obs.position, obs.size, camera.T_world_cam)
+            if p.association == "iou3d"
+            else None
+        )
+        best: tuple[float, int, float, float] | None = None
+        candidates = []
+        for oid, dist in self._index.nearest(obs.position, p.k):
+            o = self.objects[oid]
+            if p.association == "iou3d":
+                overlap = geo.iou_3d(aabb_new, self._aabb[oid])
+                hit = overlap > thr
+            else:
+                box = geo.project_box(o.position, o.size, camera)
+                overlap = geo.iou_2d(box, obs.box) if box is not None else 0.0
+                if p.association == "reproj-iou":
+                    hit = overlap > thr
+                elif p.association == "centroid":
+                    hit = dist <= p.gate
+                else:  # hybrid: a realistic IoU, or a 3D gate scaled by the object's size
+                    hit = overlap >= thr or dist <= self._gate(o.size, obs.size)
+            compatible = (
+                not p.class_compatible
+                or o.class_name == det.class_name
+                or _size_ratio(o.size, obs.size) <= p.max_size_ratio
+            )
+            taken = p.one_to_one and oid in matched
+            ok = hit and compatible and not taken
+            candidates.append(
+                {
+                    "id": oid,
+                    "class": o.class_name,
+                    "iou": round(float(overlap), 6),
+                    "distance": round(dist, 6),
+                    "s_stored": round(o.s_obj, 6),
+                    "match": bool(ok),
+                }
+            )
+            if ok:
+                rank = float(overlap) - (
+                    dist / self._gate(o.size, obs.size)
+                    if p.association in ("centroid", "hybrid")
+                    else 0.0
+                )
+                if best is None or rank > best[0]:
+                    best = (rank, oid, float(overlap), dist)
+        if best is None:
+            oid = self._insert(obs, s_new, s_poc, s_depth, camera)
+            return Decision(
+                obs.frame_index, obs.stamp_ns, index, "inserted", oid, candidates=candidates, **base
+            )
+        _, oid, overlap, dist = best
+        o = self.objects[oid]
+        old_class, s_stored = o.class_name, o.s_obj
+        replaced = self._apply_label(o, obs, s_new, s_poc, s_depth)
+        self._bookkeep(o, obs, camera)
+        return Decision(
+            obs.frame_index,
+            obs.stamp_ns,
+            index,
+            "replaced" if replaced else "kept",
+            oid,
+            old_class=old_class,
+            s_stored=s_stored,
+            iou=overlap,
+            distance_3d=dist,
+            candidates=candidates,
+            **base,
+        )
+
+    def _insert(
+        self, obs: Observation, s_new: float, s_poc: float, s_depth: float, camera: Camera
+    ) -> int:
+        oid = self._next_id
+        self._next_id += 1
+        det = obs.detection
+        o = MapObject(
+            id=oid,
+            class_id=det.class_id,
+            class_name=det.class_name,
+            position=np.array(obs.position, dtype=float),
+            size=tuple(map(float, obs.size)),
+            s_obj=s_new,
+            s_poc=s_poc,
+            s_depth=s_depth,
+            distance=obs.distance,
+            first_seen_ns=obs.stamp_ns,
+            last_seen_ns=obs.stamp_ns,
+            n_obs=0,
+        )
+        self.objects[oid] = o
+        self._log_other[oid] = 0.0
+        self._index.insert(oid, o.position)
+        self._bookkeep(o, obs, camera)
+        return oid
+
+    def _apply_label(
+        self, o: MapObject, obs: Observation, s_new: float, s_poc: float, s_depth: float
+    ) -> bool:
+        """Decide whether o_new's label (and, without fusion, its whole record) replaces o's."""
+        policy = self.params.label_policy
+        det = obs.detection
+        if policy == "objectness":
+            replace = s_new > o.s_obj
+        elif policy == "maxprob":
+            replace = s_poc > o.s_poc
+        elif policy == "latest":
+            replace = True
+        else:
+            counts = dict(o.class_counts)
+            counts[det.class_name] = counts.get(det.class_name, 0) + 1
+            if policy == "vote":
+                best_prob = dict(o.best_prob)
+                best_prob[det.class_name] = max(best_prob.get(det.class_name, 0.0), s_poc)
+                winner = max(counts, key=lambda c: (counts[c], best_prob.get(c, 0.0), c))
+            else:  # bayes
+                logs = self._bayes_logs(o, det)
+                winner = max(logs, key=lambda c: (logs[c], c))
+            replace = winner == det.class_name and winner != o.class_name
+        if replace:
+            if det.class_name != o.class_name:
+                o.flips += 1
+            o.class_id, o.class_name = det.class_id, det.class_name
+            o.s_obj, o.s_poc, o.s_depth, o.distance = s_new, s_poc, s_depth, obs.distance
+            if not self.params.fuse_position:
+                o.position = np.array(obs.position, dtype=float)
+                o.size = tuple(map(float, obs.size))
+        return replace
+
+    def _bayes_logs(self, o: MapObject, det: Detection) -> dict[str, float]:
+        """Accumulated log class probabilities with this detection added (o is not changed)."""
+        logs = dict(o.log_probs)
+        _add_log_probs(logs, self._log_other[o.id], self._det_log_probs(det))
+        return logs
+
+    def _det_log_probs(self, det: Detection) -> dict[str, float]:
+        if det.probs is not None and self.class_names and len(det.probs) == len(self.class_names):
+            probs = np.clip(np.asarray(det.probs, dtype=float), _LOG_FLOOR, 1.0)
+            out = {
+                name: float(np.log(pv))
+                for name, pv in zip(self.class_names, probs, strict=True)
+                if pv > 0.01
+            }
+            out["__other__"] = float(np.log(_LOG_FLOOR + 0.01))
+            out.setdefault(det.class_name, float(np.log(max(det.score, _LOG_FLOOR))))
+            return out
+        n = len(self.class_names) if self.class_names else DEFAULT_NUM_CLASSES
+        s = min(max(det.score, _LOG_FLOOR), 1 - _LOG_FLOOR)
+        return {det.class_name: math.log(s), "__other__": math.log((1 - s) / max(n - 1, 1))}
+
+    def _bookkeep(self, o: MapObject, obs: Observation, camera: Camera) -> None:
+        """What every matched observation adds, whatever the policy decided about the label."""
+        det = obs.detection
+        o.n_obs += 1
+        o.last_seen_ns = max(o.last_seen_ns, obs.stamp_ns)
+        o.first_seen_ns = min(o.first_seen_ns, obs.stamp_ns)
+        o.class_counts[det.class_name] = o.class_counts.get(det.class_name, 0) + 1
+        o.best_prob[det.class_name] = max(o.best_prob.get(det.class_name, 0.0), float(det.score))
+        # Tracked for every policy: bayes decides with it, the BenchBot export reports it.
+        add = self._det_log_probs(det)
+        self._log_other[o.id] = _add_log_probs(o.log_probs, self._log_other[o.id], add)
+        if self.params.fuse_position:
+            # Depth noise of structured-light/ToF sensors grows roughly with d^2.
+            w = 1.0 / max(obs.distance, 0.5) ** 2
+            pos = np.asarray(obs.position, dtype=float)
+            size = np.asarray(obs.size, dtype=float)
+            if o.fused_sum is None:
+                o.fused_sum = np.zeros(5)
+            o.fused_sum += w * np.concatenate([pos, size])
+            o.fused_weight += w
+            mean = o.fused_sum / o.fused_weight
+            o.position = mean[:3]
+            o.size = (float(mean[3]), float(mean[4]))
+        self._index.move(o.id, o.position)
+        self._aabb[o.id] = geo.world_aabb(o.position, o.size, camera.T_world_cam)
+
+    def _merge(
+        self, touched: list[int], camera: Camera, frame_index: int, stamp_ns: int
+    ) -> list[Decision]:
+        """Merge duplicates that converged: same class, within half the gate of each other."""
+        out = []
+        for oid in touched:
+            if oid not in self.objects:
+                continue
+            o = self.objects[oid]
+            for other_id, dist in self._index.nearest(o.position, self.params.k + 1):
+                if other_id == oid or other_id not in self.objects:
+                    continue
+                q = self.objects[other_id]
+                if q.class_name != o.class_name or dist > 0.5 * self._gate(o.size, q.size):
+                    continue
+                if _size_ratio(o.size, q.size) > self.params.max_size_ratio:
+                    continue
+                keep, gone = (o, q) if o.id < q.id else (q, o)
+                self._absorb(keep, gone, camera)
+                out.append(
+                    Decision(
+                        frame_index,
+                        stamp_ns,
+                        -1,
+                        "merged",
+                        keep.id,
+                        reason=f"object {gone.id} merged into {keep.id}",
+                        new_class=keep.class_name,
+                        distance_3d=dist,
+                    )
+                )
+                if gone is o:
+                    break
+        return out
+
+    def _absorb(self, keep: MapObject, gone: MapObject, camera: Camera) -> None:
+        if gone.s_obj > keep.s_obj and self.params.label_policy in ("objectness", "maxprob"):
+            keep.s_obj, keep.s_poc, keep.s_depth, keep.distance = (
+                gone.s_obj,
+                gone.s_poc,
+                gone.s_depth,
+                gone.distance,
+            )
+        for name, c in gone.class_counts.items():
+            keep.class_counts[name] = keep.class_counts.get(name, 0) + c
+        for name, v in gone.best_prob.items():
+            keep.best_prob[name] = max(keep.best_prob.get(name, 0.0), v)
+        for name in set(keep.log_probs) | set(gone.log_probs):
+            keep.log_probs[name] = keep.log_probs.get(
+                name, self._log_other[keep.id]
+            ) + gone.log_probs.get(name, self._log_other[gone.id])
+        self._log_other[keep.id] += self._log_other.pop(gone.id)
+        keep.n_obs += gone.n_obs
+        keep.first_seen_ns = min(keep.first_seen_ns, gone.first_seen_ns)
+        keep.last_seen_ns = max(keep.last_seen_ns, gone.last_seen_ns)
+        keep.flips += gone.flips
+        if keep.fused_sum is not None and gone.fused_sum is not None:
+            keep.fused_sum = keep.fused_sum + gone.fused_sum
+            keep.fused_weight += gone.fused_weight
+            mean = keep.fused_sum / keep.fused_weight
+            keep.position = mean[:3]
+            keep.size = (float(mean[3]), float(mean[4]))
+        del self.objects[gone.id]
+        self._index.remove(gone.id)
+        self._aabb.pop(gone.id, None)
+        self._index.move(keep.id, keep.position)
+        self._aabb[keep.id] = geo.world_aabb(keep.position, keep.size, camera.T_world_cam)

@@ -1,0 +1,119 @@
+"""Map parameters, the paper's preset and the default that holds on real data."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+
+from objtrack_cli.errors import ConfigError
+
+ASSOCIATIONS = ("reproj-iou", "iou3d", "centroid", "hybrid")
+LABEL_POLICIES = ("objectness", "maxprob", "latest", "vote", "bayes")
+LIFTS = ("mean", "median-inner")
+DEPTH_SCORES = ("clamp", "plateau")
+
+# The IoU threshold each association uses when none is given (reproj-iou: the paper's 0.9).
+DEFAULT_IOU = {"reproj-iou": 0.9, "iou3d": 0.25, "centroid": 0.0, "hybrid": 0.3}
+
+
+@dataclass(frozen=True)
+class MapParams:
+    """Every knob of the map. Field docs are shown by `objtrack run --help`."""
+
+    alpha: float = 0.4  # weight of the class probability in S_obj (paper: 0.4)
+    dmin: float = 0.8  # metres; S_depth is 0 at or below (paper: 0.8)
+    dmax: float = 3.0  # metres; S_depth is 1 at or above (paper: 3.0)
+    depth_score: str = "clamp"  # clamp (paper) | plateau (falls again beyond dmax)
+    lift: str = "mean"  # mean (paper) | median-inner (robust, falls back to the whole box)
+    inner_fraction: float = 0.5  # part of the box used by median-inner
+    min_depth: float = 0.1  # metres; depth readings outside [min_depth, max_depth] are invalid
+    max_depth: float = 10.0
+    association: str = "reproj-iou"  # reproj-iou (paper) | iou3d | centroid | hybrid
+    iou: float | None = None  # association threshold; None: the association's default
+    k: int = 3  # nearest stored objects compared (paper: 3)
+    gate: float = 0.5  # metres; 3D gate of centroid/hybrid, at least this large
+    gate_scale: float = 0.75  # hybrid: gate grows to gate_scale * object extent
+    label_policy: str = "objectness"  # objectness | maxprob | latest | vote | bayes
+    class_compatible: bool = False  # different classes match only if similar in size
+    max_size_ratio: float = 2.5  # size ratio beyond which two classes are different objects
+    fuse_position: bool = False  # weighted mean of observations instead of replacement
+    merge_duplicates: bool = False  # merge objects that converge onto each other
+    one_to_one: bool = False  # at most one detection of a frame per stored object
+    min_score: float = 0.0  # detections below this class probability are skipped
+
+    @property
+    def iou_threshold(self) -> float:
+        return DEFAULT_IOU[self.association] if self.iou is None else self.iou
+
+    def validate(self) -> MapParams:
+        def bad(key: str, why: str) -> ConfigError:
+            return ConfigError(f"parameter '{key}' {why}")
+
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise bad(f.name, f"must be a finite number, got {value}")
+        if not 0.0 <= self.alpha <= 1.0:
+            raise bad("alpha", f"must be in [0, 1], got {self.alpha}")
+        if self.dmin < 0 or self.dmin >= self.dmax:
+            raise bad(
+                "dmin", f"must satisfy 0 <= dmin < dmax, got dmin={self.dmin}, dmax={self.dmax}"
+            )
+        if not 0 < self.inner_fraction <= 1:
+            raise bad("inner_fraction", f"must be in (0, 1], got {self.inner_fraction}")
+        if self.min_depth < 0 or self.min_depth >= self.max_depth:
+            raise bad("min_depth", "must satisfy 0 <= min_depth < max_depth")
+        if self.iou is not None and not 0.0 <= self.iou <= 1.0:
+            raise bad("iou", f"must be in [0, 1], got {self.iou}")
+        if self.k < 1:
+            raise bad("k", f"must be >= 1, got {self.k}")
+        if self.gate <= 0 or self.gate_scale < 0:
+            raise bad("gate", "must be positive")
+        if self.max_size_ratio < 1:
+            raise bad("max_size_ratio", "must be >= 1")
+        if not 0.0 <= self.min_score <= 1.0:
+            raise bad("min_score", f"must be in [0, 1], got {self.min_score}")
+        for key, allowed in (
+            ("association", ASSOCIATIONS),
+            ("label_policy", LABEL_POLICIES),
+            ("lift", LIFTS),
+            ("depth_score", DEPTH_SCORES),
+        ):
+            if getattr(self, key) not in allowed:
+                raise bad(key, f"must be one of {', '.join(allowed)}; got {getattr(self, key)!r}")
+        return self
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out["iou_effective"] = self.iou_threshold
+        return out
+
+    def with_(self, **changes) -> MapParams:
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise ConfigError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
+        return replace(self, **changes).validate()
+
+
+PRESETS: dict[str, MapParams] = {
+    # Exactly the paper: k=3, re-projection IoU > 0.9, alpha 0.4, mean depth, clamped S_depth,
+    # stored object replaced wholesale when S_obj is higher.
+    "paper": MapParams(),
+    # What holds on real poses and real depth (see README, "Why the default differs").
+    "robust": MapParams(
+        lift="median-inner",
+        association="hybrid",
+        k=5,
+        class_compatible=True,
+        fuse_position=True,
+        merge_duplicates=True,
+    ),
+}
+DEFAULT_PRESET = "robust"
+
+
+def preset(name: str = DEFAULT_PRESET) -> MapParams:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}") from None

@@ -1,0 +1,228 @@
+"""Pose time series and a tf tree: interpolation (linear + slerp) within a maximum gap."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(N, 4) xyzw unit quaternions to (N, 3, 3) rotation matrices."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    R = np.empty((len(q), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - z * w)
+    R[:, 0, 2] = 2 * (x * z + y * w)
+    R[:, 1, 0] = 2 * (x * y + z * w)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - x * w)
+    R[:, 2, 0] = 2 * (x * z - y * w)
+    R[:, 2, 1] = 2 * (y * z + x * w)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation to an xyzw quaternion with w >= 0."""
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(R).as_quat()
+    return -q if q[3] < 0 else q
+
+
+def make_transform(t, q) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = quat_to_matrix(np.asarray(q, dtype=float)[None])[0]
+    T[:3, 3] = t
+    return T
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of (..., 4, 4) rigid transforms."""
+    R = T[..., :3, :3]
+    out = np.zeros_like(T)
+    Rt = np.swapaxes(R, -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
+    out[..., 3, 3] = 1
+    return out
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
+    dot = np.sum(q0 * q1, axis=1)
+    q1 = np.where(dot[:, None] < 0, -q1, q1)
+    dot = np.abs(dot)
+    close = dot > 0.9995
+    theta = np.arccos(np.clip(dot, -1, 1))
+    s = np.sin(theta)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a = np.where(close, 1 - u, np.sin((1 - u) * theta) / s)
+        b = np.where(close, u, np.sin(u * theta) / s)
+    q = a[:, None] * q0 + b[:, None] * q1
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+@dataclass
+class PoseSeries:
+    """Time-stamped transforms parent <- child. Bad samples (NaN, zero quaternions) are dropped."""
+
+    stamps: np.ndarray  # int64 ns, sorted, unique
+    t: np.ndarray  # (N, 3)
+    q: np.ndarray  # (N, 4) xyzw unit
+    dropped: int = 0
+
+    @classmethod
+    def from_samples(cls, stamps, t, q) -> PoseSeries:
+        stamps = np.asarray(stamps, dtype=np.int64)
+        t = np.asarray(t, dtype=float).reshape(-1, 3)
+        q = np.asarray(q, dtype=float).reshape(-1, 4)
+        norm = np.linalg.norm(q, axis=1)
+        ok = np.isfinite(t).all(axis=1) & np.isfinite(q).all(axis=1) & (norm > 1e-6)
+        dropped = int((~ok).sum())
+        stamps, t, q = stamps[ok], t[ok], q[ok] / norm[ok, None]
+        order = np.argsort(stamps, kind="stable")
+        stamps, t, q = stamps[order], t[order], q[order]
+        keep = np.ones(len(stamps), dtype=bool)
+        keep[1:] = stamps[1:] != stamps[:-1]  # repeated stamps: keep the first
+        dropped += int((~keep).sum())
+        return cls(stamps[keep], t[keep], q[keep], dropped)
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    def at(
+        self, query: np.ndarray, max_gap_ns: int, slack_ns: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Interpolated (N, 4, 4) transforms and a reason code per query (0 = ok).
+
+        1: outside the series by more than `slack_ns` (no extrapolation), 2: the
+        bracketing samples are more than `max_gap_ns` apart.
+        """
+        query = np.asarray(query, dtype=np.int64)
+        n = len(self.stamps)
+        T = np.tile(np.eye(4), (len(query), 1, 1))
+        code = np.zeros(len(query), dtype=np.int8)
+        if n == 0:
+            code[:] = 1
+            return T, code
+        i = np.searchsorted(self.stamps, query, side="right")
+        lo = np.clip(i - 1, 0, n - 1)
+        hi = np.clip(i, 0, n - 1)
+        before = i == 0
+        after = i == n
+        edge = before | after
+        near = np.where(before, self.stamps[0] - query, query - self.stamps[-1])
+        code[edge & (near > slack_ns)] = 1
+        span = (self.stamps[hi] - self.stamps[lo]).astype(np.float64)
+        # A sample within slack of the query is good enough whatever the gap to the next one.
+        nearest = np.minimum(np.abs(query - self.stamps[lo]), np.abs(self.stamps[hi] - query))
+        code[~edge & (span > max_gap_ns) & (nearest > slack_ns)] = 2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = np.where(span > 0, (query - self.stamps[lo]) / span, 0.0)
+        u = np.where(edge, 0.0, np.clip(u, 0, 1))
+        lo = np.where(after, n - 1, lo)
+        hi = np.where(edge, lo, hi)
+        t = self.t[lo] + u[:, None] * (self.t[hi] - self.t[lo])
+        q = slerp(self.q[lo], self.q[hi], u)
+        T[:, :3, :3] = quat_to_matrix(q)
+        T[:, :3, 3] = t
+        return T, code
+
+
+@dataclass
+class TfTree:
+    """A tf buffer over a whole bag: dynamic and static edges, parent <- child."""
+
+    dynamic: dict[tuple[str, str], list] = field(default_factory=dict)
+    static: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)
+    _series: dict[tuple[str, str], PoseSeries] = field(default_factory=dict)
+
+    def add(self, parent: str, child: str, stamp_ns: int, t, q, is_static: bool) -> None:
+        parent, child = parent.lstrip("/"), child.lstrip("/")
+        if is_static:
+            self.static[(parent, child)] = (
+                make_transform(t, q) if np.linalg.norm(q) > 1e-6 else np.eye(4)
+            )
+        else:
+            self.dynamic.setdefault((parent, child), []).append((stamp_ns, tuple(t), tuple(q)))
+            self._series.pop((parent, child), None)
+
+    def series(self, edge: tuple[str, str]) -> PoseSeries:
+        s = self._series.get(edge)
+        if s is None:
+            rows = self.dynamic[edge]
+            s = PoseSeries.from_samples(
+                [r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]
+            )
+            self._series[edge] = s
+        return s
+
+    @property
+    def frames(self) -> set[str]:
+        out = set()
+        for p, c in list(self.dynamic) + list(self.static):
+            out.update((p, c))
+        return out
+
+    def parents(self, frame: str) -> list[str]:
+        """Ancestors of `frame`, nearest first."""
+        up = {c: p for p, c in list(self.static) + list(self.dynamic)}
+        out, seen = [], {frame}
+        while frame in up and up[frame] not in seen:
+            frame = up[frame]
+            seen.add(frame)
+            out.append(frame)
+        return out
+
+    def path(self, target: str, source: str) -> list[tuple[tuple[str, str], bool]] | None:
+        """Edges from target to source; each (edge, forward) with forward meaning parent->child."""
+        target, source = target.lstrip("/"), source.lstrip("/")
+        if target == source:
+            return []
+        adj: dict[str, list[tuple[str, tuple[str, str], bool]]] = {}
+        for edge in list(self.static) + list(self.dynamic):
+            p, c = edge
+            adj.setdefault(p, []).append((c, edge, True))
+            adj.setdefault(c, []).append((p, edge, False))
+        prev: dict[str, tuple[str, tuple[str, str], bool]] = {}
+        todo = deque([target])
+        seen = {target}
+        while todo:
+            f = todo.popleft()
+            if f == source:
+                break
+            for nxt, edge, fwd in sorted(adj.get(f, []), key=lambda x: x[0]):
+                if nxt not in seen:
+                    seen.add(nxt)
+                    prev[nxt] = (f, edge, fwd)
+                    todo.append(nxt)
+        if source not in prev:
+            return None
+        out = []
+        f = source
+        while f != target:
+            p, edge, fwd = prev[f]
+            out.append((edge, fwd))
+            f = p
+        return out[::-1]
+
+    def lookup(
+        self, target: str, source: str, stamps: np.ndarray, max_gap_ns: int, slack_ns: int
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """target <- source at each stamp, with per-stamp reason codes; None if unconnected."""
+        path = self.path(target, source)
+        if path is None:
+            return None
+        stamps = np.asarray(stamps, dtype=np.int64)
+        T = np.tile(np.eye(4), (len(stamps), 1, 1))
+        code = np.zeros(len(stamps), dtype=np.int8)
+        for edge, fwd in path:
+            if edge in self.static and edge not in self.dynamic:
+                E = np.broadcast_to(self.static[edge], T.shape)
+            else:
+                E, c = self.series(edge).at(stamps, max_gap_ns, slack_ns)
+                code = np.maximum(code, c)
+            T = T @ (E if fwd else invert(E))
+        return T, code

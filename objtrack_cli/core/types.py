@@ -1,0 +1,147 @@
+"""Records that flow one way: Detection (2D) -> Observation (3D) -> Decision, MapObject."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole camera of one frame: K, image size, 4x4 world-from-camera pose (OpenCV optical axes)."""
+
+    K: np.ndarray
+    width: int
+    height: int
+    T_world_cam: np.ndarray
+
+    @property
+    def fx(self) -> float:
+        return float(self.K[0, 0])
+
+    @property
+    def fy(self) -> float:
+        return float(self.K[1, 1])
+
+
+@dataclass
+class Detection:
+    """One 2D detection: xyxy box in image pixels, class, score in [0, 1].
+
+    `probs` is the full class-probability vector when the detector gives one (used by the
+    `bayes` label policy); `mask` is a boolean HxW instance mask when it gives one (used by
+    the depth lift, as the paper did with Mask R-CNN).
+    """
+
+    box: tuple[float, float, float, float]
+    class_id: int
+    class_name: str
+    score: float
+    probs: np.ndarray | None = None
+    mask: np.ndarray | None = None
+
+    @property
+    def width(self) -> float:
+        return self.box[2] - self.box[0]
+
+    @property
+    def height(self) -> float:
+        return self.box[3] - self.box[1]
+
+
+@dataclass
+class Observation:
+    """A detection lifted into the world: where it is, how far it was, how big it looked."""
+
+    detection: Detection
+    position: np.ndarray  # (3,) world frame, metres
+    distance: float  # depth along the optical axis, metres
+    size: tuple[float, float]  # metric width, height (w_px * d / fx, h_px * d / fy)
+    stamp_ns: int
+    frame_index: int
+    box: tuple[float, float, float, float]  # detection box clipped to the image
+
+
+@dataclass
+class MapObject:
+    """One maintained object. `position`/`size`/`label` change as the policy decides."""
+
+    id: int
+    class_id: int
+    class_name: str
+    position: np.ndarray
+    size: tuple[float, float]
+    s_obj: float
+    s_poc: float
+    s_depth: float
+    distance: float
+    first_seen_ns: int
+    last_seen_ns: int
+    n_obs: int = 1
+    class_counts: dict[str, int] = field(default_factory=dict)
+    log_probs: dict[str, float] = field(default_factory=dict)
+    best_prob: dict[str, float] = field(default_factory=dict)
+    fused_sum: np.ndarray | None = None
+    fused_weight: float = 0.0
+    flips: int = 0
+
+    def to_dict(self, world_frame: str) -> dict:
+        return {
+            "id": self.id,
+            "class_id": self.class_id,
+            "class": self.class_name,
+            "s_obj": round(self.s_obj, 6),
+            "s_poc": round(self.s_poc, 6),
+            "s_depth": round(self.s_depth, 6),
+            "position": [round(float(v), 6) for v in self.position],
+            "frame_id": world_frame,
+            "size": [round(float(v), 6) for v in self.size],
+            "distance_at_label": round(self.distance, 6),
+            "first_seen_ns": self.first_seen_ns,
+            "last_seen_ns": self.last_seen_ns,
+            "observations": self.n_obs,
+            "class_history": dict(sorted(self.class_counts.items())),
+            "label_changes": self.flips,
+        }
+
+
+@dataclass
+class Decision:
+    """What the map did with one detection. Exactly one per detection, skipped ones included."""
+
+    frame_index: int
+    stamp_ns: int
+    detection_index: int
+    action: str  # inserted | replaced | kept | skipped | merged
+    object_id: int | None = None
+    reason: str | None = None
+    old_class: str | None = None
+    new_class: str | None = None
+    s_new: float | None = None
+    s_stored: float | None = None
+    s_poc: float | None = None
+    s_depth: float | None = None
+    iou: float | None = None
+    distance_3d: float | None = None
+    candidates: list[dict] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        out = {"action": self.action}
+        for key in (
+            "object_id",
+            "reason",
+            "old_class",
+            "new_class",
+            "s_new",
+            "s_stored",
+            "s_poc",
+            "s_depth",
+            "iou",
+            "distance_3d",
+        ):
+            value = getattr(self, key)
+            if value is not None:
+                out[key] = round(value, 6) if isinstance(value, float) else value
+        out["candidates"] = self.candidates
+        return out

@@ -1,0 +1,1 @@
+"""Edges: bag reading, image decoding, detectors, writers. The core never imports these."""

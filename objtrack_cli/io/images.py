@@ -1,0 +1,152 @@
+"""Decode sensor_msgs Image / CompressedImage into BGR colour or metric depth.
+
+We decode 16-bit PNG and compressedDepth ourselves with OpenCV: rosbags-image gets both
+wrong. Depth comes out as float32 metres with invalid readings as NaN.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import cv2
+import numpy as np
+
+from objtrack_cli.errors import DecodeError
+
+COLOR_ENCODINGS = {"rgb8", "bgr8", "rgba8", "bgra8", "yuv422", "uyvy", "yuyv", "yuv422_yuy2"}
+BAYER = {
+    "bayer_rggb8": cv2.COLOR_BayerBG2BGR,
+    "bayer_bggr8": cv2.COLOR_BayerRG2BGR,
+    "bayer_gbrg8": cv2.COLOR_BayerGR2BGR,
+    "bayer_grbg8": cv2.COLOR_BayerGB2BGR,
+}
+DEPTH_ENCODINGS = {"16uc1", "mono16", "32fc1"}
+UNSUPPORTED_COMPRESSION = ("qoi", "rvl", "h264", "h265", "hevc", "av1", "theora")
+
+
+def image_kind(msgtype: str, msg) -> str:
+    """What one message of an image topic holds: color | depth | mono | unsupported:<why>."""
+    if msgtype.endswith("/CompressedImage"):
+        fmt = msg.format.lower()
+        for codec in UNSUPPORTED_COMPRESSION:
+            if codec in fmt:
+                return f"unsupported:{msg.format}"
+        if "compresseddepth" in fmt or "16uc1" in fmt or "32fc1" in fmt or "mono16" in fmt:
+            return "depth"
+        if fmt.startswith("mono8") or fmt.startswith("8uc1"):
+            return "mono"
+        return "color"
+    enc = msg.encoding.lower()
+    if enc in COLOR_ENCODINGS or enc in BAYER:
+        return "color"
+    if enc in DEPTH_ENCODINGS:
+        return "depth"
+    if enc in ("mono8", "8uc1"):
+        return "mono"
+    return f"unsupported:{msg.encoding}"
+
+
+def _raw_array(msg, dtype, channels: int) -> np.ndarray:
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    itemsize = np.dtype(dtype).itemsize
+    data = np.asarray(msg.data, dtype=np.uint8)
+    need = h * step if step else h * w * channels * itemsize
+    if h <= 0 or w <= 0 or data.size < need or (step and step < w * channels * itemsize):
+        raise DecodeError(
+            f"image data size {data.size} does not fit {w}x{h} {msg.encoding} (step {step})"
+        )
+    rows = data[:need].reshape(h, step or w * channels * itemsize)[:, : w * channels * itemsize]
+    arr = np.ascontiguousarray(rows).view(dtype)
+    if itemsize > 1 and getattr(msg, "is_bigendian", 0):
+        arr = arr.byteswap()
+    return arr.reshape(h, w, channels) if channels > 1 else arr.reshape(h, w)
+
+
+def decode_color(msgtype: str, msg) -> np.ndarray:
+    """HxWx3 uint8 BGR."""
+    if msgtype.endswith("/CompressedImage"):
+        kind = image_kind(msgtype, msg)
+        if kind.startswith("unsupported"):
+            raise DecodeError(
+                f"unsupported image compression {msg.format!r}; objtrack reads jpeg and png"
+            )
+        img = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise DecodeError(f"corrupt {msg.format or 'compressed'} image bytes")
+        if img.ndim == 2:
+            img = cv2.cvtColor(
+                img if img.dtype == np.uint8 else (img >> 8).astype(np.uint8), cv2.COLOR_GRAY2BGR
+            )
+        elif img.shape[2] == 4:
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+        return img
+    enc = msg.encoding.lower()
+    if enc in ("rgb8", "bgr8"):
+        img = _raw_array(msg, np.uint8, 3)
+        return img[..., ::-1].copy() if enc == "rgb8" else img
+    if enc in ("rgba8", "bgra8"):
+        img = _raw_array(msg, np.uint8, 4)
+        return cv2.cvtColor(img, cv2.COLOR_RGBA2BGR if enc == "rgba8" else cv2.COLOR_BGRA2BGR)
+    if enc in ("mono8", "8uc1"):
+        return cv2.cvtColor(_raw_array(msg, np.uint8, 1), cv2.COLOR_GRAY2BGR)
+    if enc in BAYER:
+        return cv2.cvtColor(_raw_array(msg, np.uint8, 1), BAYER[enc])
+    if enc in ("yuv422", "uyvy"):
+        return cv2.cvtColor(_raw_array(msg, np.uint8, 2), cv2.COLOR_YUV2BGR_UYVY)
+    if enc in ("yuyv", "yuv422_yuy2"):
+        return cv2.cvtColor(_raw_array(msg, np.uint8, 2), cv2.COLOR_YUV2BGR_YUYV)
+    raise DecodeError(f"unsupported colour encoding {msg.encoding!r}")
+
+
+def _mm_to_m(mm: np.ndarray) -> np.ndarray:
+    out = mm.astype(np.float32) * np.float32(0.001)
+    out[mm == 0] = np.nan
+    return out
+
+
+def _clean_metres(arr: np.ndarray) -> np.ndarray:
+    out = arr.astype(np.float32, copy=True)
+    out[~np.isfinite(out) | (out <= 0)] = np.nan
+    return out
+
+
+def decode_depth(msgtype: str, msg) -> np.ndarray:
+    """HxW float32 metres, NaN where the sensor gave no reading."""
+    if msgtype.endswith("/CompressedImage"):
+        fmt = msg.format.lower()
+        data = bytes(msg.data)
+        kind = image_kind(msgtype, msg)
+        if kind.startswith("unsupported"):
+            raise DecodeError(
+                f"unsupported depth compression {msg.format!r}; objtrack reads png and compressedDepth png"
+            )
+        if "compresseddepth" in fmt:
+            if len(data) < 12:
+                raise DecodeError("compressedDepth message shorter than its 12-byte header")
+            _fmt, quant_a, quant_b = struct.unpack_from("<iff", data, 0)
+            img = cv2.imdecode(np.frombuffer(data[12:], np.uint8), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                raise DecodeError("corrupt compressedDepth PNG bytes")
+            if fmt.startswith("32fc1"):
+                q = img.astype(np.float32)
+                with np.errstate(divide="ignore"):
+                    out = np.float32(quant_a) / (q - np.float32(quant_b))
+                out[img == 0] = np.nan
+                return _clean_metres(out)
+            return _mm_to_m(img)
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise DecodeError(f"corrupt {msg.format!r} depth bytes")
+        if img.dtype != np.uint16 or img.ndim != 2:
+            raise DecodeError(
+                f"depth image {msg.format!r} decoded to {img.dtype} x{img.ndim}, expected 16-bit single channel"
+            )
+        return _mm_to_m(img)
+    enc = msg.encoding.lower()
+    if enc in ("16uc1", "mono16"):
+        return _mm_to_m(_raw_array(msg, np.uint16, 1))
+    if enc == "32fc1":
+        return _clean_metres(_raw_array(msg, np.float32, 1))
+    raise DecodeError(
+        f"unsupported depth encoding {msg.encoding!r}; expected 16UC1, mono16 or 32FC1"
+    )
