@@ -52,6 +52,58 @@ def _size_ratio(a: tuple[float, float], b: tuple[float, float]) -> float:
     return max(ea, eb) / min(ea, eb)
 
 
+def reject_reason(det: Detection, camera: Camera, min_score: float) -> str | None:
+    """Why a detection cannot be used at all (bad numbers, empty or off-image box), or None."""
+    x1, y1, x2, y2 = det.box
+    if not all(map(math.isfinite, det.box)) or not math.isfinite(det.score):
+        return "non-finite box or score"
+    if x2 <= x1 or y2 <= y1:
+        return "empty box"
+    cx1, cy1, cx2, cy2 = geo.clip_box(det.box, camera.width, camera.height)
+    if cx2 <= cx1 or cy2 <= cy1:
+        return "box outside the image"
+    if det.score < min_score:
+        return f"score below min_score {min_score}"
+    return None
+
+
+def lift_detections(
+    detections: Sequence[Detection],
+    depth: np.ndarray,
+    camera: Camera,
+    params: MapParams,
+    frame_index: int = 0,
+    stamp_ns: int = 0,
+) -> tuple[list[Observation | None], dict[int, str]]:
+    """Observations (None where a detection cannot be lifted) and the reason for each None."""
+    observations: list[Observation | None] = []
+    reasons: dict[int, str] = {}
+    for i, det in enumerate(detections):
+        why = reject_reason(det, camera, params.min_score)
+        got = None
+        if why is None:
+            got = geo.lift(
+                det,
+                depth,
+                camera,
+                params.lift,
+                inner_fraction=params.inner_fraction,
+                min_depth=params.min_depth,
+                max_depth=params.max_depth,
+            )
+            if isinstance(got, str):
+                why = got
+        if why is not None:
+            reasons[i] = why
+            observations.append(None)
+            continue
+        box = geo.clip_box(det.box, camera.width, camera.height)
+        observations.append(
+            Observation(det, got.position, got.distance, got.size, stamp_ns, frame_index, box)
+        )
+    return observations, reasons
+
+
 class ObjectMap:
     """Maintained objects, updated one frame of observations at a time."""
 
@@ -82,35 +134,12 @@ class ObjectMap:
         stamp_ns: int = 0,
     ) -> tuple[list[Observation | None], list[Decision]]:
         """Lift the detections of one frame with the configured depth estimate, then update."""
-        p = self.params
-        observations: list[Observation | None] = []
-        skipped: dict[int, str] = {}
-        for i, det in enumerate(detections):
-            why = self._reject(det, camera)
-            if why is None:
-                got = geo.lift(
-                    det,
-                    depth,
-                    camera,
-                    p.lift,
-                    inner_fraction=p.inner_fraction,
-                    min_depth=p.min_depth,
-                    max_depth=p.max_depth,
-                )
-                if isinstance(got, str):
-                    why = got
-            if why is not None:
-                skipped[i] = why
-                observations.append(None)
-                continue
-            box = geo.clip_box(det.box, camera.width, camera.height)
-            observations.append(
-                Observation(det, got.position, got.distance, got.size, stamp_ns, frame_index, box)
-            )
-        decisions = self.update(observations, camera, frame_index=frame_index, stamp_ns=stamp_ns)
-        for d in decisions:
-            if d.detection_index in skipped:
-                d.reason = skipped[d.detection_index]
+        observations, reasons = lift_detections(
+            detections, depth, camera, self.params, frame_index, stamp_ns
+        )
+        decisions = self.update(
+            observations, camera, frame_index=frame_index, stamp_ns=stamp_ns, reasons=reasons
+        )
         return observations, decisions
 
     def update(
@@ -120,6 +149,7 @@ class ObjectMap:
         *,
         frame_index: int = 0,
         stamp_ns: int = 0,
+        reasons: dict[int, str] | None = None,
     ) -> list[Decision]:
         """Algorithm 1 (or the configured rival) for each observation of one frame.
 
@@ -137,7 +167,8 @@ class ObjectMap:
         for i in order:
             obs = observations[i]
             if obs is None:
-                results[i] = Decision(frame_index, stamp_ns, i, "skipped", reason="not lifted")
+                why = (reasons or {}).get(i, "not lifted")
+                results[i] = Decision(frame_index, stamp_ns, i, "skipped", reason=why)
                 continue
             decision = self._associate(obs, camera, i, matched)
             results[i] = decision
@@ -163,19 +194,6 @@ class ObjectMap:
         return out
 
     # ------------------------------------------------------------------ internals
-    def _reject(self, det: Detection, camera: Camera) -> str | None:
-        x1, y1, x2, y2 = det.box
-        if not all(map(math.isfinite, det.box)) or not math.isfinite(det.score):
-            return "non-finite box or score"
-        if x2 <= x1 or y2 <= y1:
-            return "empty box"
-        cx1, cy1, cx2, cy2 = geo.clip_box(det.box, camera.width, camera.height)
-        if cx2 <= cx1 or cy2 <= cy1:
-            return "box outside the image"
-        if det.score < self.params.min_score:
-            return f"score below min_score {self.params.min_score}"
-        return None
-
     def _scores(self, obs: Observation) -> tuple[float, float, float]:
         p = self.params
         s_poc = float(min(max(obs.detection.score, 0.0), 1.0))

@@ -80,10 +80,9 @@ def _vision_msgs_types(store, ros1: bool) -> None:
     types = {}
     for f in sorted((MSGDEF_DIR / sub).glob("*.msg")):
         types.update(get_types_from_msg(f.read_text(), f"vision_msgs/msg/{f.stem}"))
-    try:
+    # A bag's own definitions may already have registered a different layout: keep those.
+    with contextlib.suppress(Exception):
         store.register(types)
-    except Exception:  # a bag's own definitions already registered a different layout
-        pass
 
 
 def default_typestore(ros1: bool = False):

@@ -1,0 +1,3 @@
+from objtrack_cli.cli import main
+
+main()

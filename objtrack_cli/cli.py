@@ -1,0 +1,766 @@
+"""The `objtrack` command line. The only place that turns ObjtrackError into a message and exit code."""
+
+from __future__ import annotations
+
+import functools
+import json
+import signal
+import sys
+import traceback
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from objtrack_cli.errors import ConfigError, ObjtrackError
+
+app = typer.Typer(
+    help="Keep the objects an RGB-D robot saw - where they are and what they are - from ROS1/ROS2 bags and MCAP.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+STATE = {"debug": False}
+EXIT_INTERRUPTED = 130
+EXIT_DROPPED = 10
+
+
+def _fail(message: str, code: int) -> None:
+    typer.echo(f"objtrack: error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+def user_errors(fn):
+    """One line for the errors a user can fix; a traceback only with --debug (or for bugs)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except ObjtrackError as err:
+            if STATE["debug"]:
+                traceback.print_exc()
+            _fail(str(err), err.exit_code)
+        except KeyboardInterrupt:
+            typer.echo("objtrack: interrupted; no partial results were left", err=True)
+            raise typer.Exit(EXIT_INTERRUPTED) from None
+
+    return wrapper
+
+
+def _sigterm(_signum, _frame):
+    raise KeyboardInterrupt
+
+
+@app.callback()
+def _root(
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks for errors.")] = False,
+) -> None:
+    STATE["debug"] = debug
+    signal.signal(signal.SIGTERM, _sigterm)
+
+
+# ---------------------------------------------------------------- shared options
+def _floats(text: str | None, n: int, flag: str) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(f"{flag} expects {n} comma-separated numbers, got {text!r}") from None
+    if len(values) != n:
+        raise ConfigError(f"{flag} expects {n} comma-separated numbers, got {len(values)}")
+    return values
+
+
+RgbTopic = Annotated[
+    str | None,
+    typer.Option(
+        "--rgb-topic",
+        help="Colour image topic (auto: the only Image/CompressedImage with a colour encoding).",
+        rich_help_panel="Streams",
+    ),
+]
+DepthTopic = Annotated[
+    str | None,
+    typer.Option(
+        "--depth-topic",
+        help="Depth topic: 16UC1/mono16 mm, 32FC1 m, PNG or compressedDepth.",
+        rich_help_panel="Streams",
+    ),
+]
+InfoTopic = Annotated[
+    str | None,
+    typer.Option(
+        "--camera-info-topic",
+        help="CameraInfo of the colour camera (auto: the one beside it).",
+        rich_help_panel="Streams",
+    ),
+]
+PoseTopic = Annotated[
+    str | None,
+    typer.Option(
+        "--pose-topic",
+        help="Odometry/PoseStamped/PoseWithCovarianceStamped/TransformStamped topic, or 'tf'.",
+        rich_help_panel="Streams",
+    ),
+]
+WorldFrame = Annotated[
+    str | None,
+    typer.Option(
+        "--world-frame",
+        help="World frame for tf (auto: map, else odom, else the tf root).",
+        rich_help_panel="Streams",
+    ),
+]
+BaseFrame = Annotated[
+    str | None,
+    typer.Option(
+        "--base-frame",
+        help="Frame a PoseStamped topic describes, to find the camera extrinsic in tf.",
+        rich_help_panel="Streams",
+    ),
+]
+Extrinsic = Annotated[
+    str | None,
+    typer.Option(
+        "--extrinsic",
+        help="Body -> camera optical frame as x,y,z,qx,qy,qz,qw (instead of tf).",
+        rich_help_panel="Streams",
+    ),
+]
+Intrinsics = Annotated[
+    str | None,
+    typer.Option(
+        "--intrinsics",
+        help="fx,fy,cx,cy when the bag has no usable CameraInfo.",
+        rich_help_panel="Streams",
+    ),
+]
+SyncTol = Annotated[
+    float | None,
+    typer.Option(
+        "--sync-tolerance-ms",
+        help="Max colour/depth stamp difference [default: 30].",
+        rich_help_panel="Streams",
+    ),
+]
+PoseGap = Annotated[
+    float | None,
+    typer.Option(
+        "--max-pose-gap-ms",
+        help="Max gap between the poses bracketing a frame [default: 250].",
+        rich_help_panel="Streams",
+    ),
+]
+
+Model = Annotated[
+    Path | None,
+    typer.Option(
+        "--model",
+        "-m",
+        help="ONNX detector to run on the colour images.",
+        rich_help_panel="Detections",
+    ),
+]
+ModelFormat = Annotated[
+    str,
+    typer.Option(
+        "--model-format",
+        help="auto|yolox|ultralytics|yolov5|rcnn|picodet.",
+        rich_help_panel="Detections",
+    ),
+]
+Labels = Annotated[
+    Path | None,
+    typer.Option(
+        "--labels",
+        help="Class names: one per line or JSON (else model metadata, else COCO-80).",
+        rich_help_panel="Detections",
+    ),
+]
+ScoreThr = Annotated[
+    float | None,
+    typer.Option(
+        "--score-threshold",
+        help="Detector score threshold [default: 0.3].",
+        rich_help_panel="Detections",
+    ),
+]
+NmsIou = Annotated[
+    float | None,
+    typer.Option(
+        "--nms-iou", help="Detector NMS IoU [default: 0.45].", rich_help_panel="Detections"
+    ),
+]
+Threads = Annotated[
+    int | None,
+    typer.Option(
+        "--threads",
+        help="onnxruntime intra-op threads [default: 1]; spinning is off above 1.",
+        rich_help_panel="Detections",
+    ),
+]
+DetTopic = Annotated[
+    str | None,
+    typer.Option(
+        "--detections-topic",
+        help="vision_msgs/Detection2DArray topic recorded in the bag.",
+        rich_help_panel="Detections",
+    ),
+]
+DetFile = Annotated[
+    Path | None,
+    typer.Option(
+        "--detections",
+        help="Detections JSON Lines file (from `objtrack detect`).",
+        rich_help_panel="Detections",
+    ),
+]
+
+Preset = Annotated[
+    str | None,
+    typer.Option(
+        "--preset",
+        help="robust (default: holds on real poses) or paper (exactly Choi et al.).",
+        rich_help_panel="Map",
+    ),
+]
+Config = Annotated[
+    Path | None,
+    typer.Option(
+        "--config",
+        "-c",
+        help="TOML file with any of these settings; flags override it.",
+        rich_help_panel="Map",
+    ),
+]
+Alpha = Annotated[
+    float | None,
+    typer.Option(
+        "--alpha",
+        help="Weight of the class probability in S_obj [paper: 0.4].",
+        rich_help_panel="Map",
+    ),
+]
+Dmin = Annotated[
+    float | None,
+    typer.Option(
+        "--dmin", help="S_depth is 0 at this distance, metres [paper: 0.8].", rich_help_panel="Map"
+    ),
+]
+Dmax = Annotated[
+    float | None,
+    typer.Option(
+        "--dmax", help="S_depth is 1 at this distance, metres [paper: 3.0].", rich_help_panel="Map"
+    ),
+]
+DepthScore = Annotated[
+    str | None,
+    typer.Option(
+        "--depth-score",
+        help="clamp (paper) or plateau (falls again beyond dmax).",
+        rich_help_panel="Map",
+    ),
+]
+Lift = Annotated[
+    str | None,
+    typer.Option(
+        "--lift",
+        help="mean (paper) or median-inner (robust) depth of the box.",
+        rich_help_panel="Map",
+    ),
+]
+Iou = Annotated[
+    float | None,
+    typer.Option(
+        "--iou",
+        help="Association threshold [reproj-iou: 0.9, hybrid: 0.3, iou3d: 0.25].",
+        rich_help_panel="Map",
+    ),
+]
+K = Annotated[
+    int | None,
+    typer.Option("--k", help="Nearest stored objects compared [paper: 3].", rich_help_panel="Map"),
+]
+Assoc = Annotated[
+    str | None,
+    typer.Option(
+        "--association",
+        help="reproj-iou (paper) | hybrid (robust) | iou3d | centroid.",
+        rich_help_panel="Map",
+    ),
+]
+Policy = Annotated[
+    str | None,
+    typer.Option(
+        "--label-policy",
+        help="objectness (paper) | maxprob | latest | vote | bayes.",
+        rich_help_panel="Map",
+    ),
+]
+Gate = Annotated[
+    float | None,
+    typer.Option(
+        "--gate",
+        help="3D gate of centroid/hybrid association, metres [default: 0.5].",
+        rich_help_panel="Map",
+    ),
+]
+
+
+def settings_from(config, preset_name, **flags):
+    from objtrack_cli.config import build_settings
+
+    for key, n, flag in (("extrinsic", 7, "--extrinsic"), ("intrinsics", 4, "--intrinsics")):
+        if isinstance(flags.get(key), str):
+            flags[key] = _floats(flags[key], n, flag)
+    for key in ("model", "labels", "detections"):
+        if flags.get(key) is not None:
+            flags[key] = str(flags[key])
+    return build_settings(config, preset_name, **flags)
+
+
+def _check_bags(bags: list[Path]) -> None:
+    from objtrack_cli.errors import BagError
+
+    for b in bags:
+        if not b.exists():
+            raise BagError(f"{b}: no such file or directory")
+
+
+# ---------------------------------------------------------------- info
+@app.command()
+@user_errors
+def info(
+    bag: Annotated[Path, typer.Argument(help="ROS1 .bag, ROS2 bag folder, .db3 or .mcap file.")],
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object for scripts.")
+    ] = False,
+    rgb_topic: RgbTopic = None,
+    depth_topic: DepthTopic = None,
+    camera_info_topic: InfoTopic = None,
+    pose_topic: PoseTopic = None,
+    world_frame: WorldFrame = None,
+    base_frame: BaseFrame = None,
+    extrinsic: Extrinsic = None,
+    intrinsics: Intrinsics = None,
+    sync_tolerance_ms: SyncTol = None,
+    max_pose_gap_ms: PoseGap = None,
+) -> None:
+    """What is in a bag, which streams objtrack would use and why, and how frames synchronise."""
+    from objtrack_cli.io.bags import Bag
+    from objtrack_cli.io.frames import FrameSource
+    from objtrack_cli.io.recorded import detection_topics
+
+    settings = settings_from(
+        None,
+        None,
+        rgb_topic=rgb_topic,
+        depth_topic=depth_topic,
+        camera_info_topic=camera_info_topic,
+        pose_topic=pose_topic,
+        world_frame=world_frame,
+        base_frame=base_frame,
+        extrinsic=extrinsic,
+        intrinsics=intrinsics,
+        sync_tolerance_ms=sync_tolerance_ms,
+        max_pose_gap_ms=max_pose_gap_ms,
+    )
+    with Bag(bag) as b:
+        dur = (b.end_ns - b.start_ns) / 1e9
+        topics = []
+        for t, i in sorted(b.topics.items()):
+            topics.append(
+                {
+                    "topic": t,
+                    "type": i.msgtype,
+                    "count": i.count,
+                    "rate_hz": round(i.count / dur, 2) if dur > 0 and i.count > 1 else None,
+                    "encoding": i.encoding,
+                    "decodable": i.decodable,
+                    "note": i.note,
+                }
+            )
+        out = {
+            "path": str(bag),
+            "kind": b.kind,
+            "start_ns": b.start_ns,
+            "end_ns": b.end_ns,
+            "duration_s": round(dur, 3),
+            "topics": topics,
+            "warnings": b.warnings,
+        }
+        try:
+            src = FrameSource(b, settings.streams)
+            out["objtrack"] = src.report()
+            out["objtrack"]["image_topics"] = src.kinds
+            out["objtrack"]["detection_topics"] = detection_topics(b)
+        except ObjtrackError as err:
+            out["objtrack"] = {"error": str(err)}
+        out["warnings"] = b.warnings
+    if json_out:
+        typer.echo(json.dumps(out, indent=2, default=str))
+        return
+    _print_info(out)
+
+
+def _print_info(out: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    con.print(f"[bold]{out['path']}[/] ({out['kind']}), {out['duration_s']} s")
+    table = Table(show_edge=False)
+    for col in ("topic", "type", "count", "Hz", "note"):
+        table.add_column(col)
+    for t in out["topics"]:
+        note = t["note"] or ("" if t["decodable"] else "not decoded")
+        table.add_row(t["topic"], t["type"], str(t["count"]), str(t["rate_hz"] or ""), note)
+    con.print(table)
+    ot = out["objtrack"]
+    if "error" in ot:
+        con.print(f"[yellow]objtrack cannot use this bag as is:[/] {ot['error']}")
+    else:
+        s = ot["streams"]
+        con.print("[bold]Streams objtrack would use[/]")
+        for key in ("rgb", "depth", "camera_info", "pose"):
+            con.print(f"  {key:12s} {s[key]}  [dim]({s['why'].get(key, '')})[/]")
+        con.print(f"  world frame  {s['world_frame']}, camera frame {s['camera_frame']}")
+        for note in s["notes"]:
+            con.print(f"  [dim]note: {note}[/]")
+        unsupported = {t: k for t, k in ot["image_topics"].items() if k.startswith("unsupported")}
+        for t, k in unsupported.items():
+            con.print(f"  [yellow]warning:[/] {t}: unsupported encoding {k.split(':', 1)[1]!r}")
+        con.print(
+            f"[bold]Synchronisation[/] {ot['messages']['rgb']} colour, {ot['messages']['depth']} depth -> {ot['frames']} frames"
+        )
+        for why, n in ot["dropped"].items():
+            con.print(f"  dropped {n}: {why}")
+        con.print(f"  detections recorded: {', '.join(ot['detection_topics']) or 'none'}")
+    for w in out["warnings"]:
+        con.print(f"[yellow]warning:[/] {w}")
+
+
+# ---------------------------------------------------------------- detect
+@app.command()
+@user_errors
+def detect(
+    bag: Annotated[Path, typer.Argument(help="Bag to run the detector on.")],
+    model: Annotated[Path, typer.Option("--model", "-m", help="ONNX detector.")],
+    output: Annotated[
+        Path, typer.Option("-o", "--output", help="Detections JSON Lines file to write.")
+    ],
+    model_format: ModelFormat = "auto",
+    labels: Labels = None,
+    score_threshold: ScoreThr = None,
+    nms_iou: NmsIou = None,
+    threads: Threads = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace an existing output file.")
+    ] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+    rgb_topic: RgbTopic = None,
+    depth_topic: DepthTopic = None,
+    camera_info_topic: InfoTopic = None,
+    pose_topic: PoseTopic = None,
+    intrinsics: Intrinsics = None,
+) -> None:
+    """Run a detector once and save its detections, so that `run` and `compare` can reuse them."""
+    import os
+    import tempfile
+
+    from objtrack_cli.errors import OutputError
+    from objtrack_cli.io.bags import Bag
+    from objtrack_cli.io.frames import FrameSource
+    from objtrack_cli.io.recorded import detection_to_json
+    from objtrack_cli.pipeline import open_detections
+
+    settings = settings_from(
+        None,
+        None,
+        model=model,
+        model_format=model_format,
+        labels=labels,
+        score_threshold=score_threshold,
+        nms_iou=nms_iou,
+        threads=threads,
+        rgb_topic=rgb_topic,
+        depth_topic=depth_topic,
+        camera_info_topic=camera_info_topic,
+        pose_topic=pose_topic,
+        intrinsics=intrinsics,
+    )
+    if output.exists() and not force:
+        raise OutputError(f"{output} exists; pass --force to replace it")
+    _check_bags([bag])
+    with Bag(bag) as b:
+        src = FrameSource(b, settings.streams)
+        dets = open_detections(b, settings.detection)
+        fd, tmp = tempfile.mkstemp(
+            prefix=f".{output.name}.", dir=output.parent if str(output.parent) else "."
+        )
+        n = 0
+        try:
+            with os.fdopen(fd, "w") as f, _progress(len(src), quiet, "detect") as tick:
+                for frame in src:
+                    found = dets.fn(frame) or []
+                    n += len(found)
+                    f.write(
+                        json.dumps(
+                            {
+                                "stamp_ns": frame.stamp_ns,
+                                "width": frame.width,
+                                "height": frame.height,
+                                "detections": [detection_to_json(d) for d in found],
+                            }
+                        )
+                        + "\n"
+                    )
+                    tick(1, n)
+            os.replace(tmp, output)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    t = dets.detector.timing
+    if not quiet:
+        typer.echo(
+            f"{bag.name}: {t['frames']} frames, {n} detections, {1000 * t['model'] / max(t['frames'], 1):.1f} ms/frame in the model -> {output}",
+            err=True,
+        )
+
+
+class _progress:
+    """A rich progress bar on a terminal; nothing otherwise."""
+
+    def __init__(self, total: int, quiet: bool, what: str) -> None:
+        self.enabled = not quiet and sys.stderr.isatty()
+        self.total, self.what = total, what
+
+    def __enter__(self):
+        if not self.enabled:
+            return lambda *_: None
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeRemainingColumn,
+        )
+
+        self.bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]} frames/s"),
+            TextColumn("{task.fields[extra]}"),
+            TimeRemainingColumn(),
+            transient=True,
+        )
+        self.bar.start()
+        self.task = self.bar.add_task(self.what, total=self.total, rate="-", extra="")
+        import time
+
+        self.t0 = time.perf_counter()
+        self.done = 0
+
+        def tick(step: int, count: int) -> None:
+            self.done += step
+            rate = self.done / max(time.perf_counter() - self.t0, 1e-9)
+            self.bar.update(
+                self.task,
+                advance=step,
+                rate=f"{rate:.1f}",
+                extra=f"{count} {'objects' if self.what == 'run' else 'detections'}",
+            )
+
+        return tick
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self.bar.stop()
+
+
+# ---------------------------------------------------------------- run
+@app.command()
+@user_errors
+def run(
+    bags: Annotated[
+        list[Path], typer.Argument(help="One or more bags (ROS1 .bag, ROS2 folder, .db3, .mcap).")
+    ],
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "-o",
+            "--out",
+            help="Output folder (several bags: a folder per bag inside it) [default: objtrack-out/<bag>].",
+        ),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace an existing output folder.")
+    ] = False,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", "-q", help="No progress bar and no summary line.")
+    ] = False,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print the summary as one JSON object per bag on stdout.")
+    ] = False,
+    jobs: Annotated[
+        int, typer.Option("--jobs", "-j", help="Bags processed in parallel processes.")
+    ] = 1,
+    with_images: Annotated[
+        bool, typer.Option("--with-images", help="Put the colour images into objtrack.mcap.")
+    ] = False,
+    no_plot: Annotated[bool, typer.Option("--no-plot", help="Skip map.png.")] = False,
+    fmt: Annotated[
+        list[str] | None,
+        typer.Option("--format", help="Extra export: benchbot (BenchBot object-map results)."),
+    ] = None,
+    strict: Annotated[
+        bool, typer.Option("--strict", help=f"Exit {EXIT_DROPPED} when frames were dropped.")
+    ] = False,
+    config: Config = None,
+    preset: Preset = None,
+    alpha: Alpha = None,
+    dmin: Dmin = None,
+    dmax: Dmax = None,
+    depth_score: DepthScore = None,
+    lift: Lift = None,
+    iou: Iou = None,
+    k: K = None,
+    association: Assoc = None,
+    label_policy: Policy = None,
+    gate: Gate = None,
+    model: Model = None,
+    model_format: ModelFormat = "auto",
+    labels: Labels = None,
+    score_threshold: ScoreThr = None,
+    nms_iou: NmsIou = None,
+    threads: Threads = None,
+    detections_topic: DetTopic = None,
+    detections: DetFile = None,
+    rgb_topic: RgbTopic = None,
+    depth_topic: DepthTopic = None,
+    camera_info_topic: InfoTopic = None,
+    pose_topic: PoseTopic = None,
+    world_frame: WorldFrame = None,
+    base_frame: BaseFrame = None,
+    extrinsic: Extrinsic = None,
+    intrinsics: Intrinsics = None,
+    sync_tolerance_ms: SyncTol = None,
+    max_pose_gap_ms: PoseGap = None,
+) -> None:
+    """Build the object map of each bag: objects.json, decisions.jsonl, run.json, objtrack.mcap, map.png.
+
+    With no detection source given, a vision_msgs/Detection2DArray topic recorded in the bag is used.
+    """
+    from objtrack_cli.pipeline import OutputOptions, run_bag, summary_line
+
+    fmt = fmt or []
+    if set(fmt) - {"benchbot"}:
+        raise ConfigError(
+            f"unknown --format {', '.join(sorted(set(fmt) - {'benchbot'}))}; available: benchbot"
+        )
+    if jobs < 1:
+        raise ConfigError("--jobs must be >= 1")
+    settings = settings_from(
+        config,
+        preset,
+        alpha=alpha,
+        dmin=dmin,
+        dmax=dmax,
+        depth_score=depth_score,
+        lift=lift,
+        iou=iou,
+        k=k,
+        association=association,
+        label_policy=label_policy,
+        gate=gate,
+        model=model,
+        model_format=None if model_format == "auto" else model_format,
+        labels=labels,
+        score_threshold=score_threshold,
+        nms_iou=nms_iou,
+        threads=threads,
+        detections_topic=detections_topic,
+        detections=detections,
+        rgb_topic=rgb_topic,
+        depth_topic=depth_topic,
+        camera_info_topic=camera_info_topic,
+        pose_topic=pose_topic,
+        world_frame=world_frame,
+        base_frame=base_frame,
+        extrinsic=extrinsic,
+        intrinsics=intrinsics,
+        sync_tolerance_ms=sync_tolerance_ms,
+        max_pose_gap_ms=max_pose_gap_ms,
+    )
+    _check_bags(bags)
+    outputs = OutputOptions(
+        force=force, with_images=with_images, plot=not no_plot, benchbot="benchbot" in fmt
+    )
+    targets = _out_dirs(bags, out)
+    summaries = []
+    if jobs > 1 and len(bags) > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = [
+                pool.submit(_run_one, b, o, settings, outputs)
+                for b, o in zip(bags, targets, strict=True)
+            ]
+            for f in futures:
+                summaries.append(f.result())
+    else:
+        for b, o in zip(bags, targets, strict=True):
+            with _progress(0, quiet or json_out, "run") as tick:
+                bar = None if tick is None else tick
+
+                def progress(done, total, objects, _bar=bar, _state=None):
+                    if _state is None:
+                        _state = {"last": 0}
+                    step = done - _state["last"]
+                    _state["last"] = done
+                    if _bar is not None:
+                        _bar(step, objects)
+
+                summaries.append(run_bag(b, o, settings, outputs, progress))
+    failed = [s for s in summaries if "error" in s]
+    for s in summaries:
+        if json_out:
+            typer.echo(json.dumps(s, sort_keys=True))
+        elif not quiet:
+            typer.echo(s.get("error") or summary_line(s), err=True)
+    if failed:
+        raise typer.Exit(failed[0]["exit_code"])
+    if strict and any(s["frames_dropped"] for s in summaries):
+        raise typer.Exit(EXIT_DROPPED)
+
+
+def _run_one(bag, out, settings, outputs) -> dict:
+    from objtrack_cli.pipeline import run_bag
+
+    try:
+        return run_bag(bag, out, settings, outputs)
+    except ObjtrackError as err:
+        return {"bag": str(bag), "error": f"objtrack: error: {err}", "exit_code": err.exit_code}
+
+
+def _out_dirs(bags: list[Path], out: Path | None) -> list[Path]:
+    names = [b.name if b.is_dir() else b.stem for b in bags]
+    if len(set(names)) != len(names):
+        names = [f"{i:02d}_{n}" for i, n in enumerate(names)]
+    if out is None:
+        return [Path("objtrack-out") / n for n in names]
+    if len(bags) == 1:
+        return [out]
+    return [out / n for n in names]
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,460 @@
+"""ONNX detectors through onnxruntime, one small class per output layout.
+
+det = load_detector("yolox_nano.onnx")        # layout recognised from the graph
+detections = det(bgr_image)                   # list[Detection], boxes in image pixels
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+import time
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from objtrack_cli.core.types import Detection
+from objtrack_cli.errors import DetectorError
+from objtrack_cli.io.labels import COCO80, coco91, name_of, read_labels
+
+FORMATS = ("auto", "yolox", "ultralytics", "yolov5", "rcnn", "picodet")
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
+
+
+class Detector(Protocol):
+    """Anything that turns a BGR image into detections."""
+
+    class_names: list[str]
+    name: str
+
+    def __call__(self, bgr: np.ndarray) -> list[Detection]: ...
+
+
+def letterbox(
+    bgr: np.ndarray, size: tuple[int, int], centre: bool
+) -> tuple[np.ndarray, float, tuple[float, float]]:
+    """Resize keeping aspect into an (h, w) canvas of 114; top-left (YOLOX) or centred (YOLOv5/8)."""
+    h, w = bgr.shape[:2]
+    th, tw = size
+    r = min(th / h, tw / w)
+    nh, nw = round(h * r), round(w * r)
+    canvas = np.full((th, tw, 3), 114, np.uint8)
+    resized = cv2.resize(bgr, (nw, nh), interpolation=cv2.INTER_LINEAR)
+    oy, ox = ((th - nh) // 2, (tw - nw) // 2) if centre else (0, 0)
+    canvas[oy : oy + nh, ox : ox + nw] = resized
+    return canvas, r, (ox, oy)
+
+
+def nms(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, iou: float) -> np.ndarray:
+    """Class-aware NMS (OpenCV's batched NMS); indices kept, best first."""
+    if len(boxes) == 0:
+        return np.zeros(0, dtype=np.int64)
+    xywh = np.column_stack(
+        [boxes[:, 0], boxes[:, 1], boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]]
+    )
+    keep = cv2.dnn.NMSBoxesBatched(
+        xywh.tolist(), scores.tolist(), classes.astype(int).tolist(), 0.0, iou
+    )
+    keep = np.asarray(keep, dtype=np.int64).reshape(-1)
+    return keep[np.argsort(-scores[keep], kind="stable")]
+
+
+class OnnxDetector:
+    """A real detector: preprocessing, session.run, decoding, NMS. Timings kept per stage."""
+
+    layout = "?"
+
+    def __init__(
+        self, session, path: Path, class_names: list[str], score_threshold: float, nms_iou: float
+    ) -> None:
+        self.session = session
+        self.path = path
+        self.name = path.stem
+        self.class_names = class_names
+        self.score_threshold = score_threshold
+        self.nms_iou = nms_iou
+        inp = session.get_inputs()[0]
+        self.input_name = inp.name
+        self.input_shape = inp.shape
+        self.output_names = [o.name for o in session.get_outputs()]
+        self.timing = {"pre": 0.0, "model": 0.0, "post": 0.0, "frames": 0}
+
+    def input_hw(self, default: tuple[int, int] = (640, 640)) -> tuple[int, int]:
+        shape = self.input_shape
+        h, w = shape[-2], shape[-1]
+        return (h if isinstance(h, int) else default[0], w if isinstance(w, int) else default[1])
+
+    def __call__(self, bgr: np.ndarray) -> list[Detection]:
+        t0 = time.perf_counter()
+        feed, ctx = self.preprocess(bgr)
+        t1 = time.perf_counter()
+        outputs = self.session.run(None, feed)
+        t2 = time.perf_counter()
+        dets = self.postprocess(outputs, ctx, bgr.shape[:2])
+        t3 = time.perf_counter()
+        self.timing["pre"] += t1 - t0
+        self.timing["model"] += t2 - t1
+        self.timing["post"] += t3 - t2
+        self.timing["frames"] += 1
+        return dets
+
+    def _finish(self, boxes, scores, classes, probs, image_hw, masks=None) -> list[Detection]:
+        h, w = image_hw
+        ok = scores >= self.score_threshold
+        boxes, scores, classes = boxes[ok], scores[ok], classes[ok]
+        probs = probs[ok] if probs is not None else None
+        masks = masks[ok] if masks is not None else None
+        boxes = (
+            np.column_stack(
+                [
+                    np.clip(boxes[:, 0], 0, w),
+                    np.clip(boxes[:, 1], 0, h),
+                    np.clip(boxes[:, 2], 0, w),
+                    np.clip(boxes[:, 3], 0, h),
+                ]
+            )
+            if len(boxes)
+            else boxes.reshape(0, 4)
+        )
+        keep = nms(boxes, scores, classes, self.nms_iou)
+        out = []
+        for i in keep:
+            x1, y1, x2, y2 = (float(v) for v in boxes[i])
+            if x2 - x1 < 1 or y2 - y1 < 1:
+                continue
+            cid = int(classes[i])
+            out.append(
+                Detection(
+                    (x1, y1, x2, y2),
+                    cid,
+                    name_of(self.class_names, cid),
+                    float(scores[i]),
+                    probs[i].astype(np.float32) if probs is not None else None,
+                    masks[i] if masks is not None else None,
+                )
+            )
+        return out
+
+
+def _grid(hw: tuple[int, int], strides, offset: float) -> tuple[np.ndarray, np.ndarray]:
+    cells, st = [], []
+    for s in strides:
+        gh, gw = math.ceil(hw[0] / s), math.ceil(hw[1] / s)
+        ys, xs = np.mgrid[0:gh, 0:gw]
+        cells.append(np.column_stack([xs.ravel(), ys.ravel()]).astype(np.float32) + offset)
+        st.append(np.full(gh * gw, s, np.float32))
+    return np.concatenate(cells), np.concatenate(st)
+
+
+class Yolox(OnnxDetector):
+    """[1, N, 5+C]: grid offsets, log sizes, objectness; BGR 0..255, top-left letterbox."""
+
+    layout = "yolox"
+
+    def __init__(self, *a, **k) -> None:
+        super().__init__(*a, **k)
+        self.hw = self.input_hw((416, 416))
+        self.grid, self.strides = _grid(self.hw, (8, 16, 32), 0.0)
+
+    def preprocess(self, bgr):
+        img, r, _ = letterbox(bgr, self.hw, centre=False)
+        return {self.input_name: img.transpose(2, 0, 1)[None].astype(np.float32)}, r
+
+    def postprocess(self, outputs, r, image_hw):
+        out = outputs[0][0]
+        if len(out) != len(self.grid):
+            self.grid, self.strides = _grid(self.hw, (8, 16, 32), 0.0)
+        cls = out[:, 5:]
+        cid = cls.argmax(1)
+        scores = out[:, 4] * cls[np.arange(len(cls)), cid]
+        keep = scores >= self.score_threshold
+        out, cid, scores, cls = out[keep], cid[keep], scores[keep], cls[keep]
+        s = self.strides[keep][:, None]
+        xy = (out[:, :2] + self.grid[keep]) * s
+        wh = np.exp(np.clip(out[:, 2:4], -10, 10)) * s
+        boxes = np.column_stack([xy - wh / 2, xy + wh / 2]) / r
+        return self._finish(boxes, scores, cid, cls * out[:, 4:5], image_hw)
+
+
+class Yolov5(OnnxDetector):
+    """[1, N, 5+C]: decoded pixel boxes (cx, cy, w, h), objectness; RGB / 255, centred letterbox."""
+
+    layout = "yolov5"
+
+    def preprocess(self, bgr):
+        self.hw = self.input_hw()
+        img, r, pad = letterbox(bgr, self.hw, centre=True)
+        x = img[..., ::-1].transpose(2, 0, 1)[None].astype(np.float32) / np.float32(255)
+        return {self.input_name: x}, (r, pad)
+
+    def postprocess(self, outputs, ctx, image_hw):
+        r, (ox, oy) = ctx
+        out = outputs[0][0]
+        cls = out[:, 5:]
+        cid = cls.argmax(1)
+        scores = out[:, 4] * cls[np.arange(len(cls)), cid]
+        keep = scores >= self.score_threshold
+        out, cid, scores, cls = out[keep], cid[keep], scores[keep], cls[keep]
+        boxes = _cxcywh(out[:, :4], ox, oy, r)
+        return self._finish(boxes, scores, cid, cls * out[:, 4:5], image_hw)
+
+
+def _cxcywh(b: np.ndarray, ox: float, oy: float, r: float) -> np.ndarray:
+    x1 = (b[:, 0] - b[:, 2] / 2 - ox) / r
+    y1 = (b[:, 1] - b[:, 3] / 2 - oy) / r
+    x2 = (b[:, 0] + b[:, 2] / 2 - ox) / r
+    y2 = (b[:, 1] + b[:, 3] / 2 - oy) / r
+    return np.column_stack([x1, y1, x2, y2])
+
+
+class Ultralytics(Yolov5):
+    """[1, 4+C, N]: YOLOv8/11, no objectness, names in the model metadata."""
+
+    layout = "ultralytics"
+
+    def postprocess(self, outputs, ctx, image_hw):
+        r, (ox, oy) = ctx
+        out = outputs[0][0].T
+        cls = out[:, 4:]
+        cid = cls.argmax(1)
+        scores = cls[np.arange(len(cls)), cid]
+        keep = scores >= self.score_threshold
+        out, cid, scores, cls = out[keep], cid[keep], scores[keep], cls[keep]
+        return self._finish(_cxcywh(out[:, :4], ox, oy, r), scores, cid, cls, image_hw)
+
+
+class RCNN(OnnxDetector):
+    """torchvision Faster/Mask R-CNN export: boxes [N,4], labels [N], scores [N], masks [N,1,H,W]."""
+
+    layout = "rcnn"
+
+    def preprocess(self, bgr):
+        shape = self.input_shape
+        h, w = shape[-2], shape[-1]
+        img = bgr
+        scale = (1.0, 1.0)
+        if isinstance(h, int) and isinstance(w, int) and (h, w) != bgr.shape[:2]:
+            img = cv2.resize(bgr, (w, h))
+            scale = (bgr.shape[1] / w, bgr.shape[0] / h)
+        x = img[..., ::-1].transpose(2, 0, 1).astype(np.float32) / np.float32(255)
+        if len(shape) == 4:
+            x = x[None]
+        return {self.input_name: x}, scale
+
+    def postprocess(self, outputs, scale, image_hw):
+        named = dict(zip(self.output_names, outputs, strict=True))
+        boxes = _by_name(named, "box", outputs[0]).reshape(-1, 4).astype(np.float64)
+        labels = _by_name(named, "label", outputs[1]).reshape(-1).astype(np.int64)
+        scores = _by_name(named, "score", outputs[2]).reshape(-1).astype(np.float64)
+        masks = None
+        if len(outputs) >= 4:
+            m = _by_name(named, "mask", outputs[3])
+            m = m.reshape(m.shape[0], m.shape[-2], m.shape[-1])
+            h, w = image_hw
+            if m.shape[1:] != (h, w):
+                m = (
+                    np.stack([cv2.resize(mi.astype(np.float32), (w, h)) for mi in m])
+                    if len(m)
+                    else np.zeros((0, h, w))
+                )
+            masks = m > 0.5
+        boxes = boxes * np.array([scale[0], scale[1], scale[0], scale[1]])
+        return self._finish(boxes, scores, labels, None, image_hw, masks)
+
+
+def _by_name(named: dict, key: str, fallback):
+    for name, value in named.items():
+        if key in name.lower():
+            return value
+    return fallback
+
+
+class Picodet(OnnxDetector):
+    """Per-level class scores [1,N,C] and DFL boxes [1,N,4*(R+1)]; RGB ImageNet-normalised, plain resize."""
+
+    layout = "picodet"
+
+    def __init__(self, *a, **k) -> None:
+        super().__init__(*a, **k)
+        self.hw = self.input_hw((320, 320))
+
+    def preprocess(self, bgr):
+        h, w = self.hw
+        img = cv2.resize(bgr, (w, h), interpolation=cv2.INTER_CUBIC)[..., ::-1].astype(
+            np.float32
+        ) / np.float32(255)
+        x = ((img - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1)[None]
+        return {self.input_name: np.ascontiguousarray(x, dtype=np.float32)}, (
+            bgr.shape[1] / w,
+            bgr.shape[0] / h,
+        )
+
+    def postprocess(self, outputs, scale, image_hw):
+        cls_out, box_out = _pair_levels(outputs, len(self.class_names))
+        all_boxes, all_scores, all_cls, all_probs = [], [], [], []
+        for cls, reg in zip(cls_out, box_out, strict=True):
+            cls, reg = cls[0], reg[0]
+            n = len(cls)
+            stride = _stride_for(n, self.hw)
+            cid = cls.argmax(1)
+            sc = cls[np.arange(n), cid]
+            keep = np.flatnonzero(sc >= self.score_threshold)
+            if not len(keep):
+                continue
+            gw = math.ceil(self.hw[1] / stride)
+            cx = (keep % gw + 0.5) * stride
+            cy = (keep // gw + 0.5) * stride
+            bins = reg[keep].reshape(len(keep), 4, -1)
+            e = np.exp(bins - bins.max(-1, keepdims=True))
+            p = e / e.sum(-1, keepdims=True)
+            dist = (p * np.arange(p.shape[-1])).sum(-1) * stride
+            all_boxes.append(
+                np.column_stack(
+                    [cx - dist[:, 0], cy - dist[:, 1], cx + dist[:, 2], cy + dist[:, 3]]
+                )
+            )
+            all_scores.append(sc[keep])
+            all_cls.append(cid[keep])
+            all_probs.append(cls[keep])
+        if not all_boxes:
+            return []
+        boxes = np.concatenate(all_boxes) * np.array([scale[0], scale[1], scale[0], scale[1]])
+        return self._finish(
+            boxes,
+            np.concatenate(all_scores),
+            np.concatenate(all_cls),
+            np.concatenate(all_probs),
+            image_hw,
+        )
+
+
+def _stride_for(n: int, hw: tuple[int, int]) -> int:
+    for s in (8, 16, 32, 64, 128):
+        if math.ceil(hw[0] / s) * math.ceil(hw[1] / s) == n:
+            return s
+    raise DetectorError(f"picodet level with {n} cells matches no stride for input {hw}")
+
+
+def _pair_levels(outputs, num_classes: int):
+    """Pair class and box heads by shape, not by name (paddle2onnx names are arbitrary)."""
+    cls = sorted((o for o in outputs if o.shape[-1] == num_classes), key=lambda o: -o.shape[1])
+    box = sorted((o for o in outputs if o.shape[-1] != num_classes), key=lambda o: -o.shape[1])
+    return cls, box
+
+
+LAYOUTS = {
+    "yolox": Yolox,
+    "yolov5": Yolov5,
+    "ultralytics": Ultralytics,
+    "rcnn": RCNN,
+    "picodet": Picodet,
+}
+
+
+def _metadata_names(session) -> list[str] | None:
+    meta = session.get_modelmeta().custom_metadata_map
+    raw = meta.get("names")
+    if not raw:
+        return None
+    try:
+        data = ast.literal_eval(raw)
+    except (ValueError, SyntaxError):
+        return None
+    if isinstance(data, dict):
+        size = max(int(k) for k in data) + 1
+        names = [f"class_{i}" for i in range(size)]
+        for k, v in data.items():
+            names[int(k)] = str(v)
+        return names
+    return [str(v) for v in data]
+
+
+def _sniff_layout(session, probe_outputs) -> str:
+    outs = [np.asarray(o) for o in probe_outputs]
+    names = " ".join(o.name.lower() for o in session.get_outputs())
+    inp = session.get_inputs()[0]
+    if len(outs) in (3, 4) and (("box" in names and "score" in names) or len(inp.shape) == 3):
+        return "rcnn"
+    if len(outs) >= 4 and len(outs) % 2 == 0 and all(o.ndim == 3 for o in outs):
+        return "picodet"
+    if len(outs) == 1 and outs[0].ndim == 3:
+        _, a, b = outs[0].shape
+        shape = inp.shape
+        h = shape[-2] if isinstance(shape[-2], int) else 640
+        w = shape[-1] if isinstance(shape[-1], int) else 640
+        cells = sum(math.ceil(h / s) * math.ceil(w / s) for s in (8, 16, 32))
+        if a < b and a > 4:
+            return "ultralytics"
+        if a == cells:
+            return "yolox"
+        if a == 3 * cells or a == 3 * (cells + math.ceil(h / 64) * math.ceil(w / 64)):
+            return "yolov5"
+    raise DetectorError(
+        "cannot recognise the model's output layout "
+        f"({', '.join(f'{o.name}{list(np.asarray(p).shape)}' for o, p in zip(session.get_outputs(), probe_outputs, strict=True))}); "
+        f"supported: {', '.join(LAYOUTS)}; pick one with --model-format"
+    )
+
+
+def load_detector(
+    path: str | Path,
+    model_format: str = "auto",
+    *,
+    labels: str | Path | None = None,
+    score_threshold: float = 0.3,
+    nms_iou: float = 0.45,
+    threads: int = 1,
+) -> OnnxDetector:
+    import onnxruntime as ort
+
+    path = Path(path)
+    if model_format not in FORMATS:
+        raise DetectorError(
+            f"unknown --model-format {model_format!r}; choose one of {', '.join(FORMATS)}"
+        )
+    if not path.is_file():
+        raise DetectorError(f"--model {path}: no such file")
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = max(1, threads)
+    opts.inter_op_num_threads = 1
+    opts.log_severity_level = 3
+    if threads > 1:  # spin-waiting threads starve the rest of a 2-core robot
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    try:
+        session = ort.InferenceSession(
+            str(path), sess_options=opts, providers=["CPUExecutionProvider"]
+        )
+    except Exception as err:
+        raise DetectorError(
+            f"--model {path}: not a loadable ONNX model ({str(err).splitlines()[0][:200]})"
+        ) from err
+    inp = session.get_inputs()[0]
+    probe = None
+    if model_format == "auto":
+        shape = [
+            d
+            if isinstance(d, int)
+            else (3 if i == len(inp.shape) - 3 else 1 if i == 0 and len(inp.shape) == 4 else 320)
+            for i, d in enumerate(inp.shape)
+        ]
+        try:
+            probe = session.run(None, {inp.name: np.zeros(shape, np.float32)})
+        except Exception as err:
+            raise DetectorError(
+                f"--model {path}: a test run failed ({str(err).splitlines()[0][:200]}); pick --model-format"
+            ) from err
+        model_format = _sniff_layout(session, probe)
+    if labels is not None:
+        names = read_labels(labels)
+    else:
+        names = _metadata_names(session) or (coco91() if model_format == "rcnn" else list(COCO80))
+    if model_format == "picodet" and probe is not None:
+        widths = {np.asarray(o).shape[-1] for o in probe}
+        if len(names) not in widths:
+            raise DetectorError(
+                f"--model {path}: picodet class heads have widths {sorted(widths)}, labels have {len(names)} names; pass --labels"
+            )
+    return LAYOUTS[model_format](session, path, names, score_threshold, nms_iou)

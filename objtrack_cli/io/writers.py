@@ -1,0 +1,366 @@
+"""Result sinks: JSON files, the Foxglove MCAP, the BenchBot export. Plots live in plots.py.
+
+Everything goes into a temporary sibling of the output folder, renamed into place only
+when the run succeeded (`atomic_dir`): an interrupted or failed run leaves the previous
+results or nothing, never a half-written file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from objtrack_cli.core.poses import matrix_to_quat
+from objtrack_cli.core.types import Camera, Decision, Detection, MapObject
+from objtrack_cli.errors import OutputError
+
+DECISION_COLOURS = {
+    "inserted": (0.2, 0.8, 0.2, 1.0),
+    "replaced": (1.0, 0.55, 0.0, 1.0),
+    "kept": (0.2, 0.5, 1.0, 1.0),
+    "skipped": (0.6, 0.6, 0.6, 1.0),
+}
+STORED_COLOUR = (1.0, 1.0, 0.0, 0.9)
+
+
+def class_colour(name: str) -> tuple[float, float, float]:
+    """A stable colour per class name (same in the MCAP and in map.png)."""
+    h = 0
+    for ch in name:
+        h = (h * 131 + ord(ch)) % 1_000_003
+    import colorsys
+
+    return colorsys.hsv_to_rgb((h % 360) / 360.0, 0.75, 0.95)
+
+
+@contextlib.contextmanager
+def atomic_dir(out: Path, force: bool) -> Iterator[Path]:
+    """Yield a temporary folder beside `out`; rename it to `out` on success, delete it on failure."""
+    out = Path(out)
+    if out.exists() and not force:
+        raise OutputError(f"{out} exists; pass --force to replace it")
+    parent = out.parent if str(out.parent) else Path(".")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent))
+    except OSError as err:
+        raise OutputError(f"cannot create output folder beside {out}: {err.strerror}") from err
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    tmp.chmod(0o755)  # mkdtemp makes it private; results are ordinary files
+    old = None
+    if out.exists():
+        old = parent / f".{out.name}.old-{os.getpid()}"
+        os.rename(out, old)
+    os.rename(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def write_json(path: Path, data) -> None:
+    path.write_text(json.dumps(_clean(data), indent=2, sort_keys=False) + "\n")
+
+
+def _clean(v):
+    """JSON without NaN/inf (jq refuses them) and without numpy scalars."""
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _clean(v.tolist())
+    if isinstance(v, (np.floating, float)):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
+class DecisionLog:
+    """decisions.jsonl: one line per detection per frame (plus merge events), in frame order."""
+
+    def __init__(self, path: Path) -> None:
+        self.f = path.open("w")
+
+    def write(
+        self,
+        frame_index: int,
+        stamp_ns: int,
+        detections: list[Detection],
+        decisions: list[Decision],
+        distances: list[float | None],
+    ) -> None:
+        for d in decisions:
+            row = {"frame": frame_index, "stamp_ns": stamp_ns, "detection_index": d.detection_index}
+            if d.detection_index >= 0:
+                det = detections[d.detection_index]
+                row["detection"] = {
+                    "box": [round(float(v), 3) for v in det.box],
+                    "class_id": det.class_id,
+                    "class": det.class_name,
+                    "score": round(float(det.score), 6),
+                    "distance": None
+                    if distances[d.detection_index] is None
+                    else round(distances[d.detection_index], 6),
+                }
+            else:
+                row["detection"] = None
+            row.update(d.to_dict())
+            self.f.write(json.dumps(_clean(row), separators=(",", ":")) + "\n")
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def benchbot_map(objects: list[MapObject], class_names: list[str]) -> dict:
+    """BenchBot semantic-SLAM results: label_probs over class_list, centroid, extent."""
+    used = sorted({o.class_name for o in objects} | {c for o in objects for c in o.class_counts})
+    class_list = [c for c in class_names if c in used] + [c for c in used if c not in class_names]
+    out = []
+    for o in objects:
+        logs = np.array([o.log_probs.get(c, -np.inf) for c in class_list], dtype=float)
+        if np.isfinite(logs).any():
+            p = np.exp(logs - np.nanmax(logs[np.isfinite(logs)]))
+            p[~np.isfinite(p)] = 0
+            p = p / p.sum()
+        else:
+            p = np.array([1.0 if c == o.class_name else 0.0 for c in class_list])
+        # The maintained label is the decision; its probability is the detector's for it.
+        probs = {c: float(v) for c, v in zip(class_list, p, strict=True)}
+        w, h = o.size
+        out.append(
+            {
+                "label_probs": [round(probs[c], 6) for c in class_list],
+                "label": o.class_name,
+                "centroid": [round(float(v), 6) for v in o.position],
+                "extent": [round(w, 6), round(w, 6), round(h, 6)],
+            }
+        )
+    return {"objects": out, "class_list": class_list}
+
+
+class McapSink:
+    """objtrack.mcap for Foxglove: SceneUpdate, ImageAnnotations, FrameTransforms, decisions (JSON)."""
+
+    def __init__(self, path: Path, world_frame: str, camera_frame: str, with_images: bool) -> None:
+        import foxglove
+        from foxglove.channels import (
+            CameraCalibrationChannel,
+            CompressedImageChannel,
+            FrameTransformsChannel,
+            ImageAnnotationsChannel,
+            SceneUpdateChannel,
+        )
+
+        self.fg = foxglove
+        from foxglove import messages
+
+        self.m = messages
+        self.ctx = foxglove.Context()
+        self.writer = foxglove.open_mcap(str(path), context=self.ctx)
+        self.world, self.cam = world_frame, camera_frame or "camera"
+        self.scene = SceneUpdateChannel("/objtrack/objects", context=self.ctx)
+        self.annotations = ImageAnnotationsChannel("/objtrack/annotations", context=self.ctx)
+        self.tf = FrameTransformsChannel("/tf", context=self.ctx)
+        self.calib = CameraCalibrationChannel("/objtrack/camera_info", context=self.ctx)
+        schema = {
+            "type": "object",
+            "title": "objtrack.Decision",
+            "properties": {"frame": {"type": "integer"}, "action": {"type": "string"}},
+        }
+        self.decisions = foxglove.Channel(
+            "/objtrack/decisions", schema=schema, message_encoding="json", context=self.ctx
+        )
+        self.images = (
+            CompressedImageChannel("/objtrack/image", context=self.ctx) if with_images else None
+        )
+        self._known: set[int] = set()
+
+    def _ts(self, ns: int):
+        return self.m.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
+
+    def _colour(self, rgba):
+        return self.m.Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+
+    def write_frame(
+        self,
+        stamp_ns: int,
+        camera: Camera,
+        detections: list[Detection],
+        decisions: list[Decision],
+        stored_boxes: dict[int, tuple],
+        objects: list[MapObject],
+        jpeg: bytes | None,
+    ) -> None:
+        m, ts = self.m, self._ts(stamp_ns)
+        T = camera.T_world_cam
+        q = matrix_to_quat(T[:3, :3])
+        self.tf.log(
+            m.FrameTransforms(
+                transforms=[
+                    m.FrameTransform(
+                        timestamp=ts,
+                        parent_frame_id=self.world,
+                        child_frame_id=self.cam,
+                        translation=m.Vector3(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
+                        rotation=m.Quaternion(
+                            x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+                        ),
+                    )
+                ]
+            ),
+            log_time=stamp_ns,
+        )
+        K = camera.K
+        self.calib.log(
+            m.CameraCalibration(
+                timestamp=ts,
+                frame_id=self.cam,
+                width=camera.width,
+                height=camera.height,
+                distortion_model="plumb_bob",
+                D=[0.0] * 5,
+                K=[float(v) for v in K.reshape(-1)],
+                R=[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0],
+                P=[
+                    float(K[0, 0]),
+                    0,
+                    float(K[0, 2]),
+                    0,
+                    0,
+                    float(K[1, 1]),
+                    float(K[1, 2]),
+                    0,
+                    0,
+                    0,
+                    1.0,
+                    0,
+                ],
+            ),
+            log_time=stamp_ns,
+        )
+        if self.images is not None and jpeg is not None:
+            self.images.log(
+                m.CompressedImage(timestamp=ts, frame_id=self.cam, data=jpeg, format="jpeg"),
+                log_time=stamp_ns,
+            )
+        points, texts = [], []
+        compared = {c["id"] for d in decisions for c in d.candidates}
+        for oid in sorted(compared):
+            if oid in stored_boxes:
+                points.append(self._box(stored_boxes[oid], STORED_COLOUR, ts, 1.5))
+        for d in decisions:
+            if d.detection_index < 0:
+                continue
+            det = detections[d.detection_index]
+            rgba = DECISION_COLOURS.get(d.action, (1, 1, 1, 1))
+            points.append(self._box(det.box, rgba, ts, 3.0))
+            label = f"{det.class_name} {det.score:.2f} {d.action}" + (
+                f" #{d.object_id}" if d.object_id else ""
+            )
+            texts.append(
+                m.TextAnnotation(
+                    timestamp=ts,
+                    position=m.Point2(x=float(det.box[0]), y=float(max(det.box[1] - 4, 10))),
+                    text=label,
+                    font_size=14.0,
+                    text_color=self._colour(rgba),
+                    background_color=self._colour((0, 0, 0, 0.6)),
+                )
+            )
+        self.annotations.log(
+            m.ImageAnnotations(timestamp=ts, points=points, texts=texts), log_time=stamp_ns
+        )
+        for d in decisions:
+            self.decisions.log(
+                {"frame": int(d.frame_index), "stamp_ns": int(stamp_ns), **_clean(d.to_dict())},
+                log_time=stamp_ns,
+            )
+        self._scene(ts, stamp_ns, objects)
+
+    def _box(self, box, rgba, ts, thickness):
+        m = self.m
+        x1, y1, x2, y2 = (float(v) for v in box)
+        return m.PointsAnnotation(
+            timestamp=ts,
+            type=m.PointsAnnotationType.LineLoop,
+            points=[
+                m.Point2(x=x1, y=y1),
+                m.Point2(x=x2, y=y1),
+                m.Point2(x=x2, y=y2),
+                m.Point2(x=x1, y=y2),
+            ],
+            outline_color=self._colour(rgba),
+            thickness=thickness,
+        )
+
+    def _scene(self, ts, stamp_ns: int, objects: list[MapObject]) -> None:
+        m = self.m
+        entities = []
+        ids = set()
+        for o in objects:
+            ids.add(o.id)
+            r, g, b = class_colour(o.class_name)
+            w, h = o.size
+            pose = m.Pose(
+                position=m.Vector3(
+                    x=float(o.position[0]), y=float(o.position[1]), z=float(o.position[2])
+                ),
+                orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
+            )
+            top = m.Pose(
+                position=m.Vector3(
+                    x=float(o.position[0]),
+                    y=float(o.position[1]),
+                    z=float(o.position[2]) + h / 2 + 0.1,
+                ),
+                orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
+            )
+            entities.append(
+                m.SceneEntity(
+                    timestamp=ts,
+                    frame_id=self.world,
+                    id=f"object-{o.id}",
+                    cubes=[
+                        m.CubePrimitive(
+                            pose=pose,
+                            size=m.Vector3(x=w, y=w, z=h),
+                            color=m.Color(r=r, g=g, b=b, a=0.5),
+                        )
+                    ],
+                    texts=[
+                        m.TextPrimitive(
+                            pose=top,
+                            billboard=True,
+                            font_size=14.0,
+                            scale_invariant=True,
+                            color=m.Color(r=1, g=1, b=1, a=1),
+                            text=f"#{o.id} {o.class_name} ({o.s_obj:.2f})",
+                        )
+                    ],
+                )
+            )
+        gone = self._known - ids
+        deletions = [
+            m.SceneEntityDeletion(
+                timestamp=ts, type=m.SceneEntityDeletionType.MatchingId, id=f"object-{i}"
+            )
+            for i in sorted(gone)
+        ]
+        self._known = ids
+        self.scene.log(m.SceneUpdate(deletions=deletions, entities=entities), log_time=stamp_ns)
+
+    def close(self) -> None:
+        self.writer.close()

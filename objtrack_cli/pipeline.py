@@ -1,0 +1,302 @@
+"""Wiring only: bag -> frames -> detections -> observations -> decisions -> sinks."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import platform
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+from objtrack_cli import __version__
+from objtrack_cli.config import DetectionOptions, RunSettings
+from objtrack_cli.core.objmap import ObjectMap, lift_detections
+from objtrack_cli.core.types import Detection
+from objtrack_cli.errors import DetectorError
+from objtrack_cli.io.bags import Bag
+from objtrack_cli.io.frames import Frame, FrameSource
+from objtrack_cli.io.labels import COCO80, read_labels
+from objtrack_cli.io.recorded import detection_topics, from_jsonl, from_topic
+from objtrack_cli.io.writers import DecisionLog, McapSink, atomic_dir, benchbot_map, write_json
+
+Progress = Callable[[int, int, int], None]  # frames done, frames total, objects
+
+
+@dataclass
+class DetectionSource:
+    """Where a frame's detections come from, and whether it needs the colour image."""
+
+    describe: str
+    class_names: list[str]
+    needs_rgb: bool
+    fn: Callable[[Frame], list[Detection] | None]
+    detector: object = None
+    problems: Counter = field(default_factory=Counter)
+
+
+def open_detections(bag: Bag, opts: DetectionOptions) -> DetectionSource:
+    labels = read_labels(opts.labels) if opts.labels else None
+    if opts.model:
+        from objtrack_cli.io.detectors import load_detector
+
+        det = load_detector(
+            opts.model,
+            opts.model_format,
+            labels=opts.labels,
+            score_threshold=opts.score_threshold,
+            nms_iou=opts.nms_iou,
+            threads=opts.threads,
+        )
+        return DetectionSource(
+            f"model {opts.model} ({det.layout})", det.class_names, True, lambda f: det(f.bgr), det
+        )
+    if opts.detections:
+        rec = from_jsonl(opts.detections, labels)
+    else:
+        topic = opts.detections_topic
+        reason = "given by --detections-topic"
+        if topic is None:
+            topics = detection_topics(bag)
+            if not topics:
+                raise DetectorError(
+                    f"{bag.path}: no detections to use: the bag has no vision_msgs/Detection2DArray topic; "
+                    "pass --model MODEL.onnx, --detections FILE.jsonl or --detections-topic TOPIC"
+                )
+            # Prefer a recorded real detector over a simulated one; otherwise the first by name.
+            real = [t for t in topics if "sim" not in t.rsplit("/", 1)[-1]]
+            topic = (real or topics)[0]
+            reason = (
+                "the only detections topic"
+                if len(topics) == 1
+                else f"chosen among {', '.join(topics)} (pass --detections-topic to pick)"
+            )
+        rec = from_topic(bag, topic, labels)
+        rec.source += f" ({reason})"
+    names = labels or list(COCO80)
+    src = DetectionSource(
+        rec.source, names, False, lambda f: rec.for_stamp(f.stamp_ns), None, rec.problems
+    )
+    return src
+
+
+def file_digest(path: Path) -> dict:
+    """Size and sha256 of a bag (every file of a ROS2 folder); big files hash head and tail."""
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    h = hashlib.sha256()
+    size = 0
+    partial = False
+    for p in files:
+        n = p.stat().st_size
+        size += n
+        with p.open("rb") as f:
+            if n <= 256 << 20:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+            else:
+                partial = True
+                h.update(f.read(16 << 20))
+                f.seek(n - (16 << 20))
+                h.update(f.read())
+    return {
+        "path": str(path),
+        "bytes": size,
+        "sha256": h.hexdigest(),
+        "digest_of": "first and last 16 MiB of large files" if partial else "all bytes",
+    }
+
+
+def versions() -> dict:
+    out = {"objtrack": __version__, "python": platform.python_version()}
+    for dist in (
+        "rosbags",
+        "mcap",
+        "numpy",
+        "scipy",
+        "onnxruntime",
+        "opencv-python-headless",
+        "foxglove-sdk",
+        "typer",
+        "matplotlib",
+    ):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = None
+    return out
+
+
+def frames_with_detections(
+    source: FrameSource, dets: DetectionSource, timing: Counter
+) -> Iterator[tuple[Frame, list[Detection]]]:
+    it = iter(source)
+    while True:
+        t0 = time.perf_counter()
+        try:
+            frame = next(it)
+        except StopIteration:
+            return
+        t1 = time.perf_counter()
+        try:
+            got = dets.fn(frame)
+        except Exception as err:
+            from objtrack_cli.errors import DecodeError
+
+            if isinstance(err, DecodeError):
+                source.drops[f"colour decode: {err}"] += 1
+                continue
+            raise
+        if got is None:
+            dets.problems["frames without a detections message"] += 1
+            got = []
+        t2 = time.perf_counter()
+        timing["read_s"] += t1 - t0
+        timing["detect_s"] += t2 - t1
+        yield frame, got
+
+
+@dataclass
+class OutputOptions:
+    force: bool = False
+    with_images: bool = False
+    plot: bool = True
+    benchbot: bool = False
+
+
+def run_bag(
+    bag_path: Path,
+    out: Path,
+    settings: RunSettings,
+    outputs: OutputOptions,
+    progress: Progress | None = None,
+) -> dict:
+    """The main job for one bag; writes OUT atomically and returns the summary."""
+    started = time.perf_counter()
+    timing: Counter = Counter()
+    with atomic_dir(out, outputs.force) as tmp, Bag(bag_path) as bag:
+        source = FrameSource(bag, settings.streams)
+        dets = open_detections(bag, settings.detection)
+        omap = ObjectMap(settings.params, dets.class_names)
+        log = DecisionLog(tmp / "decisions.jsonl")
+        s = source.streams
+        mcap = McapSink(tmp / "objtrack.mcap", s.world_frame, s.camera_frame, outputs.with_images)
+        actions: Counter = Counter()
+        trajectory = []
+        n_det = 0
+        total = len(source)
+        done = 0
+        try:
+            for frame, detections in frames_with_detections(source, dets, timing):
+                t0 = time.perf_counter()
+                camera = frame.camera
+                stored = omap.projected_boxes(camera) if detections else {}
+                observations, reasons = lift_detections(
+                    detections, frame.depth, camera, settings.params, frame.index, frame.stamp_ns
+                )
+                decisions = omap.update(
+                    observations,
+                    camera,
+                    frame_index=frame.index,
+                    stamp_ns=frame.stamp_ns,
+                    reasons=reasons,
+                )
+                t1 = time.perf_counter()
+                distances = [o.distance if o is not None else None for o in observations]
+                log.write(frame.index, frame.stamp_ns, detections, decisions, distances)
+                jpeg = _jpeg(frame) if outputs.with_images else None
+                mcap.write_frame(
+                    frame.stamp_ns, camera, detections, decisions, stored, omap.snapshot(), jpeg
+                )
+                t2 = time.perf_counter()
+                timing["map_s"] += t1 - t0
+                timing["write_s"] += t2 - t1
+                actions.update(d.action for d in decisions)
+                n_det += len(detections)
+                trajectory.append([float(v) for v in camera.T_world_cam[:3, 3]])
+                done += 1
+                if progress:
+                    progress(done, total, len(omap))
+        finally:
+            log.close()
+            mcap.close()
+        t0 = time.perf_counter()
+        objects = omap.snapshot()
+        write_json(
+            tmp / "objects.json",
+            {"world_frame": s.world_frame, "objects": [o.to_dict(s.world_frame) for o in objects]},
+        )
+        if outputs.benchbot:
+            write_json(tmp / "benchbot.json", benchbot_map(objects, dets.class_names))
+        if outputs.plot:
+            from objtrack_cli.plots import save_map_png
+
+            save_map_png(
+                tmp / "map.png",
+                trajectory,
+                objects,
+                title=f"{bag_path.name}: {len(objects)} objects, preset {settings.preset}",
+            )
+        timing["write_s"] += time.perf_counter() - t0
+        elapsed = time.perf_counter() - started
+        report = source.report()
+        summary = {
+            "bag": str(bag_path),
+            "out": str(out),
+            "frames": done,
+            "frames_planned": total,
+            "frames_dropped": sum(source.drops.values()),
+            "detections": n_det,
+            "objects": len(objects),
+            "decisions": dict(sorted(actions.items())),
+            "seconds": round(elapsed, 3),
+            "frames_per_second": round(done / elapsed, 2) if elapsed > 0 else None,
+            "detections_source": dets.describe,
+        }
+        run = {
+            "summary": summary,
+            "parameters": settings.to_dict(),
+            "inputs": [file_digest(Path(bag_path))],
+            "versions": versions(),
+            "bag": {
+                "kind": bag.kind,
+                "warnings": bag.warnings,
+                "topics": {
+                    t: {"type": i.msgtype, "count": i.count} for t, i in sorted(bag.topics.items())
+                },
+            },
+            "sync": report,
+            "detection_problems": dict(sorted(dets.problems.items())),
+            "timings_s": {k: round(v, 4) for k, v in sorted(timing.items())},
+        }
+        if dets.detector is not None:
+            run["detector_timing_s"] = {
+                k: round(v, 4) if isinstance(v, float) else v
+                for k, v in dets.detector.timing.items()
+            }
+        write_json(tmp / "run.json", run)
+    return summary
+
+
+def _jpeg(frame: Frame) -> bytes:
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", frame.bgr, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    return buf.tobytes() if ok else b""
+
+
+def summary_line(summary: dict) -> str:
+    d = summary["decisions"]
+    return (
+        f"{Path(summary['bag']).name}: {summary['frames']} frames ({summary['frames_dropped']} dropped), "
+        f"{summary['detections']} detections -> {summary['objects']} objects "
+        f"[inserted {d.get('inserted', 0)}, replaced {d.get('replaced', 0)}, kept {d.get('kept', 0)}, "
+        f"skipped {d.get('skipped', 0)}, merged {d.get('merged', 0)}] in {summary['seconds']:.1f} s "
+        f"({summary['frames_per_second']} frames/s) -> {summary['out']}"
+    )
+
+
+def dumps(summary: dict) -> str:
+    return json.dumps(summary, sort_keys=True)

@@ -1,0 +1,75 @@
+"""Shared fixtures: paths into ../shared (skipped with a reason where absent) and bag builders."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from objtrack_cli.io.bagwriter import BagWriter
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+TUM = SHARED / "data" / "tum_fr3_cabinet"
+FIXTURES = SHARED / "fixtures" / "bags"
+MODELS = SHARED / "models"
+YOLOX = MODELS / "yolox_nano_416" / "yolox_nano_416_coco.onnx"
+PICODET = MODELS / "picodet_s_320" / "picodet_s_320_coco.onnx"
+TUM_K = np.array([[535.4, 0, 320.1], [0, 539.2, 247.6], [0, 0, 1.0]])
+
+
+def need(path: Path) -> Path:
+    if not path.exists():
+        pytest.skip(f"{path} is absent (../shared is not beside the project)")
+    return path
+
+
+def tum_frames(limit: int | None = None):
+    """(stamp_ns, jpeg bytes, depth metres float32, t, q) of the real TUM sequence."""
+    need(TUM)
+    rows = [line.split() for line in (TUM / "truth_cam_poses.txt").read_text().splitlines() if line.strip()]
+    out = []
+    for i, row in enumerate(rows[:limit]):
+        stamp = int(round(float(row[0]) * 1e9))
+        jpeg = (TUM / "raw_imgs" / f"{i:04d}_rgb_raw.jpg").read_bytes()
+        raw = cv2.imread(str(TUM / "depth_imgs" / f"{i:04d}_depth_raw.png"), cv2.IMREAD_UNCHANGED)
+        depth = raw.astype(np.float32) / np.float32(5000.0)
+        out.append((stamp, jpeg, depth, [float(v) for v in row[1:4]], [float(v) for v in row[4:8]]))
+    return out
+
+
+def write_tum_bag(path: Path, fmt: str, limit: int | None = None, depth_offset_ns: int = 10_000_000, pose: str = "tf") -> Path:
+    """A bag as a Kinect robot would record it: JPEG colour, 32FC1 depth, CameraInfo, tf or a pose topic."""
+    frames = tum_frames(limit)
+    cam = "openni_rgb_optical_frame"
+    with BagWriter(path, fmt) as w:
+        w.add("/camera/rgb/image_color/compressed", "sensor_msgs/msg/CompressedImage")
+        w.add("/camera/depth/image", "sensor_msgs/msg/Image")
+        w.add("/camera/rgb/camera_info", "sensor_msgs/msg/CameraInfo")
+        if pose == "tf":
+            w.add("/tf", "tf2_msgs/msg/TFMessage")
+        else:
+            w.add("camera_pose", "geometry_msgs/msg/PoseStamped")
+        for stamp, jpeg, depth, t, q in frames:
+            if pose == "tf":
+                w.write("/tf", stamp, w.tf([w.transform(stamp, "world", cam, t, q)]))
+            else:
+                w.write("camera_pose", stamp, w.pose_stamped(stamp, "world", t, q))
+            msg = w.T["sensor_msgs/msg/CompressedImage"](header=w.header(stamp, cam), format="rgb8; jpeg compressed bgr8", data=np.frombuffer(jpeg, np.uint8))
+            w.write("/camera/rgb/image_color/compressed", stamp, msg)
+            w.write("/camera/rgb/camera_info", stamp, w.camera_info(stamp, cam, TUM_K, 640, 480))
+            ds = stamp + depth_offset_ns
+            w.write("/camera/depth/image", ds, w.image(ds, cam, depth, "32FC1"))
+    return path
+
+
+def bag_path(tmp_path: Path, fmt: str, name: str = "bag") -> Path:
+    return tmp_path / (f"{name}.bag" if fmt == "ros1" else name)
+
+
+@pytest.fixture(scope="session")
+def tum_bag(tmp_path_factory) -> Path:
+    """The whole real TUM sequence as a ROS2 MCAP bag (built once per test session)."""
+    return write_tum_bag(tmp_path_factory.mktemp("tum") / "tum_cabinet", "ros2-mcap")
