@@ -758,6 +758,355 @@ def _out_dirs(bags: list[Path], out: Path | None) -> list[Path]:
     return [out / n for n in names]
 
 
+# ---------------------------------------------------------------- simulate
+@app.command()
+@user_errors
+def simulate(
+    out: Annotated[
+        Path, typer.Argument(help="Bag to write (a folder for ROS2 formats, a .bag file for ros1).")
+    ],
+    scenario: Annotated[
+        str,
+        typer.Option(
+            "--scenario", help="paper-approach (3 m -> 0.3 m at -45/0/45 deg) or room-loop."
+        ),
+    ] = "room-loop",
+    fmt: Annotated[
+        str, typer.Option("--format", help="ros2-mcap | ros2-db3 | ros1.")
+    ] = "ros2-mcap",
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    objects: Annotated[
+        int,
+        typer.Option(
+            "--objects", help="Number of objects (0: the scenario's own); hundreds for scale tests."
+        ),
+    ] = 0,
+    width: Annotated[int, typer.Option("--width")] = 640,
+    height: Annotated[int, typer.Option("--height")] = 480,
+    rate: Annotated[float, typer.Option("--rate", help="Image rate, Hz.")] = 30.0,
+    odom_rate: Annotated[float, typer.Option("--odom-rate", help="Odometry rate, Hz.")] = 50.0,
+    duration: Annotated[
+        float, typer.Option("--duration", help="Seconds (0: the scenario's own).")
+    ] = 0.0,
+    no_noise: Annotated[
+        bool, typer.Option("--no-noise", help="Exact poses, depth and stamps; no dropped frames.")
+    ] = False,
+    odom_drift: Annotated[
+        float, typer.Option("--odom-drift", help="Odometry random walk, m per sqrt(s).")
+    ] = 0.02,
+    depth_noise: Annotated[
+        float, typer.Option("--depth-noise", help="Scale of the Kinect-like depth noise model.")
+    ] = 1.0,
+    depth_offset_ms: Annotated[
+        float, typer.Option("--depth-offset-ms", help="Depth stamp offset from colour.")
+    ] = 5.0,
+    drop_rate: Annotated[
+        float, typer.Option("--drop-rate", help="Share of frames dropped.")
+    ] = 0.01,
+    raw_rgb: Annotated[
+        bool, typer.Option("--raw-rgb", help="Raw rgb8 Image instead of JPEG CompressedImage.")
+    ] = False,
+    compress: Annotated[
+        bool, typer.Option("--compress", help="zstd (ROS2) / lz4 (ROS1) compression.")
+    ] = False,
+    model: Annotated[
+        Path | None,
+        typer.Option("--model", help="Also run this ONNX detector on the rendered frames."),
+    ] = None,
+    min_pixels: Annotated[
+        int,
+        typer.Option(
+            "--min-pixels",
+            help="Simulated detector: objects smaller than this are missed.",
+            rich_help_panel="Simulated detector",
+        ),
+    ] = 150,
+    miss_rate: Annotated[
+        float, typer.Option("--miss-rate", rich_help_panel="Simulated detector")
+    ] = 0.05,
+    close_range: Annotated[
+        float,
+        typer.Option(
+            "--close-range",
+            help="Below this distance (m) labels go wrong with high confidence.",
+            rich_help_panel="Simulated detector",
+        ),
+    ] = 1.0,
+    close_confusion: Annotated[
+        float,
+        typer.Option(
+            "--close-confusion",
+            help="Probability of a confident wrong label close up or truncated.",
+            rich_help_panel="Simulated detector",
+        ),
+    ] = 0.6,
+    far_range: Annotated[
+        float, typer.Option("--far-range", rich_help_panel="Simulated detector")
+    ] = 3.5,
+    far_confusion: Annotated[
+        float,
+        typer.Option(
+            "--far-confusion",
+            help="Probability of a low-confidence wrong label far away.",
+            rich_help_panel="Simulated detector",
+        ),
+    ] = 0.3,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
+) -> None:
+    """Render an indoor RGB-D sequence with exact ground truth and write it as an ordinary bag."""
+    from objtrack_cli.errors import OutputError
+    from objtrack_cli.sim.detector import SimDetectorParams
+    from objtrack_cli.sim.simulate import SimOptions
+    from objtrack_cli.sim.simulate import simulate as run_sim
+
+    if out.exists():
+        raise OutputError(f"{out} exists; choose another path")
+    for name, v in (
+        ("--drop-rate", drop_rate),
+        ("--miss-rate", miss_rate),
+        ("--close-confusion", close_confusion),
+        ("--far-confusion", far_confusion),
+    ):
+        if not 0 <= v <= 1:
+            raise ConfigError(f"{name} must be in [0, 1], got {v}")
+    if width < 16 or height < 16 or rate <= 0 or odom_rate <= 0:
+        raise ConfigError("--width/--height must be >= 16 and rates positive")
+    det = SimDetectorParams(
+        min_pixels=min_pixels,
+        miss_rate=miss_rate,
+        close_range=close_range,
+        close_confusion=close_confusion,
+        far_range=far_range,
+        far_confusion=far_confusion,
+    )
+    opts = SimOptions(
+        scenario=scenario,
+        seed=seed,
+        objects=objects,
+        width=width,
+        height=height,
+        rate=rate,
+        odom_rate=odom_rate,
+        duration=duration,
+        noise=not no_noise,
+        odom_drift=odom_drift,
+        depth_noise=depth_noise,
+        depth_offset_ms=depth_offset_ms,
+        drop_rate=drop_rate,
+        raw_rgb=raw_rgb,
+        compress=compress,
+        detector=det,
+    )
+    with _progress(0, quiet, "render") as tick:
+        state = {"n": 0}
+
+        def progress(done, total):
+            tick(done - state["n"], done)
+            state["n"] = done
+
+        result = run_sim(out, fmt, opts, str(model) if model else None, progress)
+    if not quiet:
+        typer.echo(
+            f"{out}: {result['frames']} frames, {result['objects']} objects; ground truth in {result['ground_truth']}",
+            err=True,
+        )
+
+
+# ---------------------------------------------------------------- eval
+@app.command("eval")
+@user_errors
+def eval_cmd(
+    map_path: Annotated[
+        Path,
+        typer.Argument(
+            metavar="MAP",
+            help="objects.json, an objtrack output folder, or a BenchBot results file.",
+        ),
+    ],
+    gt: Annotated[
+        Path,
+        typer.Option(
+            "--gt", help="Ground truth: <bag>.gt.json from simulate, or BenchBot ground truth."
+        ),
+    ],
+    gate: Annotated[
+        float, typer.Option("--gate", help="Max centre distance of a match, metres.")
+    ] = 0.5,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")] = False,
+) -> None:
+    """Score a map against ground truth: precision, recall, F1, class accuracy, duplicates, flips, OMQ."""
+    from objtrack_cli.core.evaluate import evaluate
+    from objtrack_cli.evaluation import load_gt, load_map
+
+    if gate <= 0:
+        raise ConfigError("--gate must be positive")
+    metrics = evaluate(load_map(map_path), load_gt(gt), gate)
+    if json_out:
+        typer.echo(json.dumps(metrics, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    table = Table(title="per ground-truth object", show_edge=False)
+    for col in ("gt", "class", "matched as", "distance m", "quality"):
+        table.add_column(col)
+    for r in metrics["per_object"]:
+        table.add_row(
+            str(r["gt_id"]),
+            r["gt_class"],
+            r["map_class"] or "-",
+            "" if r["distance"] is None else f"{r['distance']:.2f}",
+            f"{r['quality']:.2f}",
+        )
+    con.print(table)
+    con.print(
+        f"objects {metrics['objects']} / ground truth {metrics['ground_truth']}, matched {metrics['matched']} within {gate} m: "
+        f"precision {metrics['precision']:.3f} recall {metrics['recall']:.3f} F1 {metrics['f1']:.3f}; "
+        f"class accuracy {metrics['class_accuracy']:.3f}, class-aware F1 {metrics['class_f1']:.3f}; "
+        f"duplicates {metrics['duplicates']}, label flips {metrics['label_flips']}, OMQ {metrics['omq']:.3f}"
+    )
+
+
+# ---------------------------------------------------------------- compare
+@app.command()
+@user_errors
+def compare(
+    bags: Annotated[list[Path], typer.Argument(help="Bags to compare settings on.")],
+    out: Annotated[
+        Path, typer.Option("-o", "--out", help="Folder for compare.csv, compare.json, compare.png.")
+    ] = Path("objtrack-compare"),
+    alpha: Annotated[
+        str | None,
+        typer.Option(
+            "--alpha",
+            help="Sweep: 0:1:0.1 or 0.2,0.4 [default: the preset's].",
+            rich_help_panel="Sweep",
+        ),
+    ] = None,
+    label_policy: Annotated[
+        str | None,
+        typer.Option(
+            "--label-policy",
+            help="Comma list of objectness,maxprob,latest,vote,bayes.",
+            rich_help_panel="Sweep",
+        ),
+    ] = None,
+    association: Annotated[
+        str | None,
+        typer.Option(
+            "--association",
+            help="Comma list of reproj-iou,hybrid,iou3d,centroid.",
+            rich_help_panel="Sweep",
+        ),
+    ] = None,
+    iou: Annotated[
+        str | None,
+        typer.Option("--iou", help="Sweep of the association threshold.", rich_help_panel="Sweep"),
+    ] = None,
+    dmin: Annotated[
+        str | None, typer.Option("--dmin", help="Sweep of dmin.", rich_help_panel="Sweep")
+    ] = None,
+    dmax: Annotated[
+        str | None, typer.Option("--dmax", help="Sweep of dmax.", rich_help_panel="Sweep")
+    ] = None,
+    gt: Annotated[
+        Path | None,
+        typer.Option(
+            "--gt", help="Ground truth for all bags [default: <bag>.gt.json beside each bag]."
+        ),
+    ] = None,
+    gate: Annotated[float, typer.Option("--gate", help="Match / duplicate gate, metres.")] = 0.5,
+    jobs: Annotated[
+        int, typer.Option("--jobs", "-j", help="Settings evaluated in parallel processes.")
+    ] = 1,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the rows as JSON.")] = False,
+    config: Config = None,
+    preset: Preset = None,
+    model: Model = None,
+    model_format: ModelFormat = "auto",
+    labels: Labels = None,
+    score_threshold: ScoreThr = None,
+    detections_topic: DetTopic = None,
+    detections: DetFile = None,
+    rgb_topic: RgbTopic = None,
+    depth_topic: DepthTopic = None,
+    camera_info_topic: InfoTopic = None,
+    pose_topic: PoseTopic = None,
+    intrinsics: Intrinsics = None,
+) -> None:
+    """Which setting to trust on your data: sweep alpha, label policies, associations (cross product)."""
+    from objtrack_cli import compare as cmp
+
+    settings = settings_from(
+        config,
+        preset,
+        model=model,
+        model_format=None if model_format == "auto" else model_format,
+        labels=labels,
+        score_threshold=score_threshold,
+        detections_topic=detections_topic,
+        detections=detections,
+        rgb_topic=rgb_topic,
+        depth_topic=depth_topic,
+        camera_info_topic=camera_info_topic,
+        pose_topic=pose_topic,
+        intrinsics=intrinsics,
+    )
+    _check_bags(bags)
+    grid = {}
+    for key, text, cast in (
+        ("alpha", alpha, float),
+        ("iou", iou, float),
+        ("dmin", dmin, float),
+        ("dmax", dmax, float),
+    ):
+        values = cmp.parse_sweep(text, cast)
+        if values:
+            grid[key] = values
+    for key, text in (("label_policy", label_policy), ("association", association)):
+        if text:
+            grid[key] = [v.strip() for v in text.split(",") if v.strip()]
+    rows = cmp.compare(bags, settings, grid, cmp.gt_for(bags, gt), gate, jobs)
+    best = cmp.mark_best(rows)
+    cmp.write_outputs(out, rows)
+    if json_out:
+        typer.echo(json.dumps(rows, indent=1))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    metric = cmp.best_metric(rows)
+    con = Console()
+    table = Table(show_edge=False)
+    cols = [
+        "bag",
+        "alpha",
+        "label_policy",
+        "association",
+        "iou",
+        "dmin",
+        "dmax",
+        "objects",
+        "self_duplicates",
+        "label_flips",
+    ]
+    if metric != "self_duplicates":
+        cols += ["precision", "recall", "f1", "class_accuracy", "class_f1", "duplicates", "omq"]
+    for c in cols:
+        table.add_column(c)
+    for r in rows:
+        style = "bold green" if r.get("best") else None
+        table.add_row(
+            *[Path(str(r.get(c))).name if c == "bag" else str(r.get(c, "")) for c in cols],
+            style=style,
+        )
+    con.print(table)
+    con.print(
+        f"best by {metric}: alpha {best['alpha']}, {best['label_policy']}, {best['association']} (marked); results in {out}/"
+    )
+
+
 def main() -> None:
     app()
 

@@ -1,0 +1,247 @@
+"""`objtrack compare`: one pass over each bag, then every setting of a sweep over the cached frames.
+
+Detections and depth lifts are computed once per bag (one lift per depth method used), so
+a sweep of many alphas costs little more than one run.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+from collections import Counter
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from objtrack_cli.config import RunSettings
+from objtrack_cli.core.evaluate import evaluate, self_duplicates
+from objtrack_cli.core.objmap import ObjectMap, lift_detections
+from objtrack_cli.core.params import MapParams
+from objtrack_cli.core.types import Camera, Observation
+from objtrack_cli.errors import ConfigError
+from objtrack_cli.evaluation import entry_from_object, find_gt, load_gt
+from objtrack_cli.io.bags import Bag
+from objtrack_cli.io.frames import FrameSource
+from objtrack_cli.pipeline import frames_with_detections, open_detections
+
+
+def parse_sweep(text: str | None, cast=float) -> list | None:
+    """'0:1:0.1' (start:stop:step, stop included) or '0.2,0.4' or a single value."""
+    if text is None:
+        return None
+    try:
+        if ":" in text:
+            a, b, s = (float(v) for v in text.split(":"))
+            if s <= 0 or b < a:
+                raise ValueError
+            n = int(np.floor((b - a) / s + 1e-9)) + 1
+            return [cast(round(a + i * s, 10)) for i in range(n)]
+        return [cast(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"cannot read sweep {text!r}: use start:stop:step or a,b,c") from None
+
+
+@dataclass
+class CachedFrame:
+    index: int
+    stamp_ns: int
+    camera: Camera
+    observations: dict[str, list[Observation | None]]
+    reasons: dict[str, dict[int, str]]
+
+
+def collect(
+    bag_path: Path, settings: RunSettings, lifts: set[str]
+) -> tuple[list[CachedFrame], list[str], dict]:
+    """Read, detect and lift once; keep only what the map needs."""
+    timing: Counter = Counter()
+    frames = []
+    with Bag(bag_path) as bag:
+        source = FrameSource(bag, settings.streams)
+        dets = open_detections(bag, settings.detection)
+        for frame, detections in frames_with_detections(source, dets, timing):
+            cam = frame.camera
+            obs, why = {}, {}
+            for lift in sorted(lifts):
+                obs[lift], why[lift] = lift_detections(
+                    detections,
+                    frame.depth,
+                    cam,
+                    replace(settings.params, lift=lift),
+                    frame.index,
+                    frame.stamp_ns,
+                )
+            frames.append(CachedFrame(frame.index, frame.stamp_ns, cam, obs, why))
+        info = {
+            "frames": len(frames),
+            "dropped": sum(source.drops.values()),
+            "detections": dets.describe,
+        }
+    return frames, dets.class_names, info
+
+
+def run_setting(
+    frames: list[CachedFrame], params: MapParams, class_names: list[str], gt, gate: float
+) -> dict:
+    omap = ObjectMap(params, class_names)
+    actions: Counter = Counter()
+    for f in frames:
+        decisions = omap.update(
+            f.observations[params.lift],
+            f.camera,
+            frame_index=f.index,
+            stamp_ns=f.stamp_ns,
+            reasons=f.reasons[params.lift],
+        )
+        actions.update(d.action for d in decisions)
+    entries = [entry_from_object(o) for o in omap.snapshot()]
+    row = {
+        "objects": len(entries),
+        "self_duplicates": self_duplicates(entries, gate),
+        "label_flips": sum(e.flips for e in entries),
+    }
+    row.update({f"n_{k}": v for k, v in sorted(actions.items())})
+    if gt is not None:
+        metrics = evaluate(entries, gt, gate)
+        metrics.pop("per_object")
+        row.update(
+            {
+                k: metrics[k]
+                for k in (
+                    "precision",
+                    "recall",
+                    "f1",
+                    "class_accuracy",
+                    "class_f1",
+                    "duplicates",
+                    "omq",
+                )
+            }
+        )
+    return row
+
+
+def _job(args):
+    frames, params, names, gt, gate = args
+    return run_setting(frames, params, names, gt, gate)
+
+
+def compare(
+    bags: list[Path],
+    settings: RunSettings,
+    grid: dict[str, list],
+    gt_paths: list[Path | None],
+    gate: float,
+    jobs: int = 1,
+) -> list[dict]:
+    keys = sorted(grid)
+    combos = [
+        dict(zip(keys, values, strict=True))
+        for values in itertools.product(*(grid[k] for k in keys))
+    ]
+    param_sets = []
+    for combo in combos:
+        try:
+            param_sets.append((combo, settings.params.with_(**combo)))
+        except ConfigError as err:
+            raise ConfigError(f"sweep setting {combo}: {err}") from err
+    lifts = {p.lift for _, p in param_sets}
+    rows = []
+    for bag, gt_path in zip(bags, gt_paths, strict=True):
+        frames, names, info = collect(bag, settings, lifts)
+        gt = load_gt(gt_path) if gt_path else None
+        tasks = [(frames, p, names, gt, gate) for _, p in param_sets]
+        if jobs > 1 and len(tasks) > 1:
+            from concurrent.futures import ProcessPoolExecutor
+
+            with ProcessPoolExecutor(max_workers=jobs) as pool:
+                results = list(pool.map(_job, tasks, chunksize=max(1, len(tasks) // (4 * jobs))))
+        else:
+            results = [_job(t) for t in tasks]
+        for (_combo, p), res in zip(param_sets, results, strict=True):
+            row = {
+                "bag": str(bag),
+                "alpha": p.alpha,
+                "label_policy": p.label_policy,
+                "association": p.association,
+                "iou": p.iou_threshold,
+                "dmin": p.dmin,
+                "dmax": p.dmax,
+                "lift": p.lift,
+            }
+            row.update(res)
+            row["frames"] = info["frames"]
+            rows.append(row)
+    if len(bags) > 1:
+        rows += aggregate(rows)
+    return rows
+
+
+SETTING_KEYS = ("alpha", "label_policy", "association", "iou", "dmin", "dmax", "lift")
+
+
+def aggregate(rows: list[dict]) -> list[dict]:
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in SETTING_KEYS), []).append(r)
+    out = []
+    for key, rs in groups.items():
+        row = dict(zip(SETTING_KEYS, key, strict=True))
+        row["bag"] = "(all)"
+        for metric in rs[0]:
+            if metric in SETTING_KEYS or metric == "bag":
+                continue
+            vals = [r.get(metric) for r in rs if isinstance(r.get(metric), (int, float))]
+            if vals:
+                row[metric] = (
+                    round(float(np.mean(vals)), 4)
+                    if metric not in ("objects", "frames")
+                    else int(sum(vals))
+                )
+        out.append(row)
+    return out
+
+
+def best_metric(rows: list[dict]) -> str:
+    return "class_f1" if any("class_f1" in r for r in rows) else "self_duplicates"
+
+
+def mark_best(rows: list[dict]) -> dict | None:
+    metric = best_metric(rows)
+    pool = [r for r in rows if r["bag"] == "(all)"] or rows
+    if metric == "self_duplicates":  # fewest duplicates, then fewest label flips
+        best = min(pool, key=lambda r: (r["self_duplicates"], r["label_flips"], r["objects"]))
+    else:
+        best = max(pool, key=lambda r: (r[metric], r.get("omq", 0), -r.get("duplicates", 0)))
+    best["best"] = True
+    return best
+
+
+def write_outputs(out: Path, rows: list[dict]) -> None:
+    from objtrack_cli.plots import save_compare_png
+
+    out.mkdir(parents=True, exist_ok=True)
+    cols = []
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+    with (out / "compare.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow(r)
+    (out / "compare.json").write_text(
+        json.dumps({"metric": best_metric(rows), "rows": rows}, indent=1) + "\n"
+    )
+    pool = [r for r in rows if r["bag"] == "(all)"] or rows
+    metric = best_metric(rows)
+    save_compare_png(
+        out / "compare.png", pool, metric if metric != "self_duplicates" else "objects"
+    )
+
+
+def gt_for(bags: list[Path], gt: Path | None) -> list[Path | None]:
+    if gt is not None:
+        return [gt] * len(bags)
+    return [find_gt(b) for b in bags]

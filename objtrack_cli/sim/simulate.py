@@ -1,0 +1,414 @@
+"""Render scenarios with pybullet's TinyRenderer and write them as ordinary robot bags."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from objtrack_cli.core.poses import matrix_to_quat
+from objtrack_cli.errors import ConfigError
+from objtrack_cli.io.bagwriter import BagWriter
+from objtrack_cli.io.labels import COCO80
+from objtrack_cli.sim.detector import SimDetectorParams, simulate_detections
+from objtrack_cli.sim.scene import OBJECT_CLASSES, SceneBuilder
+
+SCENARIOS = ("paper-approach", "room-loop")
+# Ground robot base (x forward, y left, z up) -> optical frame (x right, y down, z forward).
+R_BASE_OPTICAL = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], dtype=float)
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    scenario: str = "room-loop"
+    seed: int = 0
+    objects: int = 0  # 0: the scenario's own count
+    width: int = 640
+    height: int = 480
+    fov_y: float = 45.0
+    rate: float = 30.0
+    odom_rate: float = 50.0
+    duration: float = 0.0  # 0: the scenario's own
+    camera_height: float = 0.4
+    noise: bool = True
+    odom_drift: float = 0.02  # m per sqrt(s) random walk on x, y
+    yaw_drift: float = 0.01  # rad per sqrt(s)
+    depth_noise: float = 1.0  # scale of the Kinect-like sigma(z) = 1.2 mm + 1.9 mm (z - 0.4)^2
+    depth_offset_ms: float = 5.0
+    drop_rate: float = 0.01
+    jpeg_quality: int = 90
+    raw_rgb: bool = False
+    compress: bool = False
+    detector: SimDetectorParams = field(default_factory=SimDetectorParams)
+
+
+@dataclass
+class Shot:
+    stamp_ns: int
+    T_world_cam: np.ndarray  # true
+    base: tuple[float, float, float]  # true x, y, yaw
+
+
+def _look(x, y, yaw) -> tuple[float, float, float]:
+    return (x, y, yaw)
+
+
+def scenario_path(
+    opts: SimOptions, rng
+) -> tuple[list[tuple[str, float, float, float]], list[tuple[float, float, float]]]:
+    """Objects (class, x, y, yaw) and robot base poses (x, y, yaw) at the image rate."""
+    dt = 1.0 / opts.rate
+    if opts.scenario == "paper-approach":
+        target = ("chair", 0.0, 0.0, math.pi / 2)
+        objs = [
+            target,
+            ("tv", -1.4, 0.9, -math.pi / 2),
+            ("potted plant", 1.3, 1.0, 0.0),
+            ("couch", 0.0, 2.2, math.pi),
+            ("bottle", -0.9, -0.2, 0.0),
+        ]
+        extra = max(opts.objects - len(objs), 0)
+        poses = []
+        speed = 0.3
+        for heading in (-45.0, 0.0, 45.0):
+            a = math.radians(heading)
+            # Approach direction: from the -y side, rotated by the heading.
+            d0, d1 = 3.0, 0.3
+            steps = (
+                int((d0 - d1) / speed / dt) if not opts.duration else int(opts.duration / 3 / dt)
+            )
+            for k in range(steps + 1):
+                d = d0 - (d0 - d1) * k / max(steps, 1)
+                ang = -math.pi / 2 + a
+                x, y = d * math.cos(ang), d * math.sin(ang)
+                poses.append((x, y, ang + math.pi))
+    elif opts.scenario == "room-loop":
+        n = opts.objects or int(rng.integers(8, 11))
+        objs = []
+        radius = 2.4
+        classes = list(OBJECT_CLASSES)
+        for i in range(n):
+            ang = 2 * math.pi * i / n + rng.uniform(-0.1, 0.1)
+            cls = classes[i % len(classes)] if n <= 40 else classes[int(rng.integers(len(classes)))]
+            r = radius + rng.uniform(-0.3, 0.3) if n <= 40 else rng.uniform(1.0, radius + 0.8)
+            objs.append(
+                (
+                    cls,
+                    r * math.cos(ang),
+                    r * math.sin(ang),
+                    ang + math.pi / 2 + rng.uniform(-0.4, 0.4),
+                )
+            )
+        period = opts.duration / 2 if opts.duration else 20.0
+        steps = int(2 * period / dt)
+        poses = []
+        for k in range(steps):
+            t = k * dt
+            direction = 1 if t < period else -1
+            phase = 2 * math.pi * t / period * direction
+            rr = 1.0
+            x, y = rr * math.cos(phase), rr * math.sin(phase)
+            poses.append((x, y, phase + direction * math.pi / 2 - direction * 1.0))
+    else:
+        raise ConfigError(
+            f"unknown --scenario {opts.scenario!r}; choose one of {', '.join(SCENARIOS)}"
+        )
+    if opts.scenario == "paper-approach" and extra:
+        for i in range(extra):
+            ang = rng.uniform(0, 2 * math.pi)
+            objs.append(
+                (
+                    OBJECT_CLASSES[i % len(OBJECT_CLASSES)],
+                    3.5 * math.cos(ang),
+                    3.5 * math.sin(ang),
+                    ang,
+                )
+            )
+    return objs, poses
+
+
+def _base_to_T(x, y, yaw, h) -> np.ndarray:
+    T = np.eye(4)
+    c, s = math.cos(yaw), math.sin(yaw)
+    R_wb = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    T[:3, :3] = R_wb @ R_BASE_OPTICAL
+    T[:3, 3] = [x, y, h]
+    return T
+
+
+def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+
+
+def simulate(
+    out: Path, fmt: str, opts: SimOptions, model: str | None = None, progress=None
+) -> dict:
+    """Render, detect, and write the bag plus its `<bag>.gt.json` ground-truth sidecar."""
+    try:
+        p = _quiet_import()
+        import pybullet_data
+    except ImportError as err:
+        raise ConfigError("objtrack simulate needs pybullet: pip install 'objtrack[sim]'") from err
+    rng = np.random.default_rng(opts.seed)
+    objs, base_poses = scenario_path(opts, rng)
+    client = p.connect(p.DIRECT)
+    try:
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=client)
+        pc = _Client(p, client)
+        scene = SceneBuilder(pc)
+        half = 4.0 if len(objs) <= 40 else max(4.0, math.sqrt(len(objs)) * 0.6)
+        scene.room(half, opts.seed)
+        placed = [scene.add(cls, x, y, yaw) for cls, x, y, yaw in objs]
+        # A cup and a book on the table when there is one: small things on big things.
+        for o in list(placed):
+            if o.class_name == "dining table" and opts.scenario == "room-loop":
+                cx, cy = (o.aabb[0][:2] + o.aabb[1][:2]) / 2
+                placed.append(scene.add("cup", cx + 0.3, cy, 0.0, z=0.626))
+                placed.append(scene.add("book", cx - 0.3, cy + 0.1, 0.3, z=0.626))
+        return _render_and_write(pc, scene, base_poses, out, fmt, opts, model, progress)
+    finally:
+        p.disconnect(client)
+
+
+def _quiet_import():
+    """pybullet prints its build time on stdout when imported; keep stdout clean for --json users."""
+    import os
+    import sys
+
+    if "pybullet" in sys.modules:
+        return sys.modules["pybullet"]
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            import pybullet
+
+            import ctypes
+
+            ctypes.CDLL(None).fflush(None)  # the C library's buffer goes to /dev/null too
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+    return pybullet
+
+
+class _Client:
+    """pybullet calls bound to one physics client."""
+
+    def __init__(self, p, client) -> None:
+        self._p, self._c = p, client
+        for name in (
+            "GEOM_BOX",
+            "GEOM_CYLINDER",
+            "GEOM_SPHERE",
+            "ER_TINY_RENDERER",
+            "ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX",
+        ):
+            setattr(self, name, getattr(p, name))
+        self.getQuaternionFromEuler = p.getQuaternionFromEuler
+
+    def __getattr__(self, name):
+        fn = getattr(self._p, name)
+        return lambda *a, **k: fn(*a, physicsClientId=self._c, **k)
+
+
+def _render_and_write(
+    p, scene: SceneBuilder, base_poses, out: Path, fmt: str, opts: SimOptions, model, progress
+) -> dict:
+    W, H = opts.width, opts.height
+    f = (H / 2) / math.tan(math.radians(opts.fov_y) / 2)
+    K = np.array([[f, 0, W / 2], [0, f, H / 2 - 1], [0, 0, 1.0]])  # TinyRenderer's principal point
+    near, far = 0.05, 12.0
+    proj = p.computeProjectionMatrixFOV(fov=opts.fov_y, aspect=W / H, nearVal=near, farVal=far)
+    rng = np.random.default_rng(opts.seed + 1)
+    det_rng = np.random.default_rng(opts.seed + 2)
+    dt = 1.0 / opts.rate
+    t0 = 1_700_000_000_000_000_000
+    names = {o.id: o.class_name for o in scene.objects}
+    detector = None
+    if model:
+        from objtrack_cli.io.detectors import load_detector
+
+        detector = load_detector(model)
+    # Odometry: the true base path plus a random-walk drift, at odom_rate.
+    n_img = len(base_poses)
+    duration = n_img * dt
+    n_odom = int(duration * opts.odom_rate) + 2
+    odom_t = np.arange(n_odom) / opts.odom_rate
+    img_t = np.arange(n_img) * dt
+    true_xyyaw = np.array(base_poses)
+    interp = np.column_stack([np.interp(odom_t, img_t, true_xyyaw[:, i]) for i in range(3)])
+    if opts.noise:
+        step = np.sqrt(1.0 / opts.odom_rate)
+        drift = np.cumsum(
+            rng.normal(0, 1, (n_odom, 3))
+            * step
+            * np.array([opts.odom_drift, opts.odom_drift, opts.yaw_drift]),
+            axis=0,
+        )
+        drift -= drift[0]
+    else:
+        drift = np.zeros((n_odom, 3))
+    # The drift rotates with the path (dead-reckoning error accumulates in the world).
+    odom = interp + drift
+    cam_t = (0.05, 0.0, opts.camera_height)
+    gt_frames = []
+    det_topic_model = f"/detections/{Path(model).stem}" if model else None
+    with BagWriter(out, fmt, compress=opts.compress) as w:
+        rgb_topic = (
+            "/camera/color/image_raw" if opts.raw_rgb else "/camera/color/image_raw/compressed"
+        )
+        w.add(
+            rgb_topic,
+            "sensor_msgs/msg/Image" if opts.raw_rgb else "sensor_msgs/msg/CompressedImage",
+        )
+        w.add("/camera/depth/image_raw", "sensor_msgs/msg/Image")
+        w.add("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo")
+        w.add("/odom", "nav_msgs/msg/Odometry")
+        w.add("/tf", "tf2_msgs/msg/TFMessage")
+        w.add("/tf_static", "tf2_msgs/msg/TFMessage")
+        w.add("/detections/sim", "vision_msgs/msg/Detection2DArray")
+        w.add("/ground_truth", "std_msgs/msg/String")
+        if det_topic_model:
+            w.add(det_topic_model, "vision_msgs/msg/Detection2DArray")
+        q_opt = matrix_to_quat(R_BASE_OPTICAL)
+        w.write(
+            "/tf_static",
+            t0,
+            w.tf([w.transform(t0, "base_link", "camera_color_optical_frame", cam_t, q_opt)]),
+        )
+        gt_objects = [
+            {
+                "id": o.id,
+                "class": o.class_name,
+                "aabb": o.aabb.round(4).tolist(),
+                "center": ((o.aabb[0] + o.aabb[1]) / 2).round(4).tolist(),
+            }
+            for o in scene.objects
+        ]
+        w.write(
+            "/ground_truth",
+            t0,
+            w.string(json.dumps({"world_frame": "odom", "objects": gt_objects})),
+        )
+        odom_i = 0
+        for k, (x, y, yaw) in enumerate(base_poses):
+            stamp = t0 + round(img_t[k] * 1e9)
+            while odom_i < n_odom and odom_t[odom_i] <= img_t[k] + 1e-9:
+                ot = t0 + round(odom_t[odom_i] * 1e9)
+                ox, oy, oyaw = odom[odom_i]
+                q = _yaw_quat(oyaw)
+                w.write("/odom", ot, w.odometry(ot, "odom", "base_link", (ox, oy, 0.0), q))
+                w.write("/tf", ot, w.tf([w.transform(ot, "odom", "base_link", (ox, oy, 0.0), q)]))
+                odom_i += 1
+            # True camera pose for rendering.
+            c, s = math.cos(yaw), math.sin(yaw)
+            T = _base_to_T(x + c * cam_t[0], y + s * cam_t[0], yaw, cam_t[2])
+            R = T[:3, :3]
+            eye = T[:3, 3]
+            view = p.computeViewMatrix(
+                cameraEyePosition=eye.tolist(),
+                cameraTargetPosition=(eye + R[:, 2]).tolist(),
+                cameraUpVector=(-R[:, 1]).tolist(),
+            )
+            _, _, rgba, zbuf, seg = p.getCameraImage(
+                W, H, viewMatrix=view, projectionMatrix=proj, renderer=p.ER_TINY_RENDERER, shadow=0
+            )
+            rgba = np.asarray(rgba, np.uint8).reshape(H, W, 4)
+            zbuf = np.asarray(zbuf, np.float32).reshape(H, W)
+            seg = np.asarray(seg, np.int64).reshape(H, W)
+            depth = far * near / (far - (far - near) * zbuf)
+            depth[zbuf >= 1.0] = np.nan
+            obj_seg = np.zeros((H, W), np.int32)
+            for body, oid in scene.body_to_object.items():
+                obj_seg[(seg & ((1 << 24) - 1)) == body] = oid
+            visible = sorted(int(v) for v in np.unique(obj_seg) if v)
+            gt_frames.append(
+                {"stamp_ns": stamp, "visible": visible, "camera_pose": T.round(6).tolist()}
+            )
+            if opts.noise and rng.random() < opts.drop_rate:
+                continue  # a dropped frame: nothing recorded
+            bgr = np.ascontiguousarray(rgba[..., 2::-1])
+            noisy = depth.copy()
+            if opts.noise:
+                sigma = (0.0012 + 0.0019 * (np.nan_to_num(depth) - 0.4) ** 2) * opts.depth_noise
+                noisy = depth + rng.normal(0, 1, depth.shape).astype(np.float32) * sigma.astype(
+                    np.float32
+                )
+            mm = np.nan_to_num(np.round(noisy * 1000), nan=0).clip(0, 65535).astype(np.uint16)
+            if opts.raw_rgb:
+                w.write(
+                    rgb_topic,
+                    stamp,
+                    w.image(stamp, "camera_color_optical_frame", bgr[..., ::-1], "rgb8"),
+                )
+            else:
+                w.write(
+                    rgb_topic,
+                    stamp,
+                    w.compressed(
+                        stamp,
+                        "camera_color_optical_frame",
+                        bgr,
+                        "rgb8; jpeg compressed bgr8",
+                        opts.jpeg_quality,
+                    ),
+                )
+            ds = stamp + (int(opts.depth_offset_ms * 1e6 + rng.normal(0, 1e6)) if opts.noise else 0)
+            w.write(
+                "/camera/depth/image_raw",
+                ds,
+                w.image(ds, "camera_color_optical_frame", mm, "16UC1"),
+            )
+            w.write(
+                "/camera/color/camera_info",
+                stamp,
+                w.camera_info(stamp, "camera_color_optical_frame", K, W, H),
+            )
+            sim = simulate_detections(obj_seg, depth, names, opts.detector, det_rng, list(COCO80))
+            w.write(
+                "/detections/sim",
+                stamp,
+                w.detections(
+                    stamp, "camera_color_optical_frame", [(*d[:4], d[4], d[5]) for d in sim]
+                ),
+            )
+            if detector is not None:
+                real = detector(bgr)
+                w.write(
+                    det_topic_model,
+                    stamp,
+                    w.detections(
+                        stamp,
+                        "camera_color_optical_frame",
+                        [(*d.box, d.class_name, d.score) for d in real],
+                    ),
+                )
+            if progress:
+                progress(k + 1, n_img)
+    gt = {
+        "world_frame": "odom",
+        "note": "world = odom at t0; odometry drifts from it when noise is on",
+        "scenario": opts.scenario,
+        "options": {k: v for k, v in asdict(opts).items()},
+        "intrinsics": {"fx": f, "fy": f, "cx": W / 2, "cy": H / 2 - 1},
+        "objects": gt_objects,
+        "frames": gt_frames,
+    }
+    gt_path = gt_path_for(out)
+    gt_path.write_text(json.dumps(gt, indent=1) + "\n")
+    return {
+        "bag": str(out),
+        "ground_truth": str(gt_path),
+        "frames": n_img,
+        "objects": len(gt_objects),
+    }
+
+
+def gt_path_for(bag: Path) -> Path:
+    bag = Path(bag)
+    return bag.with_name(bag.name + ".gt.json")

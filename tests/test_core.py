@@ -1,0 +1,220 @@
+"""The pure core: geometry properties, the objectness score, Algorithm 1 and its rivals."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from objtrack_cli.core import Camera, Detection, ObjectMap, preset
+from objtrack_cli.core import geometry as geo
+from objtrack_cli.core.objectness import depth_score
+from objtrack_cli.core.spatial import SpatialIndex
+from objtrack_cli.errors import ConfigError
+
+K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+finite = st.floats(-5, 5, allow_nan=False)
+
+
+def cam(T=None) -> Camera:
+    return Camera(K, 640, 480, np.eye(4) if T is None else T)
+
+
+def pose(x=0.0, y=0.0, z=0.0, yaw=0.0) -> np.ndarray:
+    """Camera looking along world +x... expressed as an optical frame rotated by yaw about world z."""
+    T = np.eye(4)
+    c, s = math.cos(yaw), math.sin(yaw)
+    # optical z (forward) = world (c, s, 0); optical x (right) = (s, -c, 0); optical y (down) = (0, 0, -1)
+    T[:3, :3] = np.array([[s, 0, c], [-c, 0, s], [0, -1, 0]])
+    T[:3, 3] = [x, y, z]
+    return T
+
+
+@settings(max_examples=200, deadline=None)
+@given(u=st.floats(0, 639), v=st.floats(0, 479), z=st.floats(0.2, 20), x=finite, y=finite, yaw=st.floats(-3.1, 3.1))
+def test_backproject_then_project_round_trips(u, v, z, x, y, yaw):
+    c = cam(pose(x, y, 0.4, yaw))
+    pw = geo.to_world(geo.backproject(u, v, z, K), c.T_world_cam)
+    got = geo.project_point(pw, c)
+    assert got is not None
+    assert got[0] == pytest.approx(u, abs=1e-6) and got[1] == pytest.approx(v, abs=1e-6) and got[2] == pytest.approx(z, rel=1e-9)
+
+
+boxes = st.tuples(st.floats(0, 600), st.floats(0, 400), st.floats(1, 300), st.floats(1, 300)).map(lambda b: (b[0], b[1], b[0] + b[2], b[1] + b[3]))
+
+
+@settings(max_examples=200, deadline=None)
+@given(a=boxes, b=boxes)
+def test_iou_symmetric_and_bounded(a, b):
+    assert geo.iou_2d(a, b) == pytest.approx(geo.iou_2d(b, a))
+    assert 0.0 <= geo.iou_2d(a, b) <= 1.0
+    assert geo.iou_2d(a, a) == pytest.approx(1.0)
+    assert geo.iou_2d_many(np.array([a]), b)[0] == pytest.approx(geo.iou_2d(a, b))
+
+
+@settings(max_examples=100, deadline=None)
+@given(a=st.floats(0.8, 3.0), b=st.floats(0.8, 3.0))
+def test_depth_score_monotone_on_range(a, b):
+    lo, hi = min(a, b), max(a, b)
+    assert depth_score(lo, 0.8, 3.0) <= depth_score(hi, 0.8, 3.0)
+    assert depth_score(0.1, 0.8, 3.0) == 0.0 and depth_score(9.0, 0.8, 3.0) == 1.0
+    assert depth_score(9.0, 0.8, 3.0, "plateau") == 0.0 and depth_score(2.0, 0.8, 3.0, "plateau") == 1.0
+
+
+def test_iou_3d():
+    a = np.array([[0, 0, 0], [1, 1, 1.0]])
+    assert geo.iou_3d(a, a) == pytest.approx(1)
+    assert geo.iou_3d(a, a + 0.5) == pytest.approx(0.125 / 1.875)
+    assert geo.iou_3d(a, a + 2) == 0
+
+
+def test_lift_mean_mask_and_median_fallback():
+    depth = np.full((480, 640), 3.0, np.float32)
+    depth[200:280, 280:360] = 2.0
+    det = Detection((270, 190, 370, 290), 62, "tv", 0.9)
+    mean = geo.lift(det, depth, cam(), "mean")
+    med = geo.lift(det, depth, cam(), "median-inner")
+    assert 2.0 < mean.distance < 3.0 and med.distance == pytest.approx(2.0)
+    mask = np.zeros((480, 640), bool)
+    mask[200:280, 280:360] = True
+    assert geo.lift(Detection(det.box, 62, "tv", 0.9, mask=mask), depth, cam(), "mean").distance == pytest.approx(2.0)
+    # A screen returns no depth: the centre is empty, the frame around it is not.
+    depth[215:265, 295:345] = np.nan
+    got = geo.lift(det, depth, cam(), "median-inner")
+    assert got.method == "median-box" and np.isfinite(got.distance)
+    assert geo.lift(det, np.full((480, 640), np.nan, np.float32), cam(), "mean") == "no valid depth in box"
+    # the metric size follows w_m = w_px * d / fx
+    assert med.size[0] == pytest.approx(100 * 2.0 / 500)
+
+
+def test_project_box_behind_and_outside():
+    c = cam()
+    assert geo.project_box(np.array([0, 0, -1.0]), (0.5, 0.5), c) is None
+    assert geo.project_box(np.array([100, 0, 1.0]), (0.5, 0.5), c) is None
+    box = geo.project_box(np.array([0, 0, 2.0]), (0.4, 0.4), c)
+    assert box == pytest.approx((270, 190, 370, 290))
+
+
+@settings(max_examples=50, deadline=None)
+@given(pts=st.lists(st.tuples(finite, finite, finite), min_size=1, max_size=400), q=st.tuples(finite, finite, finite), k=st.integers(1, 5))
+def test_spatial_index_matches_brute_force(pts, q, k):
+    idx = SpatialIndex(cell=0.7)
+    for i, p in enumerate(pts):
+        idx.insert(i, p)
+    for i in range(0, len(pts), 3):
+        idx.move(i, np.array(pts[i]) * 0.5)
+    P = np.array([np.array(p) * (0.5 if i % 3 == 0 else 1.0) for i, p in enumerate(pts)])
+    d = np.linalg.norm(P - np.array(q), axis=1)
+    want = sorted(d)[:k]
+    got = [dist for _, dist in idx.nearest(q, k)]
+    assert got == pytest.approx(want)
+
+
+# ------------------------------------------------------------------ the paper's experiment
+def approach(labeller, heading_deg: float, start: float = 3.0, stop: float = 0.3, step: float = 0.1):
+    """A chair 0.5 m wide at the origin, approached along a heading; depth is the chair plane."""
+    a = math.radians(heading_deg)
+    frames = []
+    d = start
+    i = 0
+    while d >= stop - 1e-9:
+        yaw = a
+        x, y = -d * math.cos(a), -d * math.sin(a)
+        T = pose(x, y, 0.45, yaw)
+        c = Camera(K, 640, 480, T)
+        depth = np.full((480, 640), np.nan, np.float32)
+        u, v, z = geo.project_point(np.array([0.0, 0.0, 0.45]), c)
+        half = 0.25 * 500 / z
+        box = (u - half, v - half, u + half, v + half)
+        cb = geo.clip_box(box, 640, 480)
+        depth[int(cb[1]) : int(math.ceil(cb[3])), int(cb[0]) : int(math.ceil(cb[2]))] = z
+        name, score = labeller(d)
+        frames.append((i, c, depth, [Detection(box, 0, name, score)]))
+        d -= step
+        i += 1
+    return frames
+
+
+def run_frames(params, frames):
+    m = ObjectMap(params)
+    decisions = []
+    for i, c, depth, dets in frames:
+        _, dec = m.observe(dets, depth, c, frame_index=i, stamp_ns=i)
+        decisions += dec
+    return m, decisions
+
+
+def close_confusion(d):
+    return ("traffic light", 0.97) if d < 1.0 else ("chair", 0.72)
+
+
+def far_confusion(d):
+    return ("umbrella", 0.6) if d > 1.5 else ("chair", 0.55)
+
+
+@pytest.mark.parametrize("heading", [-45.0, 0.0, 45.0])
+@pytest.mark.parametrize("name", ["paper", "robust"])
+def test_objectness_keeps_chair_where_maxprob_does_not(name, heading):
+    frames = approach(close_confusion, heading)
+    obj, _ = run_frames(preset(name), frames)
+    mp, _ = run_frames(preset(name).with_(label_policy="maxprob"), frames)
+    latest, _ = run_frames(preset(name).with_(label_policy="latest"), frames)
+    labels = lambda m: {o.class_name for o in m.snapshot() if o.n_obs > 2}  # noqa: E731
+    assert labels(obj) == {"chair"}
+    assert "traffic light" in labels(mp) and "traffic light" in labels(latest)
+
+
+def test_objectness_fails_when_far_views_are_wrong():
+    """The paper's assumption (far is reliable) does not hold here: objectness keeps the far label."""
+    frames = approach(far_confusion, 0.0)
+    obj, _ = run_frames(preset("robust"), frames)
+    vote, _ = run_frames(preset("robust").with_(label_policy="latest"), frames)
+    assert [o.class_name for o in obj.snapshot()] == ["umbrella"]
+    assert [o.class_name for o in vote.snapshot()] == ["chair"]
+
+
+def test_one_decision_per_detection_and_determinism():
+    frames = approach(close_confusion, 45.0)
+    frames[3][3].append(Detection((0, 0, 0, 0), 0, "chair", 0.5))
+    m1, d1 = run_frames(preset("paper"), frames)
+    m2, d2 = run_frames(preset("paper"), frames)
+    assert [d.to_dict() for d in d1] == [d.to_dict() for d in d2]
+    per_frame = [d for d in d1 if d.detection_index >= 0]
+    assert len(per_frame) == sum(len(f[3]) for f in frames)
+    assert any(d.action == "skipped" and d.reason == "empty box" for d in d1)
+    assert {d.action for d in d1} <= {"inserted", "replaced", "kept", "skipped", "merged"}
+    replaced = [d for d in d1 if d.action == "replaced"]
+    assert all(d.object_id is not None and d.s_new > d.s_stored for d in replaced)
+
+
+def test_params_validation_names_the_key():
+    with pytest.raises(ConfigError, match="alpha"):
+        preset().with_(alpha=1.5)
+    with pytest.raises(ConfigError, match="dmin"):
+        preset().with_(dmin=3.0, dmax=2.0)
+    with pytest.raises(ConfigError, match="association"):
+        preset().with_(association="magic")
+    with pytest.raises(ConfigError, match="unknown parameter"):
+        preset().with_(nope=1)
+
+
+def test_small_objects_on_a_table_stay_separate():
+    """Class/size compatibility: a cup lying on a table does not become part of the table."""
+    c = cam(pose(-2.0, 0.0, 0.5, 0.0))
+    depth = np.full((480, 640), 2.0, np.float32)
+    table = Detection((120, 200, 520, 420), 60, "dining table", 0.8)
+    cup = Detection((300, 230, 330, 260), 41, "cup", 0.7)
+    m = ObjectMap(preset("robust"))
+    for i in range(3):
+        m.observe([table, cup], depth, c, frame_index=i)
+    assert sorted(o.class_name for o in m.snapshot()) == ["cup", "dining table"]
+
+
+def test_core_imports_no_io():
+    code = "import sys, objtrack_cli.core as c; bad=[m for m in ('rosbags','mcap','cv2','onnxruntime','typer','foxglove') if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
