@@ -73,13 +73,14 @@ def sniff(path: Path) -> str:
 
 
 def _vision_msgs_types(store, ros1: bool) -> None:
-    """vision_msgs is not in rosbags' built-in stores; register the layout matching the store."""
+    """vision_msgs (and, for ROS1, tf2_msgs) are not in rosbags' built-in stores; register them."""
     from rosbags.typesys import get_types_from_msg
 
     sub = "ros1" if ros1 else "ros2"
     types = {}
     for f in sorted((MSGDEF_DIR / sub).glob("*.msg")):
-        types.update(get_types_from_msg(f.read_text(), f"vision_msgs/msg/{f.stem}"))
+        pkg = "tf2_msgs" if f.stem == "TFMessage" else "vision_msgs"
+        types.update(get_types_from_msg(f.read_text(), f"{pkg}/msg/{f.stem}"))
     # A bag's own definitions may already have registered a different layout: keep those.
     with contextlib.suppress(Exception):
         store.register(types)
