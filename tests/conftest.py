@@ -29,10 +29,14 @@ def need(path: Path) -> Path:
 def tum_frames(limit: int | None = None):
     """(stamp_ns, jpeg bytes, depth metres float32, t, q) of the real TUM sequence."""
     need(TUM)
-    rows = [line.split() for line in (TUM / "truth_cam_poses.txt").read_text().splitlines() if line.strip()]
+    rows = [
+        line.split()
+        for line in (TUM / "truth_cam_poses.txt").read_text().splitlines()
+        if line.strip()
+    ]
     out = []
     for i, row in enumerate(rows[:limit]):
-        stamp = int(round(float(row[0]) * 1e9))
+        stamp = round(float(row[0]) * 1e9)
         jpeg = (TUM / "raw_imgs" / f"{i:04d}_rgb_raw.jpg").read_bytes()
         raw = cv2.imread(str(TUM / "depth_imgs" / f"{i:04d}_depth_raw.png"), cv2.IMREAD_UNCHANGED)
         depth = raw.astype(np.float32) / np.float32(5000.0)
@@ -40,7 +44,13 @@ def tum_frames(limit: int | None = None):
     return out
 
 
-def write_tum_bag(path: Path, fmt: str, limit: int | None = None, depth_offset_ns: int = 10_000_000, pose: str = "tf") -> Path:
+def write_tum_bag(
+    path: Path,
+    fmt: str,
+    limit: int | None = None,
+    depth_offset_ns: int = 10_000_000,
+    pose: str = "tf",
+) -> Path:
     """A bag as a Kinect robot would record it: JPEG colour, 32FC1 depth, CameraInfo, tf or a pose topic."""
     frames = tum_frames(limit)
     cam = "openni_rgb_optical_frame"
@@ -57,7 +67,11 @@ def write_tum_bag(path: Path, fmt: str, limit: int | None = None, depth_offset_n
                 w.write("/tf", stamp, w.tf([w.transform(stamp, "world", cam, t, q)]))
             else:
                 w.write("camera_pose", stamp, w.pose_stamped(stamp, "world", t, q))
-            msg = w.T["sensor_msgs/msg/CompressedImage"](header=w.header(stamp, cam), format="rgb8; jpeg compressed bgr8", data=np.frombuffer(jpeg, np.uint8))
+            msg = w.T["sensor_msgs/msg/CompressedImage"](
+                header=w.header(stamp, cam),
+                format="rgb8; jpeg compressed bgr8",
+                data=np.frombuffer(jpeg, np.uint8),
+            )
             w.write("/camera/rgb/image_color/compressed", stamp, msg)
             w.write("/camera/rgb/camera_info", stamp, w.camera_info(stamp, cam, TUM_K, 640, 480))
             ds = stamp + depth_offset_ns

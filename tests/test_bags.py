@@ -7,13 +7,13 @@ import shutil
 
 import numpy as np
 import pytest
-
 from conftest import FIXTURES, TUM_K, bag_path, need, tum_frames, write_tum_bag
+
+from objtrack_cli.core.poses import make_transform
 from objtrack_cli.errors import BagError, StreamError
 from objtrack_cli.io.bags import Bag
 from objtrack_cli.io.frames import FrameSource, StreamOptions
 from objtrack_cli.io.images import decode_color, decode_depth, image_kind
-from objtrack_cli.core.poses import make_transform
 
 
 @pytest.mark.parametrize("fmt", ["ros2-mcap", "ros2-db3", "ros1"])
@@ -30,8 +30,12 @@ def test_tum_frames_come_back_exactly(tmp_path, fmt):
         assert f.stamp_ns == stamp
         want = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
         assert np.array_equal(f.bgr, want)
-        assert np.array_equal(np.nan_to_num(f.depth), np.nan_to_num(np.where(depth > 0, depth, np.nan)))
-        assert np.allclose(f.T_world_cam, make_transform(t, np.array(q) / np.linalg.norm(q)), atol=1e-9)
+        assert np.array_equal(
+            np.nan_to_num(f.depth), np.nan_to_num(np.where(depth > 0, depth, np.nan))
+        )
+        assert np.allclose(
+            f.T_world_cam, make_transform(t, np.array(q) / np.linalg.norm(q)), atol=1e-9
+        )
         assert np.array_equal(f.K, TUM_K)
 
 
@@ -55,8 +59,16 @@ def test_plain_mcap_from_mcap_ros2_writer(tmp_path):
         w = Ros2Writer(f)
         schema = w.register_msgdef("geometry_msgs/msg/PoseStamped", schema_text)
         for i in range(5):
-            msg = {"header": {"stamp": {"sec": 10 + i, "nanosec": 5}, "frame_id": "map"}, "pose": {"position": {"x": 0.1 * i, "y": 2.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}
-            w.write_message("robot_pose", schema, msg, log_time=(10 + i) * 10**9, publish_time=(10 + i) * 10**9)
+            msg = {
+                "header": {"stamp": {"sec": 10 + i, "nanosec": 5}, "frame_id": "map"},
+                "pose": {
+                    "position": {"x": 0.1 * i, "y": 2.0, "z": 0.0},
+                    "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                },
+            }
+            w.write_message(
+                "robot_pose", schema, msg, log_time=(10 + i) * 10**9, publish_time=(10 + i) * 10**9
+            )
         w.finish()
     with Bag(path) as b:
         assert b.kind == "mcap" and b.topics["robot_pose"].decodable
@@ -72,7 +84,9 @@ def test_spot_depth_raw_png_and_compressed_depth_agree():
             topic = next(t for t in b.topics if "depth" in t)
             msg = b.decode(topic, next(iter(b.messages([topic]))).data)
             out[name] = np.nan_to_num(decode_depth(b.topics[topic].msgtype, msg)) * 1000
-    assert np.array_equal(out["raw"], out["compressed"]) and np.array_equal(out["raw"], out["compressedDepth"])
+    assert np.array_equal(out["raw"], out["compressed"]) and np.array_equal(
+        out["raw"], out["compressedDepth"]
+    )
     assert out["raw"].max() > 1000
 
 
@@ -107,7 +121,10 @@ def test_nav2_mcap_yields_odometry():
 
     with Bag(need(FIXTURES / "evo" / "nav2_turtlebot.mcap")) as b:
         assert b.topics["/odom"].count == 2639
-        poses = [pose_of("nav_msgs/msg/Odometry", b.decode("/odom", r.data)) for r in b.messages(["/odom"])]
+        poses = [
+            pose_of("nav_msgs/msg/Odometry", b.decode("/odom", r.data))
+            for r in b.messages(["/odom"])
+        ]
     assert poses[0][0] == "odom" and poses[0][1] and len(poses) == 2639
 
 

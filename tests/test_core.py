@@ -36,16 +36,29 @@ def pose(x=0.0, y=0.0, z=0.0, yaw=0.0) -> np.ndarray:
 
 
 @settings(max_examples=200, deadline=None)
-@given(u=st.floats(0, 639), v=st.floats(0, 479), z=st.floats(0.2, 20), x=finite, y=finite, yaw=st.floats(-3.1, 3.1))
+@given(
+    u=st.floats(0, 639),
+    v=st.floats(0, 479),
+    z=st.floats(0.2, 20),
+    x=finite,
+    y=finite,
+    yaw=st.floats(-3.1, 3.1),
+)
 def test_backproject_then_project_round_trips(u, v, z, x, y, yaw):
     c = cam(pose(x, y, 0.4, yaw))
     pw = geo.to_world(geo.backproject(u, v, z, K), c.T_world_cam)
     got = geo.project_point(pw, c)
     assert got is not None
-    assert got[0] == pytest.approx(u, abs=1e-6) and got[1] == pytest.approx(v, abs=1e-6) and got[2] == pytest.approx(z, rel=1e-9)
+    assert (
+        got[0] == pytest.approx(u, abs=1e-6)
+        and got[1] == pytest.approx(v, abs=1e-6)
+        and got[2] == pytest.approx(z, rel=1e-9)
+    )
 
 
-boxes = st.tuples(st.floats(0, 600), st.floats(0, 400), st.floats(1, 300), st.floats(1, 300)).map(lambda b: (b[0], b[1], b[0] + b[2], b[1] + b[3]))
+boxes = st.tuples(st.floats(0, 600), st.floats(0, 400), st.floats(1, 300), st.floats(1, 300)).map(
+    lambda b: (b[0], b[1], b[0] + b[2], b[1] + b[3])
+)
 
 
 @settings(max_examples=200, deadline=None)
@@ -63,7 +76,10 @@ def test_depth_score_monotone_on_range(a, b):
     lo, hi = min(a, b), max(a, b)
     assert depth_score(lo, 0.8, 3.0) <= depth_score(hi, 0.8, 3.0)
     assert depth_score(0.1, 0.8, 3.0) == 0.0 and depth_score(9.0, 0.8, 3.0) == 1.0
-    assert depth_score(9.0, 0.8, 3.0, "plateau") == 0.0 and depth_score(2.0, 0.8, 3.0, "plateau") == 1.0
+    assert (
+        depth_score(9.0, 0.8, 3.0, "plateau") == 0.0
+        and depth_score(2.0, 0.8, 3.0, "plateau") == 1.0
+    )
 
 
 def test_iou_3d():
@@ -82,12 +98,17 @@ def test_lift_mean_mask_and_median_fallback():
     assert 2.0 < mean.distance < 3.0 and med.distance == pytest.approx(2.0)
     mask = np.zeros((480, 640), bool)
     mask[200:280, 280:360] = True
-    assert geo.lift(Detection(det.box, 62, "tv", 0.9, mask=mask), depth, cam(), "mean").distance == pytest.approx(2.0)
+    assert geo.lift(
+        Detection(det.box, 62, "tv", 0.9, mask=mask), depth, cam(), "mean"
+    ).distance == pytest.approx(2.0)
     # A screen returns no depth: the centre is empty, the frame around it is not.
     depth[215:265, 295:345] = np.nan
     got = geo.lift(det, depth, cam(), "median-inner")
     assert got.method == "median-box" and np.isfinite(got.distance)
-    assert geo.lift(det, np.full((480, 640), np.nan, np.float32), cam(), "mean") == "no valid depth in box"
+    assert (
+        geo.lift(det, np.full((480, 640), np.nan, np.float32), cam(), "mean")
+        == "no valid depth in box"
+    )
     # the metric size follows w_m = w_px * d / fx
     assert med.size[0] == pytest.approx(100 * 2.0 / 500)
 
@@ -101,7 +122,11 @@ def test_project_box_behind_and_outside():
 
 
 @settings(max_examples=50, deadline=None)
-@given(pts=st.lists(st.tuples(finite, finite, finite), min_size=1, max_size=400), q=st.tuples(finite, finite, finite), k=st.integers(1, 5))
+@given(
+    pts=st.lists(st.tuples(finite, finite, finite), min_size=1, max_size=400),
+    q=st.tuples(finite, finite, finite),
+    k=st.integers(1, 5),
+)
 def test_spatial_index_matches_brute_force(pts, q, k):
     idx = SpatialIndex(cell=0.7)
     for i, p in enumerate(pts):
@@ -116,7 +141,9 @@ def test_spatial_index_matches_brute_force(pts, q, k):
 
 
 # ------------------------------------------------------------------ the paper's experiment
-def approach(labeller, heading_deg: float, start: float = 3.0, stop: float = 0.3, step: float = 0.1):
+def approach(
+    labeller, heading_deg: float, start: float = 3.0, stop: float = 0.3, step: float = 0.1
+):
     """A chair 0.5 m wide at the origin, approached along a heading; depth is the chair plane."""
     a = math.radians(heading_deg)
     frames = []
@@ -132,7 +159,7 @@ def approach(labeller, heading_deg: float, start: float = 3.0, stop: float = 0.3
         half = 0.25 * 500 / z
         box = (u - half, v - half, u + half, v + half)
         cb = geo.clip_box(box, 640, 480)
-        depth[int(cb[1]) : int(math.ceil(cb[3])), int(cb[0]) : int(math.ceil(cb[2]))] = z
+        depth[int(cb[1]) : math.ceil(cb[3]), int(cb[0]) : math.ceil(cb[2])] = z
         name, score = labeller(d)
         frames.append((i, c, depth, [Detection(box, 0, name, score)]))
         d -= step
@@ -181,8 +208,8 @@ def test_objectness_fails_when_far_views_are_wrong():
 def test_one_decision_per_detection_and_determinism():
     frames = approach(close_confusion, 45.0)
     frames[3][3].append(Detection((0, 0, 0, 0), 0, "chair", 0.5))
-    m1, d1 = run_frames(preset("paper"), frames)
-    m2, d2 = run_frames(preset("paper"), frames)
+    _m1, d1 = run_frames(preset("paper"), frames)
+    _m2, d2 = run_frames(preset("paper"), frames)
     assert [d.to_dict() for d in d1] == [d.to_dict() for d in d2]
     per_frame = [d for d in d1 if d.detection_index >= 0]
     assert len(per_frame) == sum(len(f[3]) for f in frames)

@@ -8,12 +8,12 @@ import cv2
 import numpy as np
 import onnx
 import pytest
+from conftest import FIXTURES, PICODET, TUM, YOLOX, need
 from onnx import TensorProto, helper, numpy_helper
 
-from conftest import FIXTURES, PICODET, TUM, YOLOX, need
 from objtrack_cli.errors import DetectorError
-from objtrack_cli.io.bagwriter import BagWriter
 from objtrack_cli.io.bags import Bag
+from objtrack_cli.io.bagwriter import BagWriter
 from objtrack_cli.io.detectors import load_detector
 from objtrack_cli.io.recorded import detection_to_json, from_jsonl, from_topic
 
@@ -24,7 +24,9 @@ def real_images():
         from objtrack_cli.io.images import decode_color
 
         t = "/spot/camera/hand_color/image"
-        imgs.append(decode_color(b.topics[t].msgtype, b.decode(t, next(iter(b.messages([t]))).data)))
+        imgs.append(
+            decode_color(b.topics[t].msgtype, b.decode(t, next(iter(b.messages([t]))).data))
+        )
     return imgs
 
 
@@ -43,7 +45,11 @@ def test_real_model_boxes_scores_and_flip(model):
             assert 0 <= x1 < x2 <= w and 0 <= y1 < y2 <= h and 0.25 <= d.score <= 1
         for d in (d for d in dets if d.score > 0.5):
             mirrored = (w - d.box[2], d.box[1], w - d.box[0], d.box[3])
-            near = [f for f in flipped if max(abs(a - b) for a, b in zip(f.box, mirrored, strict=True)) < 12]
+            near = [
+                f
+                for f in flipped
+                if max(abs(a - b) for a, b in zip(f.box, mirrored, strict=True)) < 12
+            ]
             assert near, f"no mirrored box for {d}"
             # Same place, same class: a flip is not a new view. The cabinet of the TUM scene is no
             # COCO class, so there the top two classes may swap; the class must stay near the top.
@@ -57,7 +63,10 @@ def test_real_model_boxes_scores_and_flip(model):
 def _const_model(path, outputs: dict[str, np.ndarray], input_shape, extra_meta=None):
     """A graph whose outputs are fixed tensors (plus 0 * the input, so the input is used)."""
     inp = helper.make_tensor_value_info("images", TensorProto.FLOAT, input_shape)
-    nodes = [helper.make_node("ReduceSum", ["images"], ["s"], keepdims=0), helper.make_node("Mul", ["s", "zero"], ["z"])]
+    nodes = [
+        helper.make_node("ReduceSum", ["images"], ["s"], keepdims=0),
+        helper.make_node("Mul", ["s", "zero"], ["z"]),
+    ]
     inits = [numpy_helper.from_array(np.array(0, np.float32), "zero")]
     outs = []
     for name, arr in outputs.items():
@@ -67,7 +76,13 @@ def _const_model(path, outputs: dict[str, np.ndarray], input_shape, extra_meta=N
             nodes.append(helper.make_node("Identity", [name + "_c"], [name]))
         else:
             nodes.append(helper.make_node("Add", [name + "_c", "z"], [name]))
-        outs.append(helper.make_tensor_value_info(name, TensorProto.INT64 if arr.dtype == np.int64 else TensorProto.FLOAT, list(arr.shape)))
+        outs.append(
+            helper.make_tensor_value_info(
+                name,
+                TensorProto.INT64 if arr.dtype == np.int64 else TensorProto.FLOAT,
+                list(arr.shape),
+            )
+        )
     graph = helper.make_graph(nodes, "g", [inp], outs, inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
     model.ir_version = 8
@@ -84,12 +99,19 @@ def test_ultralytics_layout_letterbox_and_names(tmp_path):
     out[0, 4 + 2, 5] = 0.9
     out[0, :4, 6] = [322, 80 + 241, 100, 50]  # a duplicate NMS must remove
     out[0, 4 + 2, 6] = 0.8
-    path = _const_model(tmp_path / "u.onnx", {"output0": out}, [1, 3, 640, 640], {"names": "{0: 'cat', 1: 'dog', 2: 'robot'}"})
+    path = _const_model(
+        tmp_path / "u.onnx",
+        {"output0": out},
+        [1, 3, 640, 640],
+        {"names": "{0: 'cat', 1: 'dog', 2: 'robot'}"},
+    )
     det = load_detector(path)
     assert det.layout == "ultralytics"
     got = det(np.zeros((480, 640, 3), np.uint8))
     assert len(got) == 1 and got[0].class_name == "robot"
-    assert got[0].box == pytest.approx((270, 215, 370, 265), abs=1e-3) and got[0].score == pytest.approx(0.9)
+    assert got[0].box == pytest.approx((270, 215, 370, 265), abs=1e-3) and got[
+        0
+    ].score == pytest.approx(0.9)
 
 
 def test_yolov5_layout(tmp_path):
@@ -112,10 +134,16 @@ def test_rcnn_layout_with_masks(tmp_path):
     scores = np.array([0.9, 0.2], np.float32)
     masks = np.zeros((2, 1, 240, 320), np.float32)
     masks[0, 0, 20:220, 10:110] = 0.9
-    path = _const_model(tmp_path / "r.onnx", {"boxes": boxes, "labels": labels, "scores": scores, "masks": masks}, [3, 240, 320])
+    path = _const_model(
+        tmp_path / "r.onnx",
+        {"boxes": boxes, "labels": labels, "scores": scores, "masks": masks},
+        [3, 240, 320],
+    )
     det = load_detector(path, score_threshold=0.5)
     assert det.layout == "rcnn"
-    got = det(np.zeros((480, 640, 3), np.uint8))  # resized to the fixed 320x240 input, boxes scaled back
+    got = det(
+        np.zeros((480, 640, 3), np.uint8)
+    )  # resized to the fixed 320x240 input, boxes scaled back
     assert len(got) == 1 and got[0].class_name == "chair"
     assert got[0].box == pytest.approx((20, 40, 220, 440))
     assert got[0].mask.shape == (480, 640) and got[0].mask[100, 100] and not got[0].mask[5, 5]
@@ -136,7 +164,10 @@ def test_bad_models_get_clear_errors(tmp_path):
 @pytest.mark.parametrize("fmt", ["ros2-mcap", "ros1"])
 def test_recorded_detection2darray_round_trips(tmp_path, fmt):
     path = tmp_path / ("d.bag" if fmt == "ros1" else "d")
-    dets = [(10.0, 20.0, 110.0, 220.0, 56 if fmt == "ros1" else "chair", 0.75), (0.0, 0.0, 5.0, 5.0, 62 if fmt == "ros1" else "tv", 0.5)]
+    dets = [
+        (10.0, 20.0, 110.0, 220.0, 56 if fmt == "ros1" else "chair", 0.75),
+        (0.0, 0.0, 5.0, 5.0, 62 if fmt == "ros1" else "tv", 0.5),
+    ]
     with BagWriter(path, fmt) as w:
         w.add("/detections", "vision_msgs/msg/Detection2DArray")
         for i in range(3):
@@ -145,7 +176,10 @@ def test_recorded_detection2darray_round_trips(tmp_path, fmt):
         rec = from_topic(b, "/detections")
     assert len(rec) == 3
     got = rec.for_stamp(2 * 10**9)
-    assert [(d.box, d.class_name, d.score) for d in got] == [((10, 20, 110, 220), "chair", 0.75), ((0, 0, 5, 5), "tv", 0.5)]
+    assert [(d.box, d.class_name, d.score) for d in got] == [
+        ((10, 20, 110, 220), "chair", 0.75),
+        ((0, 0, 5, 5), "tv", 0.5),
+    ]
     assert rec.for_stamp(2 * 10**9 + 3_000_000) is got  # nearest within tolerance
 
 
@@ -154,11 +188,23 @@ def test_jsonl_round_trip_and_broken_lines(tmp_path):
 
     d = Detection((1.5, 2, 30, 40), 56, "chair", 0.5, probs=np.array([0.1, 0.9], np.float32))
     path = tmp_path / "d.jsonl"
-    path.write_text(json.dumps({"stamp_ns": 5, "detections": [detection_to_json(d)]}) + "\n{broken\n" + json.dumps({"stamp_ns": 6, "detections": [{"box": [1, 2]}]}) + "\n")
+    path.write_text(
+        json.dumps({"stamp_ns": 5, "detections": [detection_to_json(d)]})
+        + "\n{broken\n"
+        + json.dumps({"stamp_ns": 6, "detections": [{"box": [1, 2]}]})
+        + "\n"
+    )
     rec = from_jsonl(path)
     back = rec.for_stamp(5)[0]
-    assert back.box == d.box and back.class_name == "chair" and back.probs.tolist() == pytest.approx([0.1, 0.9])
-    assert rec.problems["broken line in detections file"] == 1 and rec.problems["broken detection in detections file"] == 1
+    assert (
+        back.box == d.box
+        and back.class_name == "chair"
+        and back.probs.tolist() == pytest.approx([0.1, 0.9])
+    )
+    assert (
+        rec.problems["broken line in detections file"] == 1
+        and rec.problems["broken detection in detections file"] == 1
+    )
     bad = tmp_path / "bad.jsonl"
     bad.write_text("nope\n")
     with pytest.raises(DetectorError, match="no readable line"):

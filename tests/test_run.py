@@ -6,12 +6,10 @@ import json
 import re
 import subprocess
 import sys
-from pathlib import Path
-
-import pytest
-from typer.testing import CliRunner
 
 from conftest import ROOT, YOLOX, need, write_tum_bag
+from typer.testing import CliRunner
+
 from objtrack_cli.cli import app
 
 SAMPLE = ROOT / "sample_data" / "room_loop"
@@ -38,7 +36,9 @@ def test_sample_run_outputs_agree_and_are_deterministic(tmp_path):
     assert run["inputs"][0]["sha256"] and run["versions"]["rosbags"]
     assert sum(1 for r in rows if r["detection_index"] >= 0) == run["summary"]["detections"]
     bb = json.loads((a / "benchbot.json").read_text())
-    assert len(bb["objects"]) == len(objects) and all(len(o["label_probs"]) == len(bb["class_list"]) for o in bb["objects"])
+    assert len(bb["objects"]) == len(objects) and all(
+        len(o["label_probs"]) == len(bb["class_list"]) for o in bb["objects"]
+    )
     assert (a / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -52,16 +52,25 @@ def test_mcap_has_foxglove_channels(tmp_path):
         summary = reader.get_summary()
         schemas = {summary.schemas[c.schema_id].name for c in summary.channels.values()}
         topics = {c.topic: c.message_encoding for c in summary.channels.values()}
-        decisions = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/objtrack/decisions"])]
+        decisions = [
+            json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/objtrack/decisions"])
+        ]
         times = [m.log_time for _, _, m in reader.iter_messages(topics=["/objtrack/objects"])]
-    assert {"foxglove.SceneUpdate", "foxglove.ImageAnnotations", "foxglove.FrameTransforms", "foxglove.CompressedImage"} <= schemas
+    assert {
+        "foxglove.SceneUpdate",
+        "foxglove.ImageAnnotations",
+        "foxglove.FrameTransforms",
+        "foxglove.CompressedImage",
+    } <= schemas
     assert topics["/objtrack/decisions"] == "json" and decisions[0]["action"] == "inserted"
     assert times == sorted(times) and times[0] > 1_600_000_000 * 10**9  # bag time, not wall time
     assert not (out / "map.png").exists()
 
 
 def test_several_bags_in_parallel_and_json_summary(tmp_path):
-    res = run_cli("run", SAMPLE, SAMPLE, "-o", tmp_path / "many", "--jobs", "2", "--json", "--preset", "paper")
+    res = run_cli(
+        "run", SAMPLE, SAMPLE, "-o", tmp_path / "many", "--jobs", "2", "--json", "--preset", "paper"
+    )
     assert res.exit_code == 0, res.output
     lines = [json.loads(line) for line in res.stdout.splitlines() if line.startswith("{")]
     assert len(lines) == 2 and all(s["objects"] > 0 for s in lines)
@@ -86,9 +95,18 @@ def test_config_file_and_flag_precedence(tmp_path):
     cfg = tmp_path / "p.toml"
     cfg.write_text('preset = "paper"\nalpha = 0.7\n[streams]\nsync_tolerance_ms = 40\n')
     out = tmp_path / "c"
-    assert run_cli("run", SAMPLE, "-o", out, "-q", "--no-plot", "--config", cfg, "--alpha", "0.2").exit_code == 0
+    assert (
+        run_cli(
+            "run", SAMPLE, "-o", out, "-q", "--no-plot", "--config", cfg, "--alpha", "0.2"
+        ).exit_code
+        == 0
+    )
     params = json.loads((out / "run.json").read_text())["parameters"]
-    assert params["preset"] == "paper" and params["map"]["alpha"] == 0.2 and params["streams"]["sync_tolerance_ms"] == 40
+    assert (
+        params["preset"] == "paper"
+        and params["map"]["alpha"] == 0.2
+        and params["streams"]["sync_tolerance_ms"] == 40
+    )
     cfg.write_text("alpah = 0.7\n")
     res = run_cli("run", SAMPLE, "-o", tmp_path / "d", "--config", cfg)
     assert res.exit_code == 2 and "alpah" in res.output
@@ -107,7 +125,21 @@ def test_real_cabinet_is_one_object_with_robust_preset(tmp_path, tum_bag):
     counts = {}
     for preset in ("paper", "robust"):
         out = tmp_path / preset
-        assert run_cli("run", tum_bag, "--detections", dets, "-o", out, "-q", "--preset", preset, "--no-plot").exit_code == 0
+        assert (
+            run_cli(
+                "run",
+                tum_bag,
+                "--detections",
+                dets,
+                "-o",
+                out,
+                "-q",
+                "--preset",
+                preset,
+                "--no-plot",
+            ).exit_code
+            == 0
+        )
         objs = json.loads((out / "objects.json").read_text())["objects"]
         counts[preset] = [o for o in objs if o["observations"] >= 3]
     assert len(counts["robust"]) == 1  # one physical cabinet, one map object
@@ -118,11 +150,18 @@ def test_quick_start_command_from_readme(tmp_path):
     """The README's first Quick start command, with the install step skipped (it is installed here)."""
     text = (ROOT / "README.md").read_text()
     block = re.search(r"## Quick start.*?```(?:bash|sh)?\n(.*?)```", text, re.S).group(1)
-    lines = [line.strip() for line in block.splitlines() if line.strip() and not line.startswith("#")]
+    lines = [
+        line.strip() for line in block.splitlines() if line.strip() and not line.startswith("#")
+    ]
     assert len(lines) == 2
     run_part = lines[0].split("&&")[-1].strip()
     assert run_part.startswith("objtrack run sample_data/")
     args = run_part.split()[1:]
-    res = subprocess.run([sys.executable, "-m", "objtrack_cli", *args, "-o", str(tmp_path / "qs")], cwd=ROOT, capture_output=True, text=True)
+    res = subprocess.run(
+        [sys.executable, "-m", "objtrack_cli", *args, "-o", str(tmp_path / "qs")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "qs" / "objects.json").exists()

@@ -17,14 +17,30 @@ runner = CliRunner()
 
 
 def sim(path, *extra):
-    res = runner.invoke(app, ["simulate", str(path), "--width", "160", "--height", "120", "--rate", "5", "-q", *map(str, extra)])
+    res = runner.invoke(
+        app,
+        [
+            "simulate",
+            str(path),
+            "--width",
+            "160",
+            "--height",
+            "120",
+            "--rate",
+            "5",
+            "-q",
+            *map(str, extra),
+        ],
+    )
     assert res.exit_code == 0, res.output
     return path
 
 
 @pytest.fixture(scope="module")
 def exact_bag(tmp_path_factory):
-    return sim(tmp_path_factory.mktemp("s") / "exact", "--no-noise", "--duration", "4", "--seed", "3")
+    return sim(
+        tmp_path_factory.mktemp("s") / "exact", "--no-noise", "--duration", "4", "--seed", "3"
+    )
 
 
 def test_generated_bag_reads_back_exactly(exact_bag):
@@ -37,7 +53,9 @@ def test_generated_bag_reads_back_exactly(exact_bag):
         fs = FrameSource(b)
         frames = list(fs)
     assert len(frames) == len(gt["frames"]) and not fs.drops
-    assert frames[0].K[0, 0] == pytest.approx(gt["intrinsics"]["fx"]) and frames[0].K[1, 2] == pytest.approx(gt["intrinsics"]["cy"])
+    assert frames[0].K[0, 0] == pytest.approx(gt["intrinsics"]["fx"]) and frames[0].K[
+        1, 2
+    ] == pytest.approx(gt["intrinsics"]["cy"])
     checked = 0
     for f, g in zip(frames, gt["frames"], strict=True):
         assert f.stamp_ns == g["stamp_ns"]
@@ -46,7 +64,17 @@ def test_generated_bag_reads_back_exactly(exact_bag):
         v, u = np.nonzero(np.isfinite(f.depth))
         if not len(v):
             continue
-        pts = (f.T_world_cam[:3, :3] @ np.stack([(u - f.K[0, 2]) * f.depth[v, u] / f.K[0, 0], (v - f.K[1, 2]) * f.depth[v, u] / f.K[1, 1], f.depth[v, u]]) + f.T_world_cam[:3, 3:4]).T
+        pts = (
+            f.T_world_cam[:3, :3]
+            @ np.stack(
+                [
+                    (u - f.K[0, 2]) * f.depth[v, u] / f.K[0, 0],
+                    (v - f.K[1, 2]) * f.depth[v, u] / f.K[1, 1],
+                    f.depth[v, u],
+                ]
+            )
+            + f.T_world_cam[:3, 3:4]
+        ).T
         assert pts[:, 2].min() > -0.02
         checked += len(pts)
     assert checked > 1000
@@ -59,7 +87,20 @@ def test_object_pixels_fall_inside_ground_truth_boxes(tmp_path):
     from objtrack_cli.io.frames import FrameSource
     from objtrack_cli.io.recorded import from_topic
 
-    bag = sim(tmp_path / "m", "--no-noise", "--duration", "4", "--seed", "5", "--close-confusion", "0", "--far-confusion", "0", "--miss-rate", "0")
+    bag = sim(
+        tmp_path / "m",
+        "--no-noise",
+        "--duration",
+        "4",
+        "--seed",
+        "5",
+        "--close-confusion",
+        "0",
+        "--far-confusion",
+        "0",
+        "--miss-rate",
+        "0",
+    )
     gt = json.loads((tmp_path / "m.gt.json").read_text())
     boxes: dict[str, list] = {}
     for o in gt["objects"]:
@@ -74,10 +115,21 @@ def test_object_pixels_fall_inside_ground_truth_boxes(tmp_path):
                 z = f.depth[cv, cu]
                 if not np.isfinite(z) or d.class_name not in boxes:
                     continue
-                p = f.T_world_cam[:3, :3] @ np.array([(cu - f.K[0, 2]) * z / f.K[0, 0], (cv - f.K[1, 2]) * z / f.K[1, 1], z]) + f.T_world_cam[:3, 3]
+                p = (
+                    f.T_world_cam[:3, :3]
+                    @ np.array(
+                        [(cu - f.K[0, 2]) * z / f.K[0, 0], (cv - f.K[1, 2]) * z / f.K[1, 1], z]
+                    )
+                    + f.T_world_cam[:3, 3]
+                )
                 total += 1
-                inside += any(np.all(p >= lo - 0.02) and np.all(p <= hi + 0.02) for lo, hi in boxes[d.class_name])
-    assert total > 5 and inside / total > 0.8  # centre pixels of thin/hollow objects may hit what is behind
+                inside += any(
+                    np.all(p >= lo - 0.02) and np.all(p <= hi + 0.02)
+                    for lo, hi in boxes[d.class_name]
+                )
+    assert (
+        total > 5 and inside / total > 0.8
+    )  # centre pixels of thin/hollow objects may hit what is behind
 
 
 def test_same_seed_same_bytes(tmp_path):
@@ -85,7 +137,9 @@ def test_same_seed_same_bytes(tmp_path):
     (tmp_path / "b").mkdir()
     a = sim(tmp_path / "a" / "bag", "--duration", "2", "--seed", "9")
     b = sim(tmp_path / "b" / "bag", "--duration", "2", "--seed", "9")
-    assert (tmp_path / "a" / "bag.gt.json").read_bytes() == (tmp_path / "b" / "bag.gt.json").read_bytes()
+    assert (tmp_path / "a" / "bag.gt.json").read_bytes() == (
+        tmp_path / "b" / "bag.gt.json"
+    ).read_bytes()
     fa, fb = next(a.glob("*.mcap")), next(b.glob("*.mcap"))
     assert fa.read_bytes() == fb.read_bytes()
 
@@ -109,30 +163,85 @@ def test_sim_detector_error_rates_follow_flags():
     _, n_all = wrong_rate(SimDetectorParams(miss_rate=0.0))
     _, n_half = wrong_rate(SimDetectorParams(miss_rate=0.5))
     assert n_half < 0.7 * n_all
-    assert simulate_detections(seg, depth, {1: "chair"}, SimDetectorParams(min_pixels=10**6), np.random.default_rng(0), []) == []
+    assert (
+        simulate_detections(
+            seg,
+            depth,
+            {1: "chair"},
+            SimDetectorParams(min_pixels=10**6),
+            np.random.default_rng(0),
+            [],
+        )
+        == []
+    )
 
 
 def test_eval_on_hand_built_maps():
-    gt = [GtEntry(1, "chair", np.array([[0, 0, 0], [1, 1, 1.0]])), GtEntry(2, "tv", np.array([[3, 0, 0], [4, 1, 1.0]]))]
-    perfect = [MapEntry((g.aabb[0] + g.aabb[1]) / 2, g.class_name, g.aabb.copy(), {g.class_name: 1.0}) for g in gt]
+    gt = [
+        GtEntry(1, "chair", np.array([[0, 0, 0], [1, 1, 1.0]])),
+        GtEntry(2, "tv", np.array([[3, 0, 0], [4, 1, 1.0]])),
+    ]
+    perfect = [
+        MapEntry((g.aabb[0] + g.aabb[1]) / 2, g.class_name, g.aabb.copy(), {g.class_name: 1.0})
+        for g in gt
+    ]
     m = evaluate(perfect, gt)
-    assert m["f1"] == 1 and m["class_f1"] == 1 and m["omq"] == pytest.approx(1) and m["duplicates"] == 0
+    assert (
+        m["f1"] == 1
+        and m["class_f1"] == 1
+        and m["omq"] == pytest.approx(1)
+        and m["duplicates"] == 0
+    )
     relabelled = [MapEntry(perfect[0].center, "bench", perfect[0].aabb, {"bench": 1.0}), perfect[1]]
     m = evaluate(relabelled, gt)
     assert m["f1"] == 1 and m["class_accuracy"] == 0.5 and m["omq"] == pytest.approx(0.5, abs=1e-4)
-    shifted = [MapEntry(p.center + [0.5, 0, 0], p.class_name, p.aabb + [0.5, 0, 0], p.label_probs) for p in perfect]
+    shifted = [
+        MapEntry(p.center + np.array([0.5, 0, 0]), p.class_name, p.aabb + np.array([0.5, 0, 0]), p.label_probs)
+        for p in perfect
+    ]
     m = evaluate(shifted, gt, gate=0.6)
-    assert m["matched"] == 2 and m["omq"] == pytest.approx(np.sqrt(1 / 3), abs=1e-4)  # IoU of a half-shifted unit cube: 0.5/1.5
+    assert m["matched"] == 2 and m["omq"] == pytest.approx(
+        np.sqrt(1 / 3), abs=1e-4
+    )  # IoU of a half-shifted unit cube: 0.5/1.5
     dup = [*perfect, MapEntry(perfect[0].center + 0.1, "chair", perfect[0].aabb, {"chair": 0.5})]
     m = evaluate(dup, gt)
-    assert m["duplicates"] == 1 and m["precision"] == pytest.approx(2 / 3, abs=1e-4) and m["omq"] == pytest.approx(2 / 2.5, abs=1e-4)
+    assert (
+        m["duplicates"] == 1
+        and m["precision"] == pytest.approx(2 / 3, abs=1e-4)
+        and m["omq"] == pytest.approx(2 / 2.5, abs=1e-4)
+    )
 
 
 def test_compare_outputs_and_objectness_claim(tmp_path):
     """Close-range confusions: objectness at the paper's alpha beats maxprob and latest on class accuracy."""
-    bag = sim(tmp_path / "pa", "--scenario", "paper-approach", "--seed", "1", "--close-confusion", "0.8", "--far-confusion", "0")
+    bag = sim(
+        tmp_path / "pa",
+        "--scenario",
+        "paper-approach",
+        "--seed",
+        "1",
+        "--close-confusion",
+        "0.8",
+        "--far-confusion",
+        "0",
+    )
     out = tmp_path / "cmp"
-    res = runner.invoke(app, ["compare", str(bag), "--detections-topic", "/detections/sim", "--alpha", "0.4", "--label-policy", "objectness,maxprob,latest", "-o", str(out), "--json"])
+    res = runner.invoke(
+        app,
+        [
+            "compare",
+            str(bag),
+            "--detections-topic",
+            "/detections/sim",
+            "--alpha",
+            "0.4",
+            "--label-policy",
+            "objectness,maxprob,latest",
+            "-o",
+            str(out),
+            "--json",
+        ],
+    )
     assert res.exit_code == 0, res.output
     rows = {r["label_policy"]: r for r in json.loads(res.stdout)}
     assert rows["objectness"]["class_accuracy"] >= rows["maxprob"]["class_accuracy"]
@@ -142,7 +251,32 @@ def test_compare_outputs_and_objectness_claim(tmp_path):
     assert (out / "compare.png").read_bytes()[:4] == b"\x89PNG"
 
     # Far-range confusions instead: the paper's assumption fails and objectness is no better than latest.
-    far = sim(tmp_path / "far", "--scenario", "paper-approach", "--seed", "1", "--close-confusion", "0", "--far-range", "1.5", "--far-confusion", "0.9")
-    res = runner.invoke(app, ["compare", str(far), "--detections-topic", "/detections/sim", "--label-policy", "objectness,latest", "-o", str(tmp_path / "cmp2"), "--json"])
+    far = sim(
+        tmp_path / "far",
+        "--scenario",
+        "paper-approach",
+        "--seed",
+        "1",
+        "--close-confusion",
+        "0",
+        "--far-range",
+        "1.5",
+        "--far-confusion",
+        "0.9",
+    )
+    res = runner.invoke(
+        app,
+        [
+            "compare",
+            str(far),
+            "--detections-topic",
+            "/detections/sim",
+            "--label-policy",
+            "objectness,latest",
+            "-o",
+            str(tmp_path / "cmp2"),
+            "--json",
+        ],
+    )
     rows = {r["label_policy"]: r for r in json.loads(res.stdout)}
     assert rows["objectness"]["class_accuracy"] <= rows["latest"]["class_accuracy"]

@@ -187,8 +187,15 @@ class Bag:
         store = default_typestore(ros1)
         # AnyReader picks ROS1 by the ".bag" suffix only; we sniffed the bytes instead.
         path = self.path
-        if ros1 and path.suffix != ".bag":
-            raise BagError(f"{path}: a ROS1 bag must end in .bag for rosbags; rename it")
+        if ros1 != (path.suffix == ".bag"):
+            # AnyReader decides by suffix; show it the container under a name that says the truth.
+            import tempfile
+
+            link_dir = Path(tempfile.mkdtemp(prefix="objtrack-bag-"))
+            link = link_dir / ("bag.bag" if ros1 else "bag")
+            link.symlink_to(path.resolve())
+            self._closers.append(lambda: (link.unlink(), link_dir.rmdir()))
+            path = link
         try:
             reader = AnyReader([path], default_typestore=store)
             with warnings.catch_warnings(record=True) as caught:

@@ -24,6 +24,16 @@ DEPTH_ENCODINGS = {"16uc1", "mono16", "32fc1"}
 UNSUPPORTED_COMPRESSION = ("qoi", "rvl", "h264", "h265", "hevc", "av1", "theora")
 
 
+def _imdecode(data: bytes) -> np.ndarray | None:
+    """OpenCV's decoder, with None for empty or corrupt bytes instead of an exception."""
+    if not data:
+        return None
+    try:
+        return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        return None
+
+
 def image_kind(msgtype: str, msg) -> str:
     """What one message of an image topic holds: color | depth | mono | unsupported:<why>."""
     if msgtype.endswith("/CompressedImage"):
@@ -70,7 +80,7 @@ def decode_color(msgtype: str, msg) -> np.ndarray:
             raise DecodeError(
                 f"unsupported image compression {msg.format!r}; objtrack reads jpeg and png"
             )
-        img = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_UNCHANGED)
+        img = _imdecode(bytes(msg.data))
         if img is None:
             raise DecodeError(f"corrupt {msg.format or 'compressed'} image bytes")
         if img.ndim == 2:
@@ -124,7 +134,7 @@ def decode_depth(msgtype: str, msg) -> np.ndarray:
             if len(data) < 12:
                 raise DecodeError("compressedDepth message shorter than its 12-byte header")
             _fmt, quant_a, quant_b = struct.unpack_from("<iff", data, 0)
-            img = cv2.imdecode(np.frombuffer(data[12:], np.uint8), cv2.IMREAD_UNCHANGED)
+            img = _imdecode(data[12:])
             if img is None:
                 raise DecodeError("corrupt compressedDepth PNG bytes")
             if fmt.startswith("32fc1"):
@@ -134,7 +144,7 @@ def decode_depth(msgtype: str, msg) -> np.ndarray:
                 out[img == 0] = np.nan
                 return _clean_metres(out)
             return _mm_to_m(img)
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        img = _imdecode(data)
         if img is None:
             raise DecodeError(f"corrupt {msg.format!r} depth bytes")
         if img.dtype != np.uint16 or img.ndim != 2:

@@ -185,9 +185,9 @@ def _quiet_import():
     try:
         with open(os.devnull, "w") as devnull:
             os.dup2(devnull.fileno(), 1)
-            import pybullet
-
             import ctypes
+
+            import pybullet
 
             ctypes.CDLL(None).fflush(None)  # the C library's buffer goes to /dev/null too
     finally:
