@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 
 from objtrack_cli.io.bags import Bag
 from objtrack_cli.io.frames import FrameSource
@@ -46,7 +47,7 @@ def ours(path, rgb: bool) -> tuple[int, float]:
 
 
 def main() -> None:
-    path = sys.argv[1]
+    path = Path(sys.argv[1])
     nb, tb = bare(path)
     n1, t1 = ours(path, True)
     n2, t2 = ours(path, False)
