@@ -715,15 +715,9 @@ def run(
     else:
         for b, o in zip(bags, targets, strict=True):
             with _progress(0, quiet or json_out, "run") as tick:
-                bar = None if tick is None else tick
-
-                def progress(done, total, objects, _bar=bar, _state=None):
-                    if _state is None:
-                        _state = {"last": 0}
-                    step = done - _state["last"]
-                    _state["last"] = done
-                    if _bar is not None:
-                        _bar(step, objects)
+                # run_bag reports once per frame: one step each, with the objects so far.
+                def progress(_done, _total, objects, _tick=tick):
+                    _tick(1, objects)
 
                 summaries.append(run_bag(b, o, settings, outputs, progress))
     failed = [s for s in summaries if "error" in s]

@@ -17,7 +17,7 @@ import numpy as np
 
 from objtrack_cli.core.types import Detection
 from objtrack_cli.errors import DetectorError
-from objtrack_cli.io.labels import COCO80, coco91, name_of, read_labels
+from objtrack_cli.io.labels import COCO80, coco91, name_of, names_from, read_labels
 
 FORMATS = ("auto", "yolox", "ultralytics", "yolov5", "rcnn", "picodet")
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
@@ -363,13 +363,7 @@ def _metadata_names(session) -> list[str] | None:
         data = ast.literal_eval(raw)
     except (ValueError, SyntaxError):
         return None
-    if isinstance(data, dict):
-        size = max(int(k) for k in data) + 1
-        names = [f"class_{i}" for i in range(size)]
-        for k, v in data.items():
-            names[int(k)] = str(v)
-        return names
-    return [str(v) for v in data]
+    return names_from(data)
 
 
 def _sniff_layout(session, probe_outputs) -> str:

@@ -586,7 +586,7 @@ class FrameSource:
                 msg = bag.decode(s.rgb, rgb_raw)
                 w, h = int(getattr(msg, "width", 0)), int(getattr(msg, "height", 0))
                 if not w:
-                    w, h = rgb().shape[1], rgb().shape[0]
+                    h, w = rgb().shape[:2]
                     self.size = (w, h)
             depth_fn = self._depth_loader(depth_type, dmsg, w, h)
         except DecodeError as err:

@@ -42,17 +42,22 @@ def read_labels(path: str | Path) -> list[str]:
             data = json.loads(text_s)
         except json.JSONDecodeError as err:
             raise ConfigError(f"--labels {p}: invalid JSON ({err})") from err
-        if isinstance(data, dict):
-            size = max(int(k) for k in data) + 1 if data else 0
-            names = [f"class_{i}" for i in range(size)]
-            for k, v in data.items():
-                names[int(k)] = str(v)
-            return names
-        return [str(v) for v in data]
+        return names_from(data)
     names = [line.strip() for line in text.splitlines() if line.strip()]
     if not names:
         raise ConfigError(f"--labels {p}: no class names in file")
     return names
+
+
+def names_from(data) -> list[str]:
+    """Class names from a JSON/metadata list, or an {id: name} mapping (gaps named class_<id>)."""
+    if isinstance(data, dict):
+        size = max(int(k) for k in data) + 1 if data else 0
+        names = [f"class_{i}" for i in range(size)]
+        for k, v in data.items():
+            names[int(k)] = str(v)
+        return names
+    return [str(v) for v in data]
 
 
 def name_of(names: list[str], class_id: int) -> str:
