@@ -1,6 +1,16 @@
 """Per-detection map update time against map size, for both presets and reproj-iou vs iou3d.
 
-python benchmarks/bench_map.py [--sizes 100,1000,10000,100000]
+python benchmarks/bench_map.py [--sizes 100,1000,10000,100000] [--reps 300] [--per-frame 4]
+
+Two layouts of the stored objects, because the nearest-neighbour search behaves differently:
+- building: objects on floors of a building (about one per 2 m^2, heights 0-2 m per floor);
+  each frame looks at a stored object from 1-4 m away and detects it and the stored objects
+  around it that are in view (up to --per-frame), each either re-observed with a few
+  centimetres of noise (70%, the common case in a run) or displaced into a new object (30%);
+- sparse: objects scattered through a volume hundreds of metres wide and every detection is
+  far from all of them (every one is inserted).
+Timed is one `ObjectMap.update` call per frame, as `run` makes them; reported is that time
+divided by the frame's detections.
 """
 
 from __future__ import annotations
@@ -12,59 +22,119 @@ import numpy as np
 
 from objtrack_cli.core import Camera, Detection, ObjectMap, Observation, preset
 
+K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
+W, H = 640, 480
 
-def fill(omap: ObjectMap, n: int, rng) -> None:
-    cam = Camera(np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]]), 640, 480, np.eye(4))
+
+def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """World-from-camera pose with the optical axis from eye to target, image y down."""
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, y, z])
+    T[:3, 3] = eye
+    return T
+
+
+def observation(p: np.ndarray, size: float, cam: Camera, i: int, rng) -> Observation | None:
+    """What a detector + lift would give for an object of `size` metres at world point p."""
+    pc = cam.T_world_cam[:3, :3].T @ (p - cam.T_world_cam[:3, 3])
+    if pc[2] < 0.3:
+        return None
+    u, v = K[0, 0] * pc[0] / pc[2] + K[0, 2], K[1, 1] * pc[1] / pc[2] + K[1, 2]
+    half = K[0, 0] * size / (2 * pc[2])
+    box = (u - half, v - half, u + half, v + half)
+    det = Detection(box, 56, "chair", float(rng.uniform(0.3, 0.95)))
+    return Observation(det, p, float(pc[2]), (size, size), i, i, box)
+
+
+def layout(kind: str, n: int, rng) -> np.ndarray:
+    if kind == "building":
+        side = np.sqrt(2.0 * n / 3)  # three floors, one object per 2 m^2
+        floor = rng.integers(0, 3, n) * 3.0
+        return np.column_stack(
+            [rng.uniform(0, side, n), rng.uniform(0, side, n), floor + rng.uniform(0, 2, n)]
+        )
     side = max(10.0, np.sqrt(n) * 1.5)
-    pts = np.column_stack(
+    return np.column_stack(
         [rng.uniform(-side, side, n), rng.uniform(-side, side, n), rng.uniform(0.5, 30, n)]
     )
-    for i, p in enumerate(pts):
-        det = Detection((0, 0, 10, 10), 0, "chair", 0.5)
-        obs = Observation(det, p, float(p[2]), (0.4, 0.4), i, i, (0, 0, 10, 10))
-        omap._insert(obs, 0.5, 0.5, 0.5, cam)
 
 
-def bench(name: str, assoc: str, n: int, reps: int = 300) -> tuple[float, float]:
+def bench(
+    name: str, assoc: str, kind: str, n: int, reps: int, per_frame: int
+) -> tuple[float, float]:
     rng = np.random.default_rng(0)
-    params = preset(name).with_(association=assoc, merge_duplicates=False)
-    omap = ObjectMap(params)
-    fill(omap, n, rng)
-    cam = Camera(np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]]), 640, 480, np.eye(4))
+    omap = ObjectMap(preset(name).with_(association=assoc))
+    pts = layout(kind, n, rng)
+    overview = Camera(K, W, H, np.eye(4))
+    for i, p in enumerate(pts):
+        det = Detection((0, 0, 10, 10), 56, "chair", 0.5)
+        omap._insert(Observation(det, p, 2.0, (0.4, 0.4), i, i, det.box), 0.5, 0.5, 0.5, overview)
     times = []
-    for i in range(reps):
-        z = rng.uniform(1, 5)
-        x, y = rng.uniform(-1, 1, 2)
-        u, v = 320 + 500 * x / z, 240 + 500 * y / z
-        det = Detection((u - 40, v - 40, u + 40, v + 40), 0, "chair", float(rng.uniform(0.3, 0.9)))
-        obs = Observation(det, np.array([x, y, z]), z, (80 * z / 500, 80 * z / 500), i, i, det.box)
+    i = n
+    while len(times) < reps:
+        i += 1
+        if kind == "building":
+            target = pts[rng.integers(n)]
+            eye = target + np.append(rng.normal(size=2), 0.3)
+            eye = target + (eye - target) / np.linalg.norm(eye - target) * rng.uniform(1, 4)
+            cam = Camera(K, W, H, look_at(eye, target))
+            near = np.argsort(np.linalg.norm(pts - target, axis=1))[: 3 * per_frame]
+            seen = [pts[j] for j in near]
+            moved = rng.uniform(size=len(seen)) < 0.3
+            seen = [
+                q + (rng.uniform(-1, 1, 3) if m else rng.normal(0, 0.03, 3))
+                for q, m in zip(seen, moved, strict=True)
+            ]
+        else:
+            cam = Camera(K, W, H, np.eye(4))
+            seen = [np.array([*rng.uniform(-1, 1, 2), rng.uniform(1, 5)]) for _ in range(per_frame)]
+        frame = [o for q in seen if (o := observation(q, 0.4, cam, i, rng)) is not None]
+        frame = [
+            o for o in frame if 0 <= o.box[0] and o.box[2] <= W and 0 <= o.box[1] and o.box[3] <= H
+        ]
+        frame = frame[:per_frame]
+        if not frame:
+            continue
         t = time.perf_counter()
-        omap.update([obs], cam, frame_index=i, stamp_ns=i)
-        times.append(time.perf_counter() - t)
+        omap.update(frame, cam, frame_index=i, stamp_ns=i)
+        times.append((time.perf_counter() - t) / len(frame))
     t = np.array(times) * 1e6
     return float(np.median(t)), float(np.percentile(t, 99))
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="100,1000,10000,100000")
-    sizes = [int(s) for s in ap.parse_args().sizes.split(",")]
-    print(f"{'preset':8s} {'association':12s} {'objects':>8s} {'median us':>10s} {'p99 us':>8s}")
+    ap.add_argument("--reps", type=int, default=300, help="timed frames per case")
+    ap.add_argument("--per-frame", type=int, default=4, help="detections per frame")
+    args = ap.parse_args()
+    sizes = [int(s) for s in args.sizes.split(",")]
+    print(
+        f"{'preset':7s} {'association':11s} {'layout':8s} {'objects':>8s} "
+        f"{'median us':>9s} {'p99 us':>8s}"
+    )
     res = {}
-    for name, native in (("paper", "reproj-iou"), ("robust", "hybrid")):
-        for assoc in (native, "iou3d"):
+    runs = [("paper", "reproj-iou"), ("paper", "iou3d"), ("robust", "hybrid"), ("robust", "iou3d")]
+    for kind in ("building", "sparse"):
+        for name, assoc in runs:
             for n in sizes:
-                med, p99 = bench(name, assoc, n)
-                res[(name, assoc, n)] = med
-                print(f"{name:8s} {assoc:12s} {n:8d} {med:10.1f} {p99:8.1f}")
-    for name, native in (("paper", "reproj-iou"), ("robust", "hybrid")):
-        if 1000 in sizes and sizes[-1] > 1000:
+                med, p99 = bench(name, assoc, kind, n, args.reps, args.per_frame)
+                res[(name, assoc, kind, n)] = med
+                print(f"{name:7s} {assoc:11s} {kind:8s} {n:8d} {med:9.1f} {p99:8.1f}")
+    big, ref = sizes[-1], 1000 if 1000 in sizes else sizes[0]
+    for kind in ("building", "sparse"):
+        for name, native in (("paper", "reproj-iou"), ("robust", "hybrid")):
+            growth = res[(name, native, kind, big)] / res[(name, native, kind, ref)]
+            ratio = res[(name, "iou3d", kind, big)] / res[(name, native, kind, big)]
             print(
-                f"{name}: growth {sizes[-1]} / 1000 objects = {res[(name, native, sizes[-1])] / res[(name, native, 1000)]:.2f}x"
+                f"{kind:8s} {name:6s}: growth {ref} -> {big} objects {growth:.2f}x; "
+                f"iou3d / {native} at {big}: {ratio:.2f}x"
             )
-        print(
-            f"{name}: iou3d / {native} at {sizes[-1]} objects = {res[(name, 'iou3d', sizes[-1])] / res[(name, native, sizes[-1])]:.2f}x"
-        )
 
 
 if __name__ == "__main__":

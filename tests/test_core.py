@@ -121,23 +121,39 @@ def test_project_box_behind_and_outside():
     assert box == pytest.approx((270, 190, 370, 290))
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(
     pts=st.lists(st.tuples(finite, finite, finite), min_size=1, max_size=400),
     q=st.tuples(finite, finite, finite),
     k=st.integers(1, 5),
+    radius=st.sampled_from([math.inf, 0.5, 3.0]),
 )
-def test_spatial_index_matches_brute_force(pts, q, k):
-    idx = SpatialIndex(cell=0.7)
-    for i, p in enumerate(pts):
+def test_spatial_index_matches_brute_force(pts, q, k, radius):
+    """Inserts, queries (which build the snapshot tree), then moves and removes that leave
+    stale tree entries: answers must still equal a brute-force search."""
+    idx = SpatialIndex()
+    P = np.array(pts, dtype=float)
+    alive = np.ones(len(P), dtype=bool)
+    for i, p in enumerate(P):
         idx.insert(i, p)
-    for i in range(0, len(pts), 3):
-        idx.move(i, np.array(pts[i]) * 0.5)
-    P = np.array([np.array(p) * (0.5 if i % 3 == 0 else 1.0) for i, p in enumerate(pts)])
-    d = np.linalg.norm(P - np.array(q), axis=1)
-    want = sorted(d)[:k]
-    got = [dist for _, dist in idx.nearest(q, k)]
-    assert got == pytest.approx(want)
+    idx.nearest(q, k)  # builds the snapshot tree once there are enough objects
+    queries = np.array([q, P[0], P[-1] + 0.1])
+    early = idx.prefetch(queries, k, radius)  # answered after the changes below
+    for i in range(0, len(P), 3):
+        P[i] *= 0.5
+        idx.move(i, P[i])
+    for i in range(1, len(P), 7):
+        idx.remove(i)
+        alive[i] = False
+
+    def brute(query):
+        d = np.linalg.norm(P - np.array(query), axis=1)
+        return sorted(x for x, a in zip(d, alive, strict=True) if a and x <= radius)[:k]
+
+    for n, query in enumerate(queries):
+        assert [dist for _, dist in idx.nearest(query, k, radius)] == pytest.approx(brute(query))
+        assert [dist for _, dist in early.nearest(n)] == pytest.approx(brute(query))
+    assert len(idx) == int(alive.sum())
 
 
 # ------------------------------------------------------------------ the paper's experiment

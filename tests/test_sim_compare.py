@@ -196,7 +196,12 @@ def test_eval_on_hand_built_maps():
     m = evaluate(relabelled, gt)
     assert m["f1"] == 1 and m["class_accuracy"] == 0.5 and m["omq"] == pytest.approx(0.5, abs=1e-4)
     shifted = [
-        MapEntry(p.center + np.array([0.5, 0, 0]), p.class_name, p.aabb + np.array([0.5, 0, 0]), p.label_probs)
+        MapEntry(
+            p.center + np.array([0.5, 0, 0]),
+            p.class_name,
+            p.aabb + np.array([0.5, 0, 0]),
+            p.label_probs,
+        )
         for p in perfect
     ]
     m = evaluate(shifted, gt, gate=0.6)

@@ -110,13 +110,16 @@ def to_camera(p_world: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
     return R.T @ (np.asarray(p_world, dtype=float) - T_world_cam[:3, 3])
 
 
-def project_point(p_world: np.ndarray, camera: Camera) -> tuple[float, float, float] | None:
+def project_point(p_world, camera: Camera) -> tuple[float, float, float] | None:
     """p = K [R|t] P, with [R|t] the camera-from-world transform. None behind the camera."""
-    pc = to_camera(p_world, camera.T_world_cam)
-    if pc[2] <= NEAR_PLANE_M:
+    r00, r01, r02, r10, r11, r12, r20, r21, r22, tx, ty, tz, fx, fy, cx, cy = camera.projector
+    dx, dy, dz = float(p_world[0]) - tx, float(p_world[1]) - ty, float(p_world[2]) - tz
+    z = r20 * dx + r21 * dy + r22 * dz
+    if z <= NEAR_PLANE_M:
         return None
-    K = camera.K
-    return (K[0, 0] * pc[0] / pc[2] + K[0, 2], K[1, 1] * pc[1] / pc[2] + K[1, 2], float(pc[2]))
+    x = r00 * dx + r01 * dy + r02 * dz
+    y = r10 * dx + r11 * dy + r12 * dz
+    return (fx * x / z + cx, fy * y / z + cy, z)
 
 
 def lift(
@@ -148,7 +151,7 @@ def lift(
 
 
 def project_box(
-    position: np.ndarray, size: tuple[float, float], camera: Camera
+    position, size: tuple[float, float], camera: Camera
 ) -> tuple[float, float, float, float] | None:
     """Rebuild a stored object's 2D box in `camera`: its metric extent drawn at its projected centre.
 
@@ -156,17 +159,21 @@ def project_box(
     say how the box is rebuilt. We keep the object's metric width/height and draw them,
     fronto-parallel, at the projected centre, then clip to the image. Objects behind the
     camera, or whose box lies wholly outside the image, get None (they are not in view).
+    Plain floats, not numpy: it runs for k candidates of every detection, where numpy's
+    per-call overhead on 3-vectors would dominate.
     """
     got = project_point(position, camera)
     if got is None:
         return None
     u, v, z = got
-    hw = size[0] * camera.fx / (2 * z)
-    hh = size[1] * camera.fy / (2 * z)
-    box = clip_box((u - hw, v - hh, u + hw, v + hh), camera.width, camera.height)
-    if box[2] - box[0] <= 0 or box[3] - box[1] <= 0:
+    hw = size[0] * camera.projector[12] / (2 * z)
+    hh = size[1] * camera.projector[13] / (2 * z)
+    w, h = float(camera.width), float(camera.height)
+    x1, y1 = min(max(u - hw, 0.0), w), min(max(v - hh, 0.0), h)
+    x2, y2 = min(max(u + hw, 0.0), w), min(max(v + hh, 0.0), h)
+    if x2 <= x1 or y2 <= y1:
         return None
-    return box
+    return (x1, y1, x2, y2)
 
 
 def iou_2d(a, b) -> float:
@@ -191,23 +198,31 @@ def iou_2d_many(boxes: np.ndarray, box) -> np.ndarray:
         return np.where(union > 0, inter / union, 0.0)
 
 
-def world_aabb(
-    position: np.ndarray, size: tuple[float, float], T_world_cam: np.ndarray
-) -> np.ndarray:
-    """Axis-aligned world box (2, 3) of an observation: its camera-frame extent (w, h, and
-    min(w, h) for the unseen depth) rotated into the world."""
+def world_aabb(position, size: tuple[float, float], T_world_cam: np.ndarray) -> tuple:
+    """Axis-aligned world box of an observation as (min xyz, max xyz): its camera-frame extent
+    (w, h, and min(w, h) for the unseen depth) rotated into the world."""
     w, h = size
-    half = np.array([w, h, min(w, h)]) / 2
-    half_world = np.abs(T_world_cam[:3, :3]) @ half
-    return np.stack([position - half_world, position + half_world])
+    half = (w / 2, h / 2, min(w, h) / 2)
+    R = T_world_cam[:3, :3].tolist()
+    lo, hi = [], []
+    for axis in range(3):
+        r = R[axis]
+        e = abs(r[0]) * half[0] + abs(r[1]) * half[1] + abs(r[2]) * half[2]
+        c = float(position[axis])
+        lo.append(c - e)
+        hi.append(c + e)
+    return tuple(lo), tuple(hi)
 
 
-def iou_3d(a: np.ndarray, b: np.ndarray) -> float:
-    """IoU of two axis-aligned boxes given as (2, 3) [min, max] arrays."""
-    inter = np.clip(np.minimum(a[1], b[1]) - np.maximum(a[0], b[0]), 0, None)
-    vi = float(np.prod(inter))
-    if vi <= 0:
-        return 0.0
-    va = float(np.prod(a[1] - a[0]))
-    vb = float(np.prod(b[1] - b[0]))
+def iou_3d(a, b) -> float:
+    """IoU of two axis-aligned boxes given as ((min x, y, z), (max x, y, z))."""
+    (alo, ahi), (blo, bhi) = a, b
+    vi = va = vb = 1.0
+    for i in range(3):
+        e = min(ahi[i], bhi[i]) - max(alo[i], blo[i])
+        if e <= 0:
+            return 0.0
+        vi *= e
+        va *= ahi[i] - alo[i]
+        vb *= bhi[i] - blo[i]
     return vi / (va + vb - vi)

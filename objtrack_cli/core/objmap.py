@@ -115,7 +115,7 @@ class ObjectMap:
         self.params = (params or preset()).validate()
         self.class_names = list(class_names) if class_names else None
         self.objects: dict[int, MapObject] = {}
-        self._index = SpatialIndex(cell=1.0)
+        self._index = SpatialIndex()
         self._aabb: dict[int, np.ndarray] = {}
         self._log_other: dict[int, float] = {}
         self._next_id = 1
@@ -162,22 +162,31 @@ class ObjectMap:
                 key=lambda i: (-(observations[i].detection.score if observations[i] else 0), i)
             )
         matched: set[int] = set()
-        touched: list[int] = []
+        touched: dict[int, set[int]] = {}  # object -> the stored objects its detection met
         results: dict[int, Decision] = {}
+        lifted = [i for i in order if observations[i] is not None]
+        # One tree query for the whole frame; each answer is completed against the map as
+        # it stands when that detection's turn comes.
+        slot = {i: n for n, i in enumerate(lifted)}
+        near = self._index.prefetch(
+            np.array([observations[i].position for i in lifted], dtype=float).reshape(-1, 3),
+            self.params.k,
+        )
         for i in order:
             obs = observations[i]
             if obs is None:
                 why = (reasons or {}).get(i, "not lifted")
                 results[i] = Decision(frame_index, stamp_ns, i, "skipped", reason=why)
                 continue
-            decision = self._associate(obs, camera, i, matched)
+            decision = self._associate(obs, camera, i, matched, near.nearest(slot[i]))
             results[i] = decision
             if decision.object_id is not None:
                 matched.add(decision.object_id)
-                touched.append(decision.object_id)
+                met = touched.setdefault(decision.object_id, set())
+                met.update(c["id"] for c in decision.candidates)
         decisions = [results[i] for i in range(len(observations))]
         if self.params.merge_duplicates and touched:
-            decisions.extend(self._merge(sorted(set(touched)), camera, frame_index, stamp_ns))
+            decisions.extend(self._merge(touched, camera, frame_index, stamp_ns))
         return decisions
 
     def snapshot(self) -> list[MapObject]:
@@ -207,7 +216,12 @@ class ObjectMap:
         return p.gate
 
     def _associate(
-        self, obs: Observation, camera: Camera, index: int, matched: set[int]
+        self,
+        obs: Observation,
+        camera: Camera,
+        index: int,
+        matched: set[int],
+        neighbours: list[tuple[int, float]],
     ) -> Decision:
         p = self.params
         s_new, s_poc, s_depth = self._scores(obs)
@@ -218,52 +232,54 @@ class ObjectMap:
             return Decision(obs.frame_index, obs.stamp_ns, index, "inserted", oid, **base)
 
         thr = p.iou_threshold
+        assoc = p.association
         aabb_new = (
-            geo.world_aabb(obs.position, obs.size, camera.T_world_cam)
-            if p.association == "iou3d"
-            else None
+            geo.world_aabb(obs.position, obs.size, camera.T_world_cam) if assoc == "iou3d" else None
         )
         best: tuple[float, int, float, float] | None = None
         candidates = []
-        for oid, dist in self._index.nearest(obs.position, p.k):
+        hybrid = assoc == "hybrid"
+        gated = hybrid or assoc == "centroid"
+        ext_new = _extent(obs.size)
+        for oid, dist in neighbours:
             o = self.objects[oid]
-            if p.association == "iou3d":
+            # hybrid: the gate grows with the larger of the two objects
+            gate = max(p.gate, p.gate_scale * max(_extent(o.size), ext_new)) if hybrid else p.gate
+            if assoc == "iou3d":
                 overlap = geo.iou_3d(aabb_new, self._aabb[oid])
                 hit = overlap > thr
             else:
                 box = geo.project_box(o.position, o.size, camera)
                 overlap = geo.iou_2d(box, obs.box) if box is not None else 0.0
-                if p.association == "reproj-iou":
+                if assoc == "reproj-iou":
                     hit = overlap > thr
-                elif p.association == "centroid":
-                    hit = dist <= p.gate
+                elif assoc == "centroid":
+                    hit = dist <= gate
                 else:  # hybrid: a realistic IoU, or a 3D gate scaled by the object's size
-                    hit = overlap >= thr or dist <= self._gate(o.size, obs.size)
-            compatible = (
-                not p.class_compatible
-                or o.class_name == det.class_name
-                or _size_ratio(o.size, obs.size) <= p.max_size_ratio
+                    hit = overlap >= thr or dist <= gate
+            ok = (
+                hit
+                and (
+                    not p.class_compatible
+                    or o.class_name == det.class_name
+                    or _size_ratio(o.size, obs.size) <= p.max_size_ratio
+                )
+                and not (p.one_to_one and oid in matched)
             )
-            taken = p.one_to_one and oid in matched
-            ok = hit and compatible and not taken
             candidates.append(
                 {
                     "id": oid,
                     "class": o.class_name,
-                    "iou": round(float(overlap), 6),
-                    "distance": round(dist, 6),
-                    "s_stored": round(o.s_obj, 6),
-                    "match": bool(ok),
+                    "iou": overlap,
+                    "distance": dist,
+                    "s_stored": o.s_obj,
+                    "match": ok,
                 }
             )
             if ok:
-                rank = float(overlap) - (
-                    dist / self._gate(o.size, obs.size)
-                    if p.association in ("centroid", "hybrid")
-                    else 0.0
-                )
+                rank = overlap - dist / gate if gated else overlap
                 if best is None or rank > best[0]:
-                    best = (rank, oid, float(overlap), dist)
+                    best = (rank, oid, overlap, dist)
         if best is None:
             oid = self._insert(obs, s_new, s_poc, s_depth, camera)
             return Decision(
@@ -382,29 +398,45 @@ class ObjectMap:
         if self.params.fuse_position:
             # Depth noise of structured-light/ToF sensors grows roughly with d^2.
             w = 1.0 / max(obs.distance, 0.5) ** 2
-            pos = np.asarray(obs.position, dtype=float)
-            size = np.asarray(obs.size, dtype=float)
             if o.fused_sum is None:
-                o.fused_sum = np.zeros(5)
-            o.fused_sum += w * np.concatenate([pos, size])
+                o.fused_sum = [0.0] * 5
+            fs = o.fused_sum
+            for i, v in enumerate((*map(float, obs.position), *obs.size)):
+                fs[i] += w * v
             o.fused_weight += w
-            mean = o.fused_sum / o.fused_weight
-            o.position = mean[:3]
-            o.size = (float(mean[3]), float(mean[4]))
+            self._set_fused(o)
         self._index.move(o.id, o.position)
-        self._aabb[o.id] = geo.world_aabb(o.position, o.size, camera.T_world_cam)
+        if self.params.association == "iou3d":
+            self._aabb[o.id] = geo.world_aabb(o.position, o.size, camera.T_world_cam)
+
+    @staticmethod
+    def _set_fused(o: MapObject) -> None:
+        w = o.fused_weight
+        x, y, z, sw, sh = (v / w for v in o.fused_sum)
+        o.position = np.array([x, y, z])
+        o.size = (sw, sh)
 
     def _merge(
-        self, touched: list[int], camera: Camera, frame_index: int, stamp_ns: int
+        self, touched: dict[int, set[int]], camera: Camera, frame_index: int, stamp_ns: int
     ) -> list[Decision]:
-        """Merge duplicates that converged: same class, within half the gate of each other."""
+        """Merge duplicates that converged: an object this frame updated and a stored object its
+        detection was compared with, of the same class, within half the gate of each other.
+
+        Looking only among the k nearest the detection met (not a fresh search around the
+        object's updated position) keeps the merge free of another neighbour query.
+        """
         out = []
-        for oid in touched:
+        for oid in sorted(touched):
             if oid not in self.objects:
                 continue
             o = self.objects[oid]
-            for other_id, dist in self._index.nearest(o.position, self.params.k + 1):
-                if other_id == oid or other_id not in self.objects:
+            near = []
+            for other_id in touched[oid]:
+                if other_id != oid and other_id in self.objects:
+                    q = self.objects[other_id]
+                    near.append((math.dist(q.position, o.position), other_id))
+            for dist, other_id in sorted(near):
+                if other_id not in self.objects:
                     continue
                 q = self.objects[other_id]
                 if q.class_name != o.class_name or dist > 0.5 * self._gate(o.size, q.size):
@@ -451,13 +483,12 @@ class ObjectMap:
         keep.last_seen_ns = max(keep.last_seen_ns, gone.last_seen_ns)
         keep.flips += gone.flips
         if keep.fused_sum is not None and gone.fused_sum is not None:
-            keep.fused_sum = keep.fused_sum + gone.fused_sum
+            keep.fused_sum = [a + b for a, b in zip(keep.fused_sum, gone.fused_sum, strict=True)]
             keep.fused_weight += gone.fused_weight
-            mean = keep.fused_sum / keep.fused_weight
-            keep.position = mean[:3]
-            keep.size = (float(mean[3]), float(mean[4]))
+            self._set_fused(keep)
         del self.objects[gone.id]
         self._index.remove(gone.id)
         self._aabb.pop(gone.id, None)
         self._index.move(keep.id, keep.position)
-        self._aabb[keep.id] = geo.world_aabb(keep.position, keep.size, camera.T_world_cam)
+        if self.params.association == "iou3d":
+            self._aabb[keep.id] = geo.world_aabb(keep.position, keep.size, camera.T_world_cam)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -23,6 +24,16 @@ class Camera:
     @property
     def fy(self) -> float:
         return float(self.K[1, 1])
+
+    @cached_property
+    def projector(self) -> tuple[float, ...]:
+        """R^T (row-major), t, fx, fy, cx, cy as plain floats, for per-candidate projection."""
+        R, t, K = self.T_world_cam[:3, :3], self.T_world_cam[:3, 3], self.K
+        return (
+            *R.T.ravel().tolist(),
+            *t.tolist(),
+            *(float(K[i]) for i in ((0, 0), (1, 1), (0, 2), (1, 2))),
+        )
 
 
 @dataclass
@@ -82,7 +93,7 @@ class MapObject:
     class_counts: dict[str, int] = field(default_factory=dict)
     log_probs: dict[str, float] = field(default_factory=dict)
     best_prob: dict[str, float] = field(default_factory=dict)
-    fused_sum: np.ndarray | None = None
+    fused_sum: list[float] | None = None  # weighted sums of x, y, z, width, height
     fused_weight: float = 0.0
     flips: int = 0
 
@@ -143,5 +154,8 @@ class Decision:
             value = getattr(self, key)
             if value is not None:
                 out[key] = round(value, 6) if isinstance(value, float) else value
-        out["candidates"] = self.candidates
+        out["candidates"] = [
+            {k: round(v, 6) if isinstance(v, float) else v for k, v in c.items()}
+            for c in self.candidates
+        ]
         return out
