@@ -95,7 +95,7 @@ def bench(
             seen = [np.array([*rng.uniform(-1, 1, 2), rng.uniform(1, 5)]) for _ in range(per_frame)]
         frame = [o for q in seen if (o := observation(q, 0.4, cam, i, rng)) is not None]
         frame = [
-            o for o in frame if 0 <= o.box[0] and o.box[2] <= W and 0 <= o.box[1] and o.box[3] <= H
+            o for o in frame if o.box[0] >= 0 and o.box[2] <= W and o.box[1] >= 0 and o.box[3] <= H
         ]
         frame = frame[:per_frame]
         if not frame:

@@ -104,7 +104,7 @@ class SpatialIndex:
     def _tree_query(self, p: np.ndarray, q: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """q nearest snapshot entries of each row of p (missing ones as index len(tree))."""
         q = min(q, len(self._tree_ids))
-        shape = p.shape[:-1] + (q,)
+        shape = (*p.shape[:-1], q)
         if not q or not p.size:
             return np.full(shape, np.inf), np.full(shape, len(self._tree_ids), dtype=np.int64)
         d, j = self._tree.query(p, k=max(q, 2), distance_upper_bound=radius)
