@@ -227,6 +227,14 @@ Preset = Annotated[
         rich_help_panel="Map",
     ),
 ]
+PresetSweep = Annotated[
+    str | None,
+    typer.Option(
+        "--preset",
+        help="Starting point(s) of the sweep: robust (default), paper, or paper,robust for both.",
+        rich_help_panel="Map",
+    ),
+]
 Config = Annotated[
     Path | None,
     typer.Option(
@@ -1016,7 +1024,7 @@ def compare(
     ] = 1,
     json_out: Annotated[bool, typer.Option("--json", help="Print the rows as JSON.")] = False,
     config: Config = None,
-    preset: Preset = None,
+    preset: PresetSweep = None,
     model: Model = None,
     model_format: ModelFormat = "auto",
     labels: Labels = None,
@@ -1032,9 +1040,10 @@ def compare(
     """Which setting to trust on your data: sweep alpha, label policies, associations (cross product)."""
     from objtrack_cli import compare as cmp
 
+    names = [v.strip() for v in (preset or "").split(",") if v.strip()]
     settings = settings_from(
         config,
-        preset,
+        names[0] if names else None,
         model=model,
         model_format=None if model_format == "auto" else model_format,
         labels=labels,
@@ -1061,43 +1070,77 @@ def compare(
     for key, text in (("label_policy", label_policy), ("association", association)):
         if text:
             grid[key] = [v.strip() for v in text.split(",") if v.strip()]
-    rows = cmp.compare(bags, settings, grid, cmp.gt_for(bags, gt), gate, jobs)
+    # Each preset is a starting point for the grid (several: a sweep over presets).
+    bases = {settings.preset: settings.params}
+    for name in names[1:]:
+        bases.setdefault(name, settings_from(config, name).params)
+    rows = cmp.compare(bags, settings, grid, cmp.gt_for(bags, gt), gate, jobs, bases)
     best = cmp.mark_best(rows)
     cmp.write_outputs(out, rows)
     if json_out:
         typer.echo(json.dumps(rows, indent=1))
         return
+    swept = ["bag"] * (len(bags) > 1) + ["preset"] * (len(bases) > 1) + sorted(grid)
+    _print_compare(rows, best, cmp.best_metric(rows), out, swept)
+
+
+# Short headers keep the table inside 80 columns; compare.csv has the full names.
+_COMPARE_COLUMNS = {
+    "bag": "bag",
+    "preset": "preset",
+    "alpha": "alpha",
+    "label_policy": "label",
+    "association": "assoc",
+    "iou": "iou",
+    "dmin": "dmin",
+    "dmax": "dmax",
+    "objects": "objs",
+    "self_duplicates": "dups",
+    "label_flips": "flips",
+    "precision": "P",
+    "recall": "R",
+    "f1": "F1",
+    "class_accuracy": "cls acc",
+    "class_f1": "cls F1",
+    "omq": "OMQ",
+}
+
+
+def _print_compare(rows: list[dict], best: dict, metric: str, out: Path, swept: list[str]) -> None:
+    """What was swept, then the main metrics (fits 80 columns); the best row in bold green."""
     from rich.console import Console
     from rich.table import Table
 
-    metric = cmp.best_metric(rows)
-    con = Console()
-    table = Table(show_edge=False)
-    cols = [
-        "bag",
-        "alpha",
-        "label_policy",
-        "association",
-        "iou",
-        "dmin",
-        "dmax",
-        "objects",
-        "self_duplicates",
-        "label_flips",
-    ]
+    order = ("bag", "preset", "alpha", "label_policy", "association", "iou", "dmin", "dmax")
+    varies = [k for k in order if k in swept]
+    cols = [*varies, "objects", "self_duplicates", "label_flips"]
     if metric != "self_duplicates":
-        cols += ["precision", "recall", "f1", "class_accuracy", "class_f1", "duplicates", "omq"]
+        cols = [*varies, "objects", "precision", "recall", "f1", "class_f1", "omq"]
+        cols += ["self_duplicates"]
+    table = Table(show_edge=False, pad_edge=False, box=None, header_style="bold")
     for c in cols:
-        table.add_column(c)
+        if c in varies:
+            head = _COMPARE_COLUMNS[c]
+            table.add_column(head, no_wrap=True, overflow="ellipsis", min_width=len(head))
+        else:
+            table.add_column(_COMPARE_COLUMNS[c], justify="right", no_wrap=True, min_width=4)
+
+    def cell(r: dict, c: str) -> str:
+        v = r.get(c, "")
+        if c == "bag":
+            return Path(str(v)).name
+        if isinstance(v, float):
+            return f"{v:.2f}" if c not in ("alpha", "iou", "dmin", "dmax") else f"{v:g}"
+        return str(v)
+
     for r in rows:
-        style = "bold green" if r.get("best") else None
-        table.add_row(
-            *[Path(str(r.get(c))).name if c == "bag" else str(r.get(c, "")) for c in cols],
-            style=style,
-        )
+        table.add_row(*[cell(r, c) for c in cols], style="bold green" if r.get("best") else None)
+    con = Console()
     con.print(table)
+    setting = ", ".join(f"{_COMPARE_COLUMNS[k]} {cell(best, k)}" for k in varies if k != "bag")
     con.print(
-        f"best by {metric}: alpha {best['alpha']}, {best['label_policy']}, {best['association']} (marked); results in {out}/"
+        f"best by {metric}: {setting or 'the only setting'} ({best.get(metric)}); "
+        f"all metrics in {out}/compare.csv"
     )
 
 

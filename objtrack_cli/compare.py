@@ -135,18 +135,26 @@ def compare(
     gt_paths: list[Path | None],
     gate: float,
     jobs: int = 1,
+    bases: dict[str, MapParams] | None = None,
 ) -> list[dict]:
+    """Rows of metrics, one per bag and setting (plus '(all)' rows for several bags).
+
+    `bases` are the starting parameters by preset name (default: the settings' own); the
+    sweep `grid` is applied on top of each.
+    """
+    bases = bases or {settings.preset: settings.params}
     keys = sorted(grid)
     combos = [
         dict(zip(keys, values, strict=True))
         for values in itertools.product(*(grid[k] for k in keys))
     ]
     param_sets = []
-    for combo in combos:
-        try:
-            param_sets.append((combo, settings.params.with_(**combo)))
-        except ConfigError as err:
-            raise ConfigError(f"sweep setting {combo}: {err}") from err
+    for name, base in bases.items():
+        for combo in combos:
+            try:
+                param_sets.append((name, base.with_(**combo)))
+            except ConfigError as err:
+                raise ConfigError(f"sweep setting {combo}: {err}") from err
     lifts = {p.lift for _, p in param_sets}
     rows = []
     for bag, gt_path in zip(bags, gt_paths, strict=True):
@@ -160,9 +168,10 @@ def compare(
                 results = list(pool.map(_job, tasks, chunksize=max(1, len(tasks) // (4 * jobs))))
         else:
             results = [_job(t) for t in tasks]
-        for (_combo, p), res in zip(param_sets, results, strict=True):
+        for (name, p), res in zip(param_sets, results, strict=True):
             row = {
                 "bag": str(bag),
+                "preset": name,
                 "alpha": p.alpha,
                 "label_policy": p.label_policy,
                 "association": p.association,
@@ -179,7 +188,7 @@ def compare(
     return rows
 
 
-SETTING_KEYS = ("alpha", "label_policy", "association", "iou", "dmin", "dmax", "lift")
+SETTING_KEYS = ("preset", "alpha", "label_policy", "association", "iou", "dmin", "dmax", "lift")
 
 
 def aggregate(rows: list[dict]) -> list[dict]:

@@ -93,7 +93,7 @@ def file_digest(path: Path) -> dict:
         n = p.stat().st_size
         size += n
         with p.open("rb") as f:
-            if n <= 256 << 20:
+            if n <= 64 << 20:
                 for block in iter(lambda: f.read(1 << 20), b""):
                     h.update(block)
             else:
@@ -129,33 +129,49 @@ def versions() -> dict:
     return out
 
 
+def decoded(source: FrameSource, need_rgb: bool) -> Iterator[Frame]:
+    """Frames with depth (and colour when the detector needs it) decoded; undecodable ones are
+    counted as drops and skipped."""
+    from objtrack_cli.errors import DecodeError
+
+    for frame in source:
+        try:
+            frame.depth  # noqa: B018 - decode now: a broken image drops its frame, not the run
+        except DecodeError as err:
+            source.drops[f"depth decode: {err}"] += 1
+            continue
+        if need_rgb:
+            try:
+                frame.bgr  # noqa: B018
+            except DecodeError as err:
+                source.drops[f"colour decode: {err}"] += 1
+                continue
+        yield frame
+
+
 def frames_with_detections(
     source: FrameSource, dets: DetectionSource, timing: Counter
 ) -> Iterator[tuple[Frame, list[Detection]]]:
-    it = iter(source)
-    while True:
-        t0 = time.perf_counter()
-        try:
-            frame = next(it)
-        except StopIteration:
-            return
-        t1 = time.perf_counter()
-        try:
+    """Synchronised, decoded frames with their detections."""
+    it = decoded(source, dets.needs_rgb)
+    try:
+        while True:
+            t0 = time.perf_counter()
+            try:
+                frame = next(it)
+            except StopIteration:
+                return
+            t1 = time.perf_counter()
             got = dets.fn(frame)
-        except Exception as err:
-            from objtrack_cli.errors import DecodeError
-
-            if isinstance(err, DecodeError):
-                source.drops[f"colour decode: {err}"] += 1
-                continue
-            raise
-        if got is None:
-            dets.problems["frames without a detections message"] += 1
-            got = []
-        t2 = time.perf_counter()
-        timing["read_s"] += t1 - t0
-        timing["detect_s"] += t2 - t1
-        yield frame, got
+            if got is None:
+                dets.problems["frames without a detections message"] += 1
+                got = []
+            t2 = time.perf_counter()
+            timing["read_s"] += t1 - t0
+            timing["detect_s"] += t2 - t1
+            yield frame, got
+    finally:
+        it.close()
 
 
 @dataclass
@@ -188,6 +204,7 @@ def run_bag(
         n_det = 0
         total = len(source)
         done = 0
+        timing["setup_s"] = time.perf_counter() - started
         try:
             for frame, detections in frames_with_detections(source, dets, timing):
                 t0 = time.perf_counter()
@@ -230,6 +247,8 @@ def run_bag(
         )
         if outputs.benchbot:
             write_json(tmp / "benchbot.json", benchbot_map(objects, dets.class_names))
+        timing["write_s"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
         if outputs.plot:
             from objtrack_cli.plots import save_map_png
 
@@ -239,7 +258,7 @@ def run_bag(
                 objects,
                 title=f"{bag_path.name}: {len(objects)} objects, preset {settings.preset}",
             )
-        timing["write_s"] += time.perf_counter() - t0
+        timing["plot_s"] += time.perf_counter() - t0
         elapsed = time.perf_counter() - started
         report = source.report()
         summary = {

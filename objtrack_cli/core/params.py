@@ -100,11 +100,15 @@ PRESETS: dict[str, MapParams] = {
     # stored object replaced wholesale when S_obj is higher.
     "paper": MapParams(),
     # What holds on real poses and real depth (see README, "Why the default differs").
+    # Each part chosen by benchmarks/ablate_preset.py (simulated bags with odometry drift,
+    # simulated and real detectors, and the real TUM cabinet).
     "robust": MapParams(
         lift="median-inner",
         association="hybrid",
         k=5,
+        label_policy="vote",
         class_compatible=True,
+        max_size_ratio=6.0,
         fuse_position=True,
         merge_duplicates=True,
     ),
