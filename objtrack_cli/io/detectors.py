@@ -81,6 +81,24 @@ class OnnxDetector:
         self.input_shape = inp.shape
         self.output_names = [o.name for o in session.get_outputs()]
         self.timing = {"pre": 0.0, "model": 0.0, "post": 0.0, "frames": 0}
+        self._blob: np.ndarray | None = None
+
+    def blob(self, img: np.ndarray, rgb: bool, gain=1.0, bias=0.0) -> np.ndarray:
+        """HWC uint8 -> NCHW float32 (channel c = img[..., c] * gain[c] - bias[c]), written into
+        one buffer kept between frames: a fresh 2 MB array per frame costs more in page faults
+        than the arithmetic. session.run copies its input, so reusing it is safe."""
+        h, w = img.shape[:2]
+        if self._blob is None or self._blob.shape != (1, 3, h, w):
+            self._blob = np.empty((1, 3, h, w), np.float32)
+        out = self._blob[0]
+        gain, bias = np.broadcast_to(gain, 3), np.broadcast_to(bias, 3)
+        for c in range(3):
+            np.multiply(
+                img[..., 2 - c if rgb else c], np.float32(gain[c]), out=out[c], casting="unsafe"
+            )
+            if bias[c]:
+                out[c] -= np.float32(bias[c])
+        return self._blob
 
     def input_hw(self, default: tuple[int, int] = (640, 640)) -> tuple[int, int]:
         shape = self.input_shape
@@ -161,7 +179,7 @@ class Yolox(OnnxDetector):
 
     def preprocess(self, bgr):
         img, r, _ = letterbox(bgr, self.hw, centre=False)
-        return {self.input_name: img.transpose(2, 0, 1)[None].astype(np.float32)}, r
+        return {self.input_name: self.blob(img, rgb=False)}, r
 
     def postprocess(self, outputs, r, image_hw):
         out = outputs[0][0]
@@ -187,8 +205,7 @@ class Yolov5(OnnxDetector):
     def preprocess(self, bgr):
         self.hw = self.input_hw()
         img, r, pad = letterbox(bgr, self.hw, centre=True)
-        x = img[..., ::-1].transpose(2, 0, 1)[None].astype(np.float32) / np.float32(255)
-        return {self.input_name: x}, (r, pad)
+        return {self.input_name: self.blob(img, rgb=True, gain=1 / 255)}, (r, pad)
 
     def postprocess(self, outputs, ctx, image_hw):
         r, (ox, oy) = ctx
@@ -239,10 +256,8 @@ class RCNN(OnnxDetector):
         if isinstance(h, int) and isinstance(w, int) and (h, w) != bgr.shape[:2]:
             img = cv2.resize(bgr, (w, h))
             scale = (bgr.shape[1] / w, bgr.shape[0] / h)
-        x = img[..., ::-1].transpose(2, 0, 1).astype(np.float32) / np.float32(255)
-        if len(shape) == 4:
-            x = x[None]
-        return {self.input_name: x}, scale
+        x = self.blob(img, rgb=True, gain=1 / 255)
+        return {self.input_name: x if len(shape) == 4 else x[0]}, scale
 
     def postprocess(self, outputs, scale, image_hw):
         named = dict(zip(self.output_names, outputs, strict=True))
@@ -281,16 +296,15 @@ class Picodet(OnnxDetector):
         super().__init__(*a, **k)
         self.hw = self.input_hw((320, 320))
 
+    # (rgb/255 - mean) / std as one multiply-add per channel
+    _GAIN = 1 / (255 * IMAGENET_STD)
+    _BIAS = IMAGENET_MEAN / IMAGENET_STD
+
     def preprocess(self, bgr):
         h, w = self.hw
-        img = cv2.resize(bgr, (w, h), interpolation=cv2.INTER_CUBIC)[..., ::-1].astype(
-            np.float32
-        ) / np.float32(255)
-        x = ((img - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1)[None]
-        return {self.input_name: np.ascontiguousarray(x, dtype=np.float32)}, (
-            bgr.shape[1] / w,
-            bgr.shape[0] / h,
-        )
+        img = cv2.resize(bgr, (w, h), interpolation=cv2.INTER_CUBIC)
+        x = self.blob(img, rgb=True, gain=self._GAIN, bias=self._BIAS)
+        return {self.input_name: x}, (bgr.shape[1] / w, bgr.shape[0] / h)
 
     def postprocess(self, outputs, scale, image_hw):
         cls_out, box_out = _pair_levels(outputs, len(self.class_names))
