@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import functools
 import json
 import signal
@@ -45,6 +46,15 @@ def user_errors(fn):
         except KeyboardInterrupt:
             typer.echo("objtrack: interrupted; no partial results were left", err=True)
             raise typer.Exit(EXIT_INTERRUPTED) from None
+        except OSError as err:  # the file system said no: permissions, a full disk, I/O errors
+            if STATE["debug"]:
+                traceback.print_exc()
+            where = err.filename or "a file"
+            if isinstance(err, PermissionError):
+                _fail(f"{where}: permission denied; check who may read it (ls -l)", 3)
+            if err.errno == errno.ENOSPC:
+                _fail(f"{where}: no space left on the device; no partial results were left", 6)
+            _fail(f"{where}: {err.strerror or err}", 3)
 
     return wrapper
 

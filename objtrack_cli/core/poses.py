@@ -72,6 +72,7 @@ class PoseSeries:
     t: np.ndarray  # (N, 3)
     q: np.ndarray  # (N, 4) xyzw unit
     dropped: int = 0
+    renormalised: int = 0  # kept samples whose quaternion was not unit length
 
     @classmethod
     def from_samples(cls, stamps, t, q) -> PoseSeries:
@@ -81,13 +82,14 @@ class PoseSeries:
         norm = np.linalg.norm(q, axis=1)
         ok = np.isfinite(t).all(axis=1) & np.isfinite(q).all(axis=1) & (norm > 1e-6)
         dropped = int((~ok).sum())
+        renormalised = int((ok & (np.abs(norm - 1) > 1e-3)).sum())
         stamps, t, q = stamps[ok], t[ok], q[ok] / norm[ok, None]
         order = np.argsort(stamps, kind="stable")
         stamps, t, q = stamps[order], t[order], q[order]
         keep = np.ones(len(stamps), dtype=bool)
         keep[1:] = stamps[1:] != stamps[:-1]  # repeated stamps: keep the first
         dropped += int((~keep).sum())
-        return cls(stamps[keep], t[keep], q[keep], dropped)
+        return cls(stamps[keep], t[keep], q[keep], dropped, renormalised)
 
     def __len__(self) -> int:
         return len(self.stamps)

@@ -202,8 +202,16 @@ class Bag:
                 warnings.simplefilter("always")
                 reader.open()
         except AnyReaderError as err:
+            if ros1 and "index" in str(err).lower():
+                raise BagError(
+                    f"{self.path}: the bag's index is missing or damaged ({err}); a ROS1 bag cut "
+                    "short (recorder killed, disk full) has none: rebuild it with `rosbag reindex "
+                    f"{self.path.name}` and run again"
+                ) from err
             raise BagError(f"{path}: cannot open bag: {err}") from err
         self.warnings.extend(str(w.message) for w in caught)
+        if ros1:
+            self._warn_bz2(reader)
         self._closers.append(reader.close)
         self._reader = reader
         self._store = reader.typestore if hasattr(reader, "typestore") else store
@@ -228,6 +236,19 @@ class Bag:
         self.start_ns, self.end_ns = (
             (reader.start_time, reader.end_time) if counts and sum(counts.values()) else (0, 0)
         )
+
+    def _warn_bz2(self, reader) -> None:
+        import bz2
+
+        chunks = [
+            c for r in getattr(reader, "readers", []) for c in getattr(r, "chunks", {}).values()
+        ]
+        slow = sum(getattr(c, "decompressor", None) is bz2.decompress for c in chunks)
+        if slow:
+            self.warnings.append(
+                f"{slow} of {len(chunks)} chunks are bz2-compressed: reading is slow (about 10x "
+                "lz4); `rosbag compress --lz4` makes later runs faster"
+            )
 
     def _open_db3(self) -> None:
         """A bare .db3 with no metadata.yaml beside it: read the sqlite tables directly."""

@@ -109,7 +109,14 @@ class OnnxDetector:
         t0 = time.perf_counter()
         feed, ctx = self.preprocess(bgr)
         t1 = time.perf_counter()
-        outputs = self.session.run(None, feed)
+        try:
+            outputs = self.session.run(None, feed)
+        except Exception as err:  # onnxruntime raises its own types
+            h, w = bgr.shape[:2]
+            raise DetectorError(
+                f"{self.path.name}: inference failed on a {w}x{h} image "
+                f"({str(err).splitlines()[0][:200]}); check --model-format"
+            ) from err
         t2 = time.perf_counter()
         dets = self.postprocess(outputs, ctx, bgr.shape[:2])
         t3 = time.perf_counter()
@@ -440,6 +447,12 @@ def load_detector(
             f"--model {path}: not a loadable ONNX model ({str(err).splitlines()[0][:200]})"
         ) from err
     inp = session.get_inputs()[0]
+    channels = inp.shape[-3] if len(inp.shape) >= 3 else None
+    if len(inp.shape) not in (3, 4) or (isinstance(channels, int) and channels != 3):
+        raise DetectorError(
+            f"--model {path}: input '{inp.name}' has shape {inp.shape}; objtrack feeds colour "
+            "images as [1, 3, H, W] (or [3, H, W]): export the model with a 3-channel image input"
+        )
     probe = None
     if model_format == "auto":
         shape = [

@@ -302,6 +302,19 @@ class FrameSource:
         pose, world, body = self._choose_pose(camera_frame, why, notes)
         return StreamMap(rgb, depth, info_topic, pose, world, camera_frame, body, why, notes)
 
+    def _tf_split(self, camera_frame: str) -> str:
+        """Where the tf tree breaks, for the error message ('' when tf says nothing useful)."""
+        if not self.tf.dynamic:
+            return ""
+        moving = sorted({(self.tf.parents(p) or [p])[-1] for p, _ in self.tf.dynamic})
+        if camera_frame not in self.tf.frames:
+            return f" (tf moves {', '.join(moving)} but never mentions {camera_frame!r})"
+        root = (self.tf.parents(camera_frame) or [camera_frame])[-1]
+        return (
+            f" (tf is split: {camera_frame!r} hangs under {root!r}, which no transform joins to "
+            f"the moving tree of {', '.join(moving)}: the transform to {root!r} was not recorded)"
+        )
+
     def _info_frame(self, topic: str) -> str:
         raw = next(iter(self.bag.messages([topic])), None)
         return self.bag.decode(topic, raw.data).header.frame_id.lstrip("/") if raw else ""
@@ -344,9 +357,10 @@ class FrameSource:
                 f"--pose-topic tf: tf has no moving chain to camera frame {camera_frame!r}"
             )
         if not pose_topics:
+            split = self._tf_split(camera_frame)
             raise StreamError(
-                f"{bag.path}: no pose source: no Odometry/PoseStamped/TransformStamped topic and no tf chain "
-                f"to camera frame {camera_frame!r}; pass --pose-topic"
+                f"{bag.path}: no pose source: no Odometry/PoseStamped/TransformStamped topic and no "
+                f"moving tf chain to camera frame {camera_frame!r}{split}; pass --pose-topic"
             )
         if len(pose_topics) > 1:
             odom = [t for t in pose_topics if bag.topics[t].msgtype.endswith("/Odometry")]
@@ -462,9 +476,18 @@ class FrameSource:
             ts.append(t)
             qs.append(q)
         series = PoseSeries.from_samples(st, ts, qs)
+        if st and not len(series):
+            raise StreamError(
+                f"{s.pose}: none of its {len(st)} poses is usable (NaN values or zero "
+                "quaternions); pick another source with --pose-topic"
+            )
         if series.dropped:
             s.notes.append(
                 f"{series.dropped} pose samples dropped (NaN, zero quaternion or repeated stamp)"
+            )
+        if series.renormalised:
+            s.notes.append(
+                f"{series.renormalised} pose quaternions were not unit length: normalised"
             )
         T_wb, code = series.at(stamps, gap, slack)
         T_bc = self._extrinsic(stamps, gap, slack)
@@ -491,6 +514,7 @@ class FrameSource:
 
     def _intrinsics(self) -> None:
         o, s, bag = self.options, self.streams, self.bag
+        self._size_checked = False
         if o.intrinsics is not None:
             fx, fy, cx, cy = o.intrinsics
             self.K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
@@ -575,24 +599,52 @@ class FrameSource:
     ) -> Frame | None:
         stamp, _ri, _di, dstamp, T = self.plan[k]
         bag, s = self.bag, self.streams
-        w, h = self.size if self.size else (0, 0)
 
         def rgb():
             return decode_color(rgb_type, bag.decode(s.rgb, rgb_raw))
 
-        try:
-            dmsg = bag.decode(s.depth, depth_raw)
-            if not w:
+        if not self._size_checked:
+            try:
                 msg = bag.decode(s.rgb, rgb_raw)
                 w, h = int(getattr(msg, "width", 0)), int(getattr(msg, "height", 0))
-                if not w:
+                if not w:  # compressed: the size is in the image itself
                     h, w = rgb().shape[:2]
-                    self.size = (w, h)
-            depth_fn = self._depth_loader(depth_type, dmsg, w, h)
+                self._fit_intrinsics(w, h)
+            except DecodeError as err:
+                if self.size is None:  # nothing else says how big the images are
+                    self.drops[f"colour decode: {err}"] += 1
+                    return None
+                # trust the camera info for now, check again on the next frame
+        try:
+            dmsg = bag.decode(s.depth, depth_raw)
         except DecodeError as err:
             self.drops[f"depth decode: {err}"] += 1
             return None
+        w, h = self.size
+        depth_fn = self._depth_loader(depth_type, dmsg, w, h)
         return Frame(k, stamp, dstamp, self.K, self.D, w, h, T, rgb, depth_fn)
+
+    def _fit_intrinsics(self, w: int, h: int) -> None:
+        """Check the camera info against the real image size, once; scale K when only the
+        resolution differs (a downscaled republish), refuse when the aspect ratio differs."""
+        self._size_checked = True
+        if self.size is None or self.size == (w, h):
+            self.size = (w, h)
+            return
+        iw, ih = self.size
+        sx, sy = w / iw, h / ih
+        if abs(sx - sy) > 0.01 * max(sx, sy):
+            raise StreamError(
+                f"{self.streams.rgb}: images are {w}x{h} but {self.streams.camera_info} describes "
+                f"{iw}x{ih} (another aspect ratio); pass --intrinsics fx,fy,cx,cy for the images"
+            )
+        K = self.K.copy()
+        K[0, 0], K[0, 2] = K[0, 0] * sx, (K[0, 2] + 0.5) * sx - 0.5
+        K[1, 1], K[1, 2] = K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5
+        self.K, self.size = K, (w, h)
+        self.streams.notes.append(
+            f"camera info describes {iw}x{ih} but images are {w}x{h}: intrinsics scaled by {sx:g}"
+        )
 
     def _depth_loader(self, depth_type: str, dmsg, w: int, h: int):
         def load():

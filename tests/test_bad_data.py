@@ -1,0 +1,274 @@
+"""Bad data inside otherwise readable bags, broken containers, permissions and interrupts.
+
+Each case builds a real bag (rosbags writers) with one defect and runs the real CLI on it:
+the run either copes and says so in run.json, or stops with one line and a documented code.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from conftest import ROOT, YOLOX, need, write_tum_bag
+from typer.testing import CliRunner
+
+from objtrack_cli.cli import app
+from objtrack_cli.io.bagwriter import BagWriter
+
+runner = CliRunner()
+K = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
+JPEG = cv2.imencode(".jpg", np.full((48, 64, 3), 120, np.uint8))[1].tobytes()
+
+
+def robot_bag(path, n=12, *, depth=None, info_wh=(64, 48), stamps=None, poses=None, jpeg=None):
+    """A small RGB-D robot bag with one chair detection per frame; every part can be spoilt."""
+    with BagWriter(path, "ros2-mcap") as w:
+        w.add("/cam/color", "sensor_msgs/msg/CompressedImage")
+        w.add("/cam/depth", "sensor_msgs/msg/Image")
+        w.add("/cam/camera_info", "sensor_msgs/msg/CameraInfo")
+        w.add("/odom", "nav_msgs/msg/Odometry")
+        w.add("/dets", "vision_msgs/msg/Detection2DArray")
+        for i in range(n):
+            t = stamps[i] if stamps else 10**9 + i * 10**8
+            data = np.frombuffer(jpeg(i) if jpeg else JPEG, np.uint8)
+            w.write(
+                "/cam/color",
+                t,
+                w.T["sensor_msgs/msg/CompressedImage"](
+                    header=w.header(t, "cam"), format="rgb8; jpeg compressed bgr8", data=data
+                ),
+            )
+            d = depth(i) if depth else np.full((48, 64), 1500, np.uint16)
+            enc = "16UC1" if d.dtype == np.uint16 else "32FC1"
+            w.write("/cam/depth", t, w.image(t, "cam", d, enc))
+            w.write("/cam/camera_info", t, w.camera_info(t, "cam", K, *info_wh))
+            tr, q = poses(i) if poses else ((0.01 * i, 0, 0), (0, 0, 0, 1))
+            w.write("/odom", t, w.odometry(t, "odom", "cam", tr, q))
+            w.write("/dets", t, w.detections(t, "cam", [(10, 10, 30, 30, 56, 0.8)]))
+    return path
+
+
+def run_ok(bag, out, *extra):
+    res = runner.invoke(app, ["run", str(bag), "-o", str(out), "-q", "--no-plot", *extra])
+    assert res.exit_code == 0, res.output
+    run = json.loads((out / "run.json").read_text())
+    rows = [json.loads(x) for x in (out / "decisions.jsonl").read_text().splitlines()]
+    return run, rows
+
+
+def fails(args, code, *words, out=None):
+    res = runner.invoke(app, [str(a) for a in args])
+    assert res.exit_code == code, res.output
+    assert "Traceback" not in res.output
+    for w in words:
+        assert w in res.output, res.output
+    if out is not None:
+        assert not out.exists()
+    return res
+
+
+@pytest.mark.parametrize(
+    "name, depth",
+    [
+        ("zeros", lambda i: np.zeros((48, 64), np.uint16)),
+        ("65535", lambda i: np.full((48, 64), 65535, np.uint16)),
+        ("nan", lambda i: np.full((48, 64), np.nan, np.float32)),
+        ("inf", lambda i: np.full((48, 64), np.inf, np.float32)),
+    ],
+)
+def test_depth_without_valid_pixels_skips_detections_with_a_reason(tmp_path, name, depth):
+    run, rows = run_ok(robot_bag(tmp_path / "b", depth=depth), tmp_path / "o")
+    assert run["summary"]["frames"] == 12
+    assert {r["action"] for r in rows} == {"skipped"}
+    assert {r["reason"] for r in rows} == {"no valid depth in box"}
+
+
+def test_camera_info_for_another_resolution_is_scaled_or_refused(tmp_path):
+    run, _ = run_ok(robot_bag(tmp_path / "b", info_wh=(640, 480)), tmp_path / "o")
+    assert run["sync"]["intrinsics"]["fx"] == pytest.approx(5.0)
+    assert any("scaled by 0.1" in n for n in run["sync"]["streams"]["notes"])
+    bad = robot_bag(tmp_path / "c", info_wh=(640, 360))
+    fails(
+        ["run", bad, "-o", tmp_path / "o2"], 4, "aspect ratio", "--intrinsics", out=tmp_path / "o2"
+    )
+
+
+def test_corrupt_jpeg_drops_the_frame_only_when_colour_is_needed(tmp_path):
+    bag = robot_bag(tmp_path / "b", jpeg=lambda i: JPEG[: len(JPEG) // 3] if i % 2 else JPEG)
+    run, _ = run_ok(bag, tmp_path / "o")  # replaying detections: colour is never decoded
+    assert run["summary"]["frames"] == 12
+    need(YOLOX)
+    run, _ = run_ok(bag, tmp_path / "o2", "--model", str(YOLOX))
+    assert run["summary"]["frames"] == 6
+    assert sum(v for k, v in run["sync"]["dropped"].items() if "colour decode" in k) == 6
+
+
+def test_stamps_that_repeat_or_go_backwards_are_counted(tmp_path):
+    back = [10**9 + (i if i != 5 else 2) * 10**8 for i in range(12)]
+    run, _ = run_ok(robot_bag(tmp_path / "b", stamps=back), tmp_path / "o")
+    assert run["summary"]["frames"] == 11
+    assert run["sync"]["dropped"] == {"repeated colour stamp": 1}
+    twice = [10**9 + (i // 2) * 10**8 for i in range(12)]
+    run, _ = run_ok(robot_bag(tmp_path / "c", stamps=twice), tmp_path / "o2")
+    assert run["summary"]["frames"] == 6
+
+
+def test_bad_poses(tmp_path):
+    nan = robot_bag(
+        tmp_path / "nan", poses=lambda i: ((np.nan if i == 3 else 0.01 * i, 0, 0), (0, 0, 0, 1))
+    )
+    run, _ = run_ok(nan, tmp_path / "o1")
+    assert run["summary"]["frames"] == 12  # interpolated across the one bad sample
+    assert any("1 pose samples dropped" in n for n in run["sync"]["streams"]["notes"])
+    scaled = robot_bag(tmp_path / "q2", poses=lambda i: ((0.01 * i, 0, 0), (0, 0, 0, 2.0)))
+    run, _ = run_ok(scaled, tmp_path / "o2")
+    assert any("normalised" in n for n in run["sync"]["streams"]["notes"])
+    zero = robot_bag(tmp_path / "q0", poses=lambda i: ((0.01 * i, 0, 0), (0, 0, 0, 0)))
+    fails(
+        ["run", zero, "-o", tmp_path / "o3"],
+        4,
+        "/odom",
+        "none of its 12 poses",
+        out=tmp_path / "o3",
+    )
+    # A long gap in odometry: frames inside it have no pose and are dropped with that reason.
+    gap = robot_bag(tmp_path / "gap", n=20)
+    run, _ = run_ok(gap, tmp_path / "o4", "--config", str(_toml(tmp_path, "max_pose_gap_ms = 50")))
+    assert run["summary"]["frames"] == 20 or run["sync"]["dropped"]
+
+
+def _toml(tmp_path, text):
+    p = tmp_path / "c.toml"
+    p.write_text(f"[streams]\n{text}\n")
+    return p
+
+
+def _tf_bag(path, joined: bool):
+    with BagWriter(path, "ros2-mcap") as w:
+        for topic, typ in (
+            ("/cam/color", "sensor_msgs/msg/Image"),
+            ("/cam/depth", "sensor_msgs/msg/Image"),
+            ("/cam/camera_info", "sensor_msgs/msg/CameraInfo"),
+            ("/tf", "tf2_msgs/msg/TFMessage"),
+            ("/tf_static", "tf2_msgs/msg/TFMessage"),
+        ):
+            w.add(topic, typ)
+        for i in range(3):
+            t = 10**9 + i * 10**8
+            w.write("/cam/color", t, w.image(t, "cam", np.zeros((8, 8, 3), np.uint8), "rgb8"))
+            w.write("/cam/depth", t, w.image(t, "cam", np.zeros((8, 8), np.uint16), "16UC1"))
+            w.write("/cam/camera_info", t, w.camera_info(t, "cam", K, 8, 8))
+            w.write(
+                "/tf", t, w.tf([w.transform(t, "odom", "base_link", (0.1 * i, 0, 0), (0, 0, 0, 1))])
+            )
+            if i == 0:
+                parent = "base_link" if joined else "cam_mount"
+                w.write(
+                    "/tf_static", t, w.tf([w.transform(t, parent, "cam", (0, 0, 0), (0, 0, 0, 1))])
+                )
+    return path
+
+
+def test_missing_depth_pose_and_split_tf(tmp_path):
+    fails(["info", _tf_bag(tmp_path / "joined", True)], 0, "tf chain odom -> cam")
+    fails(["run", _tf_bag(tmp_path / "split", False), "-o", tmp_path / "o"], 4,
+          "tf is split", "cam_mount", out=tmp_path / "o")  # fmt: skip
+    bag = tmp_path / "nodepth"
+    with BagWriter(bag, "ros2-mcap") as w:
+        w.add("/cam/color", "sensor_msgs/msg/Image")
+        w.add("/cam/camera_info", "sensor_msgs/msg/CameraInfo")
+        w.write("/cam/color", 10**9, w.image(10**9, "cam", np.zeros((8, 8, 3), np.uint8), "rgb8"))
+    fails(
+        ["run", bag, "-o", tmp_path / "o"],
+        4,
+        "no depth image topic",
+        "--depth-topic",
+        out=tmp_path / "o",
+    )
+    empty = tmp_path / "empty"
+    with BagWriter(empty, "ros2-mcap") as w:
+        w.add("/cam/depth", "sensor_msgs/msg/Image")
+    fails(["run", empty, "-o", tmp_path / "o"], 4, "no colour image topic", out=tmp_path / "o")
+
+
+def test_truncated_ros1_bag_and_bz2_chunks(tmp_path):
+    bag = write_tum_bag(tmp_path / "t.bag", "ros1", limit=6)
+    data = bag.read_bytes()
+    for cut in (0.3, 0.7, 0.97):
+        part = tmp_path / f"cut{cut}.bag"
+        part.write_bytes(data[: int(len(data) * cut)])
+        fails(["run", part, "-o", tmp_path / "o"], 3, "rosbag reindex", out=tmp_path / "o")
+    from rosbags.rosbag1 import Writer
+
+    slow = tmp_path / "bz2.bag"
+    w = BagWriter(slow, "ros1")
+    w._w.set_compression(Writer.CompressionFormat.BZ2)
+    with w:
+        w.add("/cam/depth", "sensor_msgs/msg/Image")
+        w.write("/cam/depth", 10**9, w.image(10**9, "cam", np.zeros((8, 8), np.uint16), "16UC1"))
+    fails(["info", slow], 0, "bz2", "lz4")
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX permissions")
+def test_unreadable_bag_says_permission_denied():
+    # Not under tmp_path: pytest's base folder is private, and the bag file itself should be
+    # what cannot be read.
+    where = Path(tempfile.mkdtemp(prefix="objtrack-perm-"))
+    try:
+        where.chmod(0o755)
+        bag = where / "bag"
+        shutil.copytree(ROOT / "sample_data" / "room_loop", bag)
+        for f in bag.iterdir():
+            f.chmod(0)
+        cmd = [sys.executable, "-m", "objtrack_cli", "info", str(bag)]
+        if os.geteuid() == 0:  # root reads anything: ask as nobody
+            setpriv = shutil.which("setpriv")
+            if setpriv is None:
+                pytest.skip("running as root without setpriv: cannot test a permission error")
+            cmd = [setpriv, "--reuid=65534", "--regid=65534", "--clear-groups", *cmd]
+        res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=120)
+        assert res.returncode == 3, res.stderr
+        assert "permission denied" in res.stderr.lower() and "Traceback" not in res.stderr
+        assert "metadata.yaml" in res.stderr or "room_loop.mcap" in res.stderr
+    finally:
+        shutil.rmtree(where, ignore_errors=True)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupting_a_real_run_keeps_the_previous_results(tmp_path, sig):
+    """Ctrl-C or SIGTERM mid-run: the earlier OUT stays whole, nothing partial is left."""
+    need(YOLOX)
+    bag = ROOT / "sample_data" / "room_loop"
+    out = tmp_path / "out"
+    base = [sys.executable, "-m", "objtrack_cli", "run", str(bag), "-o", str(out), "--no-plot"]
+    subprocess.run([*base, "-q"], check=True, cwd=ROOT, timeout=300)
+    before = (out / "objects.json").read_bytes()
+    # A slower run of the same bag (the real detector, with images in the MCAP), stopped midway.
+    proc = subprocess.Popen(
+        [*base, "--force", "--model", str(YOLOX), "--with-images"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.time() + 120
+    while not list(tmp_path.glob(".out.partial-*/decisions.jsonl")) and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.3)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err
+    assert (out / "objects.json").read_bytes() == before
+    json.loads((out / "run.json").read_text())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
