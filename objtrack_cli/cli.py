@@ -152,7 +152,7 @@ SyncTol = Annotated[
     float | None,
     typer.Option(
         "--sync-tolerance-ms",
-        help="Max colour/depth stamp difference [default: 30].",
+        help="Max colour/depth stamp difference (default: 30).",
         rich_help_panel="Streams",
     ),
 ]
@@ -160,7 +160,7 @@ PoseGap = Annotated[
     float | None,
     typer.Option(
         "--max-pose-gap-ms",
-        help="Max gap between the poses bracketing a frame [default: 250].",
+        help="Max gap between the poses bracketing a frame (default: 250).",
         rich_help_panel="Streams",
     ),
 ]
@@ -194,21 +194,21 @@ ScoreThr = Annotated[
     float | None,
     typer.Option(
         "--score-threshold",
-        help="Detector score threshold [default: 0.3].",
+        help="Detector score threshold (default: 0.3).",
         rich_help_panel="Detections",
     ),
 ]
 NmsIou = Annotated[
     float | None,
     typer.Option(
-        "--nms-iou", help="Detector NMS IoU [default: 0.45].", rich_help_panel="Detections"
+        "--nms-iou", help="Detector NMS IoU (default: 0.45).", rich_help_panel="Detections"
     ),
 ]
 Threads = Annotated[
     int | None,
     typer.Option(
         "--threads",
-        help="onnxruntime intra-op threads [default: 1]; spinning is off above 1.",
+        help="onnxruntime intra-op threads (default: 1); spinning is off above 1.",
         rich_help_panel="Detections",
     ),
 ]
@@ -258,20 +258,20 @@ Alpha = Annotated[
     float | None,
     typer.Option(
         "--alpha",
-        help="Weight of the class probability in S_obj [paper: 0.4].",
+        help="Weight of the class probability in S_obj (paper: 0.4).",
         rich_help_panel="Map",
     ),
 ]
 Dmin = Annotated[
     float | None,
     typer.Option(
-        "--dmin", help="S_depth is 0 at this distance, metres [paper: 0.8].", rich_help_panel="Map"
+        "--dmin", help="S_depth is 0 at this distance, metres (paper: 0.8).", rich_help_panel="Map"
     ),
 ]
 Dmax = Annotated[
     float | None,
     typer.Option(
-        "--dmax", help="S_depth is 1 at this distance, metres [paper: 3.0].", rich_help_panel="Map"
+        "--dmax", help="S_depth is 1 at this distance, metres (paper: 3.0).", rich_help_panel="Map"
     ),
 ]
 DepthScore = Annotated[
@@ -294,13 +294,13 @@ Iou = Annotated[
     float | None,
     typer.Option(
         "--iou",
-        help="Association threshold [reproj-iou: 0.9, hybrid: 0.3, iou3d: 0.25].",
+        help="Association threshold (reproj-iou: 0.9, hybrid: 0.3, iou3d: 0.25).",
         rich_help_panel="Map",
     ),
 ]
 K = Annotated[
     int | None,
-    typer.Option("--k", help="Nearest stored objects compared [paper: 3].", rich_help_panel="Map"),
+    typer.Option("--k", help="Nearest stored objects compared (paper: 3).", rich_help_panel="Map"),
 ]
 Assoc = Annotated[
     str | None,
@@ -314,7 +314,7 @@ Policy = Annotated[
     str | None,
     typer.Option(
         "--label-policy",
-        help="objectness (paper) | maxprob | latest | vote | bayes.",
+        help="objectness (paper) | maxprob | latest | vote (robust) | bayes.",
         rich_help_panel="Map",
     ),
 ]
@@ -322,7 +322,7 @@ Gate = Annotated[
     float | None,
     typer.Option(
         "--gate",
-        help="3D gate of centroid/hybrid association, metres [default: 0.5].",
+        help="3D gate of centroid/hybrid association, metres (default: 0.5).",
         rich_help_panel="Map",
     ),
 ]
@@ -612,7 +612,7 @@ def run(
         typer.Option(
             "-o",
             "--out",
-            help="Output folder (several bags: a folder per bag inside it) [default: objtrack-out/<bag>].",
+            help="Output folder (several bags: a folder per bag inside it) (default: objtrack-out/<bag>).",
         ),
     ] = None,
     force: Annotated[
@@ -992,7 +992,7 @@ def compare(
         str | None,
         typer.Option(
             "--alpha",
-            help="Sweep: 0:1:0.1 or 0.2,0.4 [default: the preset's].",
+            help="Sweep: 0:1:0.1 or 0.2,0.4 (default: the preset's).",
             rich_help_panel="Sweep",
         ),
     ] = None,
@@ -1025,7 +1025,7 @@ def compare(
     gt: Annotated[
         Path | None,
         typer.Option(
-            "--gt", help="Ground truth for all bags [default: <bag>.gt.json beside each bag]."
+            "--gt", help="Ground truth for all bags (default: <bag>.gt.json beside each bag)."
         ),
     ] = None,
     gate: Annotated[float, typer.Option("--gate", help="Match / duplicate gate, metres.")] = 0.5,

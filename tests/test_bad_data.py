@@ -30,7 +30,9 @@ K = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
 JPEG = cv2.imencode(".jpg", np.full((48, 64, 3), 120, np.uint8))[1].tobytes()
 
 
-def robot_bag(path, n=12, *, depth=None, info_wh=(64, 48), stamps=None, poses=None, jpeg=None):
+def robot_bag(
+    path, n=12, *, depth=None, info_wh=(64, 48), stamps=None, poses=None, jpeg=None, odom=None
+):
     """A small RGB-D robot bag with one chair detection per frame; every part can be spoilt."""
     with BagWriter(path, "ros2-mcap") as w:
         w.add("/cam/color", "sensor_msgs/msg/CompressedImage")
@@ -53,7 +55,8 @@ def robot_bag(path, n=12, *, depth=None, info_wh=(64, 48), stamps=None, poses=No
             w.write("/cam/depth", t, w.image(t, "cam", d, enc))
             w.write("/cam/camera_info", t, w.camera_info(t, "cam", K, *info_wh))
             tr, q = poses(i) if poses else ((0.01 * i, 0, 0), (0, 0, 0, 1))
-            w.write("/odom", t, w.odometry(t, "odom", "cam", tr, q))
+            if odom is None or odom(i):
+                w.write("/odom", t, w.odometry(t, "odom", "cam", tr, q))
             w.write("/dets", t, w.detections(t, "cam", [(10, 10, 30, 30, 56, 0.8)]))
     return path
 
@@ -141,16 +144,11 @@ def test_bad_poses(tmp_path):
         "none of its 12 poses",
         out=tmp_path / "o3",
     )
-    # A long gap in odometry: frames inside it have no pose and are dropped with that reason.
-    gap = robot_bag(tmp_path / "gap", n=20)
-    run, _ = run_ok(gap, tmp_path / "o4", "--config", str(_toml(tmp_path, "max_pose_gap_ms = 50")))
-    assert run["summary"]["frames"] == 20 or run["sync"]["dropped"]
-
-
-def _toml(tmp_path, text):
-    p = tmp_path / "c.toml"
-    p.write_text(f"[streams]\n{text}\n")
-    return p
+    # A long gap in odometry (0.8 s): frames inside it have no pose and are dropped, by reason.
+    gap = robot_bag(tmp_path / "gap", n=20, odom=lambda i: not 6 <= i <= 13)
+    run, _ = run_ok(gap, tmp_path / "o4")
+    assert run["summary"]["frames"] == 12
+    assert sum(v for k, v in run["sync"]["dropped"].items() if "gap" in k) == 8
 
 
 def _tf_bag(path, joined: bool):

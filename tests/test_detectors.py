@@ -159,6 +159,11 @@ def test_bad_models_get_clear_errors(tmp_path):
         load_detector(odd)
     with pytest.raises(DetectorError, match="no such file"):
         load_detector(tmp_path / "missing.onnx")
+    grey = _const_model(
+        tmp_path / "grey.onnx", {"y": np.zeros((1, 10, 85), np.float32)}, [1, 1, 32, 32]
+    )
+    with pytest.raises(DetectorError, match="3-channel"):
+        load_detector(grey)
 
 
 @pytest.mark.parametrize("fmt", ["ros2-mcap", "ros1"])

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import shutil
 
+import cv2
 import numpy as np
 from conftest import FIXTURES, ROOT, need, write_tum_bag
 from hypothesis import HealthCheck, given, settings
@@ -133,23 +135,33 @@ def test_bad_configs_rejected_before_work(tmp_path):
 
 
 # ------------------------------------------------------------------ fuzzing (bounded in CI)
-@settings(
-    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
-)
-@given(
-    data=st.binary(max_size=300),
-    fmt=st.sampled_from(
-        [
-            "rgb8; jpeg compressed bgr8",
-            "16UC1; png compressed",
-            "16UC1; compressedDepth",
-            "32FC1; compressedDepth png",
-            "png",
-            "qoi; rgb8",
-        ]
-    ),
-)
-def test_fuzz_image_decoders(data, fmt):
+# benchmarks/fuzz_long.py runs these with OBJTRACK_FUZZ_EXAMPLES set much higher.
+FUZZ = int(os.environ.get("OBJTRACK_FUZZ_EXAMPLES", "60"))
+_IMG = np.random.default_rng(0).integers(0, 255, (24, 32, 3), np.uint8)
+VALID = {
+    "rgb8; jpeg compressed bgr8": cv2.imencode(".jpg", _IMG)[1].tobytes(),
+    "16UC1; png compressed": cv2.imencode(".png", (_IMG[..., 0].astype(np.uint16) * 40))[
+        1
+    ].tobytes(),
+    "png": cv2.imencode(".png", _IMG)[1].tobytes(),
+}
+# compressedDepth: a 12-byte header (format, quantisation) in front of a PNG
+VALID["16UC1; compressedDepth"] = bytes(12) + VALID["16UC1; png compressed"]
+VALID["32FC1; compressedDepth png"] = bytes(12) + VALID["16UC1; png compressed"]
+
+
+@st.composite
+def mutated(draw, valid: bytes):
+    """A valid image with bytes flipped, cut short, or spliced."""
+    data = bytearray(valid)
+    for _ in range(draw(st.integers(0, 8))):
+        i = draw(st.integers(0, len(data) - 1))
+        data[i] = draw(st.integers(0, 255))
+    cut = draw(st.integers(0, len(data)))
+    return bytes(data[:cut]) + draw(st.binary(max_size=16))
+
+
+def _decode_all(fmt: str, data: bytes) -> None:
     from types import SimpleNamespace
 
     from objtrack_cli.io.images import decode_color, decode_depth
@@ -160,17 +172,57 @@ def test_fuzz_image_decoders(data, fmt):
             fn("sensor_msgs/msg/CompressedImage", msg)
 
 
-@settings(max_examples=60, deadline=None)
-@given(text=st.text(max_size=200))
+@settings(max_examples=FUZZ, deadline=None)
+@given(data=st.binary(max_size=300), fmt=st.sampled_from([*VALID, "qoi; rgb8", "rvl"]))
+def test_fuzz_image_decoders_random_bytes(data, fmt):
+    _decode_all(fmt, data)
+
+
+@settings(max_examples=FUZZ, deadline=None)
+@given(st.sampled_from(sorted(VALID)).flatmap(lambda f: st.tuples(st.just(f), mutated(VALID[f]))))
+def test_fuzz_image_decoders_mutated_images(case):
+    _decode_all(*case)
+
+
+VALID_LINE = (
+    '{"stamp_ns": 1000000000, "detections": [{"box": [10, 10, 50, 60], "class_id": 56, '
+    '"class": "chair", "score": 0.8}]}'
+)
+VALID_TOML = '[map]\nalpha = 0.4\nlabel_policy = "vote"\n[streams]\nsync_tolerance_ms = 30\n'
+
+
+@st.composite
+def mutated_text(draw, valid: str):
+    chars = list(valid)
+    for _ in range(draw(st.integers(1, 6))):
+        i = draw(st.integers(0, len(chars) - 1))
+        op = draw(st.sampled_from(["set", "drop", "insert"]))
+        c = draw(st.characters(codec="utf-8"))
+        if op == "set":
+            chars[i] = c
+        elif op == "drop":
+            del chars[i]
+        else:
+            chars.insert(i, c)
+        if not chars:
+            break
+    return "".join(chars)
+
+
+@settings(
+    max_examples=FUZZ, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(text=st.one_of(st.text(max_size=200), mutated_text(VALID_LINE), mutated_text(VALID_TOML)))
 def test_fuzz_detections_file_and_config(tmp_path_factory, text):
     from objtrack_cli.config import build_settings
     from objtrack_cli.io.recorded import from_jsonl
 
     d = tmp_path_factory.mktemp("f")
     p = d / "x.jsonl"
-    p.write_text(text)
+    p.write_text(text + "\n" + VALID_LINE + "\n")
     with contextlib.suppress(DetectorError):
-        from_jsonl(p)
+        rec = from_jsonl(p)
+        rec.for_stamp(1_000_000_000)
     c = d / "x.toml"
     c.write_text(text)
     with contextlib.suppress(ConfigError):

@@ -105,12 +105,10 @@ PRESETS: dict[str, MapParams] = {
     "robust": MapParams(
         lift="median-inner",
         association="hybrid",
-        k=5,
         label_policy="vote",
         class_compatible=True,
         max_size_ratio=6.0,
         fuse_position=True,
-        merge_duplicates=True,
     ),
 }
 DEFAULT_PRESET = "robust"
