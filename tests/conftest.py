@@ -20,6 +20,22 @@ PICODET = MODELS / "picodet_s_320" / "picodet_s_320_coco.onnx"
 TUM_K = np.array([[535.4, 0, 320.1], [0, 539.2, 247.6], [0, 0, 1.0]])
 
 
+def fails(args, code: int, *words: str, out: Path | None = None):
+    """Run the CLI expecting exit `code`, the given words, no traceback and no `out` left."""
+    from typer.testing import CliRunner
+
+    from objtrack_cli.cli import app
+
+    res = CliRunner().invoke(app, [str(a) for a in args])
+    assert res.exit_code == code, res.output
+    assert "Traceback" not in res.output
+    for w in words:
+        assert w in res.output, res.output
+    if out is not None:
+        assert not out.exists()
+    return res
+
+
 def need(path: Path) -> Path:
     if not path.exists():
         pytest.skip(f"{path} is absent (../shared is not beside the project)")

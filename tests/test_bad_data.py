@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from conftest import ROOT, YOLOX, need, write_tum_bag
+from conftest import ROOT, YOLOX, fails, need, write_tum_bag
 from typer.testing import CliRunner
 
 from objtrack_cli.cli import app
@@ -67,17 +67,6 @@ def run_ok(bag, out, *extra):
     run = json.loads((out / "run.json").read_text())
     rows = [json.loads(x) for x in (out / "decisions.jsonl").read_text().splitlines()]
     return run, rows
-
-
-def fails(args, code, *words, out=None):
-    res = runner.invoke(app, [str(a) for a in args])
-    assert res.exit_code == code, res.output
-    assert "Traceback" not in res.output
-    for w in words:
-        assert w in res.output, res.output
-    if out is not None:
-        assert not out.exists()
-    return res
 
 
 @pytest.mark.parametrize(

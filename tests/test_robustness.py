@@ -8,7 +8,7 @@ import shutil
 
 import cv2
 import numpy as np
-from conftest import FIXTURES, ROOT, need, write_tum_bag
+from conftest import FIXTURES, ROOT, fails, need, write_tum_bag
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
@@ -19,17 +19,6 @@ from objtrack_cli.io.bagwriter import BagWriter
 
 runner = CliRunner()
 SAMPLE = ROOT / "sample_data" / "room_loop"
-
-
-def fails(args, code, *words, out=None):
-    res = runner.invoke(app, [str(a) for a in args])
-    assert res.exit_code == code, res.output
-    assert "Traceback" not in res.output
-    for w in words:
-        assert w in res.output, res.output
-    if out is not None:
-        assert not out.exists()
-    return res
 
 
 def test_paths(tmp_path):
