@@ -247,6 +247,9 @@ def test_interrupting_a_real_run_keeps_the_previous_results(tmp_path, sig):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # As from a terminal: a background job (CI) inherits SIGINT ignored, and Python then
+        # leaves it ignored.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.time() + 120
     while not list(tmp_path.glob(".out.partial-*/decisions.jsonl")) and time.time() < deadline:
