@@ -261,3 +261,18 @@ def test_small_objects_on_a_table_stay_separate():
 def test_core_imports_no_io():
     code = "import sys, objtrack_cli.core as c; bad=[m for m in ('rosbags','mcap','cv2','onnxruntime','typer','foxglove') if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.tuples(*[st.floats(-1, 1, allow_nan=False)] * 4).filter(
+        lambda q: sum(v * v for v in q) > 1e-3
+    )
+)
+def test_matrix_to_quat_round_trips(q):
+    from objtrack_cli.core.poses import make_transform, matrix_to_quat
+
+    R = make_transform((0, 0, 0), np.array(q) / np.linalg.norm(q))[:3, :3]
+    got = matrix_to_quat(R)
+    assert got[3] >= 0 and np.linalg.norm(got) == pytest.approx(1)
+    assert make_transform((0, 0, 0), got)[:3, :3] == pytest.approx(R, abs=1e-9)
