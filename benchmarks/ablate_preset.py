@@ -43,6 +43,7 @@ VARIANTS = {
     "  any class": ROBUST.with_(class_compatible=False),
     "  no fusion": ROBUST.with_(fuse_position=False),
     "  merge dups": ROBUST.with_(merge_duplicates=True),
+    "  report seen once": ROBUST.with_(min_observations=1),
     "  size ratio 2.5": ROBUST.with_(max_size_ratio=2.5),
     "  size ratio 4": ROBUST.with_(max_size_ratio=4.0),
     "  label objectness": ROBUST.with_(label_policy="objectness"),
@@ -122,7 +123,7 @@ def score_tum(tum: Path, tmp: Path) -> None:
         omap = ObjectMap(params, names)
         for f in frames:
             omap.update(f.observations[params.lift], f.camera, frame_index=f.index)
-        objs = omap.snapshot()
+        objs = omap.snapshot()  # as reported (min_observations applied)
         seen = sum(o.n_obs >= 3 for o in objs)
         top = max((o.n_obs for o in objs), default=0)
         print(f"{name:18s} {len(objs):7d}  {seen:7d}  {top}")

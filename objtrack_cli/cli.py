@@ -326,6 +326,14 @@ Gate = Annotated[
         rich_help_panel="Map",
     ),
 ]
+MinObs = Annotated[
+    int | None,
+    typer.Option(
+        "--min-observations",
+        help="Report objects seen at least this often (paper: 1, robust: 2).",
+        rich_help_panel="Map",
+    ),
+]
 
 
 def settings_from(config, preset_name, **flags):
@@ -650,6 +658,7 @@ def run(
     association: Assoc = None,
     label_policy: Policy = None,
     gate: Gate = None,
+    min_observations: MinObs = None,
     model: Model = None,
     model_format: ModelFormat = "auto",
     labels: Labels = None,
@@ -695,6 +704,7 @@ def run(
         association=association,
         label_policy=label_policy,
         gate=gate,
+        min_observations=min_observations,
         model=model,
         model_format=None if model_format == "auto" else model_format,
         labels=labels,

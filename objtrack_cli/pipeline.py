@@ -269,6 +269,7 @@ def run_bag(
             "frames_dropped": sum(source.drops.values()),
             "detections": n_det,
             "objects": len(objects),
+            "tentative_objects": len(omap.snapshot(tentative=True)) - len(objects),
             "decisions": dict(sorted(actions.items())),
             "seconds": round(elapsed, 3),
             "frames_per_second": round(done / elapsed, 2) if elapsed > 0 else None,
@@ -310,7 +311,7 @@ def summary_line(summary: dict) -> str:
     d = summary["decisions"]
     return (
         f"{Path(summary['bag']).name}: {summary['frames']} frames ({summary['frames_dropped']} dropped), "
-        f"{summary['detections']} detections -> {summary['objects']} objects "
+        f"{summary['detections']} detections -> {summary['objects']} objects (+{summary['tentative_objects']} tentative) "
         f"[inserted {d.get('inserted', 0)}, replaced {d.get('replaced', 0)}, kept {d.get('kept', 0)}, "
         f"skipped {d.get('skipped', 0)}, merged {d.get('merged', 0)}] in {summary['seconds']:.1f} s "
         f"({summary['frames_per_second']} frames/s) -> {summary['out']}"

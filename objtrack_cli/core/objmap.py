@@ -189,8 +189,11 @@ class ObjectMap:
             decisions.extend(self._merge(touched, camera, frame_index, stamp_ns))
         return decisions
 
-    def snapshot(self) -> list[MapObject]:
-        return [self.objects[k] for k in sorted(self.objects)]
+    def snapshot(self, tentative: bool = False) -> list[MapObject]:
+        """The map as reported, by id: objects observed at least `min_observations` times
+        (a detector's one-frame flicker is not an object); `tentative=True` adds the rest."""
+        m = 1 if tentative else self.params.min_observations
+        return [self.objects[k] for k in sorted(self.objects) if self.objects[k].n_obs >= m]
 
     def projected_boxes(self, camera: Camera) -> dict[int, tuple[float, float, float, float]]:
         """Every stored object's re-projected box in `camera` (for drawing)."""

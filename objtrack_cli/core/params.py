@@ -40,6 +40,7 @@ class MapParams:
     merge_duplicates: bool = False  # merge objects that converge onto each other
     one_to_one: bool = False  # at most one detection of a frame per stored object
     min_score: float = 0.0  # detections below this class probability are skipped
+    min_observations: int = 1  # objects seen fewer times stay tentative: kept, not reported
 
     @property
     def iou_threshold(self) -> float:
@@ -71,6 +72,8 @@ class MapParams:
             raise bad("gate", "must be positive")
         if self.max_size_ratio < 1:
             raise bad("max_size_ratio", "must be >= 1")
+        if self.min_observations < 1:
+            raise bad("min_observations", f"must be >= 1, got {self.min_observations}")
         if not 0.0 <= self.min_score <= 1.0:
             raise bad("min_score", f"must be in [0, 1], got {self.min_score}")
         for key, allowed in (
@@ -109,6 +112,7 @@ PRESETS: dict[str, MapParams] = {
         class_compatible=True,
         max_size_ratio=6.0,
         fuse_position=True,
+        min_observations=2,
     ),
 }
 DEFAULT_PRESET = "robust"
