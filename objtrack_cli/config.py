@@ -26,6 +26,7 @@ class DetectionOptions:
     threads: int = 1
     detections_topic: str | None = None
     detections: str | None = None  # JSON Lines file
+    match_tolerance_ms: float = 25.0  # recorded detections: nearest stamp within this of the frame
 
 
 @dataclass(frozen=True)
@@ -144,6 +145,8 @@ def build_settings(
         raise ConfigError(
             "sync_tolerance_ms and max_pose_gap_ms must be positive, pose_slack_ms >= 0"
         )
+    if detection.match_tolerance_ms < 0:
+        raise ConfigError("match_tolerance_ms must be >= 0")
     if not 0 <= detection.score_threshold <= 1 or not 0 < detection.nms_iou <= 1:
         raise ConfigError("score_threshold must be in [0, 1] and nms_iou in (0, 1]")
     if detection.threads < 1:

@@ -78,7 +78,12 @@ def open_detections(bag: Bag, opts: DetectionOptions) -> DetectionSource:
         rec.source += f" ({reason})"
     names = labels or list(COCO80)
     src = DetectionSource(
-        rec.source, names, False, lambda f: rec.for_stamp(f.stamp_ns), None, rec.problems
+        rec.source,
+        names,
+        False,
+        lambda f: rec.for_stamp(f.stamp_ns, int(opts.match_tolerance_ms * 1e6)),
+        None,
+        rec.problems,
     )
     return src
 

@@ -38,7 +38,7 @@ class RecordedDetections:
     def __len__(self) -> int:
         return len(self.by_stamp)
 
-    def for_stamp(self, stamp_ns: int, tolerance_ns: int = 15_000_000) -> list[Detection] | None:
+    def for_stamp(self, stamp_ns: int, tolerance_ns: int = 25_000_000) -> list[Detection] | None:
         got = self.by_stamp.get(stamp_ns)
         if got is not None or not len(self._stamps):
             return got
