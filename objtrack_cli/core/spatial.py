@@ -97,7 +97,9 @@ class SpatialIndex:
         The answers stay exact while the index changes afterwards: tree entries that went
         stale are skipped, and objects changed since the prefetch are measured afresh.
         """
-        if len(self._dirty_slot) > _dirty_limit(self._n):
+        limit = _dirty_limit(self._n)
+        # Also bounded: the change log, which grows while the same few objects keep moving.
+        if len(self._dirty_slot) > limit or len(self._changes) > 16 * limit:
             self._rebuild()
         return Prefetch(self, np.asarray(points, dtype=float).reshape(-1, 3), k, radius)
 
