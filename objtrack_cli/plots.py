@@ -75,16 +75,13 @@ def save_compare_png(path: Path, rows: list[dict], metric: str) -> None:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 5), dpi=100)
     groups: dict[str, list[tuple[float, float]]] = {}
+    settings = ("preset", "label_policy", "association", "iou", "dmin", "dmax")
+    varies = [k for k in settings if len({str(r.get(k)) for r in rows}) > 1]
     for r in rows:
         if r.get(metric) is None:
             continue
-        key = (
-            f"{r['label_policy']} / {r['association']}"
-            + (f" / iou {r['iou']}" if r.get("iou_swept") else "")
-            + (f" / d {r['dmin']}-{r['dmax']}" if r.get("d_swept") else "")
-        )
-        if len(r.get("bag_set", [])) > 1:
-            key += ""
+        key = " / ".join(f"{r[k]}" if k in ("preset", "label_policy", "association") else
+                         f"{k} {r[k]:g}" for k in varies) or f"{r['label_policy']}"  # fmt: skip
         groups.setdefault(key, []).append((r["alpha"], r[metric]))
     for key, pts in sorted(groups.items()):
         pts.sort()
