@@ -141,16 +141,19 @@ class Prefetch:
         self._tree = self._rows(*index._tree_query(points, slack, radius), index._tree_ids)
         self._tree_complete = [len(r) < slack for r in self._tree]
         n_dirty = len(index._dirty_slot)
-        self._dirty_ids = index._dirty_ids[:n_dirty].copy()
+        self._dirty_ids = index._dirty_ids[:n_dirty]  # slots only append until a rebuild
         if n_dirty and len(points):
             x = points[:, None, :] - index._dirty_pos[None, :n_dirty]
-            dd = np.sqrt(np.einsum("ijk,ijk->ij", x, x))
-            dd[~(dd <= radius)] = np.inf  # removed objects sit at infinity
+            dd = np.sqrt(np.einsum("ijk,ijk->ij", x, x))  # removed objects sit at infinity
+            if radius < math.inf:
+                dd[dd > radius] = np.inf
             top = min(slack, n_dirty)
-            cols = np.argpartition(dd, top - 1, axis=1)[:, :top]
-            self._dirty = self._rows(
-                np.take_along_axis(dd, cols, axis=1), cols, self._dirty_ids, n_dirty
-            )
+            if top < n_dirty:
+                cols = np.argpartition(dd, top - 1, axis=1)[:, :top]
+                dd = dd[np.arange(len(points))[:, None], cols]
+            else:
+                cols = np.broadcast_to(np.arange(n_dirty), dd.shape)
+            self._dirty = self._rows(dd, cols, self._dirty_ids, n_dirty)
             self._dirty_complete = [len(r) < top or top == n_dirty for r in self._dirty]
         else:
             self._dirty = [[] for _ in range(len(points))]
