@@ -39,6 +39,7 @@ VARIANTS = {
     "  reproj-iou 0.9": ROBUST.with_(association="reproj-iou", iou=None),
     "  centroid gate": ROBUST.with_(association="centroid", iou=None),
     "  iou3d": ROBUST.with_(association="iou3d", iou=None),
+    "  gate scale 0.5": ROBUST.with_(gate_scale=0.5),
     "  k 5": ROBUST.with_(k=5),
     "  any class": ROBUST.with_(class_compatible=False),
     "  no fusion": ROBUST.with_(fuse_position=False),
@@ -55,7 +56,7 @@ VARIANTS = {
 
 
 def sim_bags(
-    tmp: Path, seeds: int, drifts: list[float], model: Path | None
+    tmp: Path, seeds: int, drifts: list[float], model: Path | None, objects: int = 0
 ) -> dict[float, list[Path]]:
     out: dict[float, list[Path]] = {}
     for drift in drifts:
@@ -64,6 +65,7 @@ def sim_bags(
             opts = SimOptions(
                 scenario="room-loop",
                 seed=100 + seed,
+                objects=objects,
                 width=320,
                 height=240,
                 rate=5.0,
@@ -134,6 +136,9 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--drifts", default="0.02,0.05,0.1")
     ap.add_argument("--gate", type=float, default=0.5)
+    ap.add_argument(
+        "--objects", type=int, default=0, help="objects in the room (24: cluttered, 0.6 m apart)"
+    )
     ap.add_argument("--tum", type=Path, default=SHARED / "data" / "tum_fr3_cabinet")
     ap.add_argument(
         "--no-model", action="store_true", help="skip the real detector on the simulated bags"
@@ -143,7 +148,7 @@ def main() -> None:
     model = SHARED / "models" / "yolox_nano_416" / "yolox_nano_416_coco.onnx"
     model = model if model.exists() and not args.no_model else None
     with tempfile.TemporaryDirectory(prefix="objtrack-ablate-") as tmp:
-        bags = sim_bags(Path(tmp), args.seeds, drifts, model)
+        bags = sim_bags(Path(tmp), args.seeds, drifts, model, args.objects)
         score_sim(bags, args.gate, "/detections/sim")
         if model:
             score_sim(bags, args.gate, f"/detections/{model.stem}")
