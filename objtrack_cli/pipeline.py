@@ -155,10 +155,11 @@ def decoded(source: FrameSource, need_rgb: bool) -> Iterator[Frame]:
 
 
 def frames_with_detections(
-    source: FrameSource, dets: DetectionSource, timing: Counter
+    source: FrameSource, dets: DetectionSource, timing: Counter, need_rgb: bool = False
 ) -> Iterator[tuple[Frame, list[Detection]]]:
-    """Synchronised, decoded frames with their detections."""
-    it = decoded(source, dets.needs_rgb)
+    """Synchronised, decoded frames with their detections (colour decoded when the detector
+    or `need_rgb` asks for it)."""
+    it = decoded(source, dets.needs_rgb or need_rgb)
     try:
         while True:
             t0 = time.perf_counter()
@@ -211,7 +212,9 @@ def run_bag(
         done = 0
         timing["setup_s"] = time.perf_counter() - started
         try:
-            for frame, detections in frames_with_detections(source, dets, timing):
+            for frame, detections in frames_with_detections(
+                source, dets, timing, need_rgb=outputs.with_images
+            ):
                 t0 = time.perf_counter()
                 camera = frame.camera
                 stored = omap.projected_boxes(camera) if detections else {}

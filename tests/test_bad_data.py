@@ -99,6 +99,8 @@ def test_corrupt_jpeg_drops_the_frame_only_when_colour_is_needed(tmp_path):
     bag = robot_bag(tmp_path / "b", jpeg=lambda i: JPEG[: len(JPEG) // 3] if i % 2 else JPEG)
     run, _ = run_ok(bag, tmp_path / "o")  # replaying detections: colour is never decoded
     assert run["summary"]["frames"] == 12
+    run, _ = run_ok(bag, tmp_path / "o1", "--with-images")  # colour wanted in the MCAP
+    assert run["summary"]["frames"] == 6
     need(YOLOX)
     run, _ = run_ok(bag, tmp_path / "o2", "--model", str(YOLOX))
     assert run["summary"]["frames"] == 6
