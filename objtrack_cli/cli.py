@@ -501,7 +501,7 @@ def detect(
     from objtrack_cli.io.bags import Bag
     from objtrack_cli.io.frames import FrameSource
     from objtrack_cli.io.recorded import detection_to_json
-    from objtrack_cli.pipeline import open_detections
+    from objtrack_cli.pipeline import decoded, open_detections
 
     settings = settings_from(
         None,
@@ -530,7 +530,7 @@ def detect(
         n = 0
         try:
             with os.fdopen(fd, "w") as f, _progress(len(src), quiet, "detect") as tick:
-                for frame in src:
+                for frame in decoded(src, need_rgb=True, need_depth=False):
                     found = dets.fn(frame) or []
                     n += len(found)
                     f.write(
@@ -551,8 +551,10 @@ def detect(
             raise
     t = dets.detector.timing
     if not quiet:
+        dropped = sum(src.drops.values())
         typer.echo(
-            f"{bag.name}: {t['frames']} frames, {n} detections, {1000 * t['model'] / max(t['frames'], 1):.1f} ms/frame in the model -> {output}",
+            f"{bag.name}: {t['frames']} frames ({dropped} dropped), {n} detections, "
+            f"{1000 * t['model'] / max(t['frames'], 1):.1f} ms/frame in the model -> {output}",
             err=True,
         )
 

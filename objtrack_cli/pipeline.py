@@ -134,23 +134,24 @@ def versions() -> dict:
     return out
 
 
-def decoded(source: FrameSource, need_rgb: bool) -> Iterator[Frame]:
-    """Frames with depth (and colour when the detector needs it) decoded; undecodable ones are
-    counted as drops and skipped."""
+def decoded(source: FrameSource, need_rgb: bool, need_depth: bool = True) -> Iterator[Frame]:
+    """Frames with the images asked for decoded now; a frame whose image cannot be decoded is
+    counted as a drop and skipped (a broken image drops its frame, not the run)."""
     from objtrack_cli.errors import DecodeError
 
     for frame in source:
         try:
-            frame.depth  # noqa: B018 - decode now: a broken image drops its frame, not the run
+            if need_depth:
+                frame.depth  # noqa: B018 - property access decodes
         except DecodeError as err:
             source.drops[f"depth decode: {err}"] += 1
             continue
-        if need_rgb:
-            try:
+        try:
+            if need_rgb:
                 frame.bgr  # noqa: B018
-            except DecodeError as err:
-                source.drops[f"colour decode: {err}"] += 1
-                continue
+        except DecodeError as err:
+            source.drops[f"colour decode: {err}"] += 1
+            continue
         yield frame
 
 

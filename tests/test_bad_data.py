@@ -104,6 +104,10 @@ def test_corrupt_jpeg_drops_the_frame_only_when_colour_is_needed(tmp_path):
     need(YOLOX)
     run, _ = run_ok(bag, tmp_path / "o2", "--model", str(YOLOX))
     assert run["summary"]["frames"] == 6
+    dets = tmp_path / "d.jsonl"
+    res = runner.invoke(app, ["detect", str(bag), "-m", str(YOLOX), "-o", str(dets)])
+    assert res.exit_code == 0 and "6 dropped" in res.output, res.output
+    assert len(dets.read_text().splitlines()) == 6
     assert sum(v for k, v in run["sync"]["dropped"].items() if "colour decode" in k) == 6
 
 
