@@ -1,11 +1,16 @@
 """Frames/s of the frame iterator against a bare rosbags read + decode loop of the same bag.
 
-python benchmarks/bench_frames.py BAG     (e.g. a bag from `objtrack simulate`, 640x480)
+python benchmarks/bench_frames.py [BAG]
+
+BAG: any RGB-D bag; without one, a 640x480 room-loop bag of 300 frames (JPEG colour, 16UC1
+depth, odometry, tf) is rendered by `objtrack simulate` into a temporary folder, once as ROS2
+MCAP and once as ROS2 sqlite3. Bag opening is included in both timings.
 """
 
 from __future__ import annotations
 
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -47,7 +52,20 @@ def ours(path, rgb: bool) -> tuple[int, float]:
 
 
 def main() -> None:
-    path = Path(sys.argv[1])
+    if len(sys.argv) > 1:
+        measure(Path(sys.argv[1]))
+        return
+    from objtrack_cli.sim.simulate import SimOptions, simulate
+
+    with tempfile.TemporaryDirectory(prefix="objtrack-bench-frames-") as tmp:
+        for fmt in ("ros2-mcap", "ros2-db3"):
+            bag = Path(tmp) / fmt
+            simulate(bag, fmt, SimOptions(seed=5, rate=10.0, duration=30.0, drop_rate=0))
+            print(f"{fmt}, 640x480, 300 frames:")
+            measure(bag)
+
+
+def measure(path: Path) -> None:
     nb, tb = bare(path)
     n1, t1 = ours(path, True)
     n2, t2 = ours(path, False)
