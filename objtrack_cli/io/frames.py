@@ -175,25 +175,27 @@ def pose_of(msgtype: str, msg) -> tuple[str, str | None, tuple, tuple]:
     return parent, msg.child_frame_id.lstrip("/") or None, _vec(tr.translation), _quat(tr.rotation)
 
 
+def _add_tf(tree: TfTree, bag: Bag, raw) -> None:
+    try:
+        msg = bag.decode(raw.topic, raw.data)
+    except DecodeError:
+        return
+    is_static = raw.topic.rstrip("/").endswith("tf_static")
+    for tr in msg.transforms:
+        tree.add(
+            tr.header.frame_id,
+            tr.child_frame_id,
+            _stamp(tr, raw.log_ns),
+            _vec(tr.transform.translation),
+            _quat(tr.transform.rotation),
+            is_static,
+        )
+
+
 def read_tf(bag: Bag) -> TfTree:
     tree = TfTree()
-    tf_topics = [t for t in bag.topics_of(TF_TYPE)]
-    for raw in bag.messages(tf_topics):
-        try:
-            msg = bag.decode(raw.topic, raw.data)
-        except DecodeError:
-            continue
-        is_static = raw.topic.rstrip("/").endswith("tf_static")
-        for tr in msg.transforms:
-            stamp = _stamp(tr, raw.log_ns)
-            tree.add(
-                tr.header.frame_id,
-                tr.child_frame_id,
-                stamp,
-                _vec(tr.transform.translation),
-                _quat(tr.transform.rotation),
-                is_static,
-            )
+    for raw in bag.messages(bag.topics_of(TF_TYPE)):
+        _add_tf(tree, bag, raw)
     return tree
 
 
@@ -212,9 +214,42 @@ class FrameSource:
         self.drops: Counter[str] = Counter()
         self.kinds: dict[str, str] = {}
         self._classify_images()
-        self.tf = read_tf(bag)
+        self._scan()
         self.streams = self._choose()
         self._plan()
+
+    def _scan(self) -> None:
+        """Pass 1, in one read of the bag: tf, the samples of every pose topic, and the header
+        stamps of every usable image topic. Reading a big bag costs the same for one topic as
+        for all of them (chunks interleave topics), so streams are chosen afterwards."""
+        bag = self.bag
+        tf_topics = set(bag.topics_of(TF_TYPE))
+        pose_topics = set(bag.topics_of(*POSE_TYPES))
+        images = {t for t, k in self.kinds.items() if k in ("color", "depth", "mono")}
+        self.tf = TfTree()
+        self._stamps: dict[str, list[int]] = {t: [] for t in images}
+        self._first: dict[str, object] = {}
+        self._pose_samples: dict[str, tuple[list, list, list]] = {
+            t: ([], [], []) for t in pose_topics
+        }
+        for raw in bag.messages(tf_topics | pose_topics | images):
+            topic = raw.topic
+            if topic in images:
+                self._stamps[topic].append(bag.header_stamp(topic, raw.data) or raw.log_ns)
+                self._first.setdefault(topic, raw)
+            elif topic in tf_topics:
+                _add_tf(self.tf, bag, raw)
+            else:
+                try:
+                    msg = bag.decode(topic, raw.data)
+                except DecodeError:
+                    self.drops["undecodable pose message"] += 1
+                    continue
+                _, _, t, q = pose_of(bag.topics[topic].msgtype, msg)
+                st, ts, qs = self._pose_samples[topic]
+                st.append(_stamp(msg, raw.log_ns))
+                ts.append(t)
+                qs.append(q)
 
     # ------------------------------------------------------------ stream choice
     def _classify_images(self) -> None:
@@ -389,16 +424,8 @@ class FrameSource:
     def _plan(self) -> None:
         o, bag, s = self.options, self.bag, self.streams
         tol = int(o.sync_tolerance_ms * 1e6)
-        rgb_stamps, depth_stamps = [], []
-        first_depth = None
-        for raw in bag.messages([s.rgb, s.depth]):
-            stamp = bag.header_stamp(raw.topic, raw.data) or raw.log_ns
-            if raw.topic == s.rgb:
-                rgb_stamps.append(stamp)
-            else:
-                depth_stamps.append(stamp)
-                if first_depth is None:
-                    first_depth = raw
+        rgb_stamps, depth_stamps = self._stamps[s.rgb], self._stamps[s.depth]
+        first_depth = self._first.get(s.depth)
         self.counts = {"rgb": len(rgb_stamps), "depth": len(depth_stamps)}
         if not rgb_stamps or not depth_stamps:
             raise StreamError(
@@ -463,18 +490,7 @@ class FrameSource:
             got = self.tf.lookup(s.world_frame, s.camera_frame, stamps, gap, slack)
             assert got is not None
             return got
-        msgtype = self.bag.topics[s.pose].msgtype
-        st, ts, qs = [], [], []
-        for raw in self.bag.messages([s.pose]):
-            try:
-                msg = self.bag.decode(raw.topic, raw.data)
-            except DecodeError:
-                self.drops["undecodable pose message"] += 1
-                continue
-            _, _, t, q = pose_of(msgtype, msg)
-            st.append(_stamp(msg, raw.log_ns))
-            ts.append(t)
-            qs.append(q)
+        st, ts, qs = self._pose_samples[s.pose]
         series = PoseSeries.from_samples(st, ts, qs)
         if st and not len(series):
             raise StreamError(
