@@ -161,24 +161,20 @@ def frames_with_detections(
     """Synchronised, decoded frames with their detections (colour decoded when the detector
     or `need_rgb` asks for it)."""
     it = decoded(source, dets.needs_rgb or need_rgb)
-    try:
-        while True:
-            t0 = time.perf_counter()
-            try:
-                frame = next(it)
-            except StopIteration:
-                return
-            t1 = time.perf_counter()
-            got = dets.fn(frame)
-            if got is None:
-                dets.problems["frames without a detections message"] += 1
-                got = []
-            t2 = time.perf_counter()
-            timing["read_s"] += t1 - t0
-            timing["detect_s"] += t2 - t1
-            yield frame, got
-    finally:
-        it.close()
+    while True:
+        t0 = time.perf_counter()
+        frame = next(it, None)
+        if frame is None:
+            return
+        t1 = time.perf_counter()
+        got = dets.fn(frame)
+        if got is None:
+            dets.problems["frames without a detections message"] += 1
+            got = []
+        t2 = time.perf_counter()
+        timing["read_s"] += t1 - t0
+        timing["detect_s"] += t2 - t1
+        yield frame, got
 
 
 @dataclass

@@ -116,7 +116,7 @@ class ObjectMap:
         self.class_names = list(class_names) if class_names else None
         self.objects: dict[int, MapObject] = {}
         self._index = SpatialIndex()
-        self._aabb: dict[int, np.ndarray] = {}
+        self._aabb: dict[int, tuple] = {}  # world boxes, kept for iou3d only
         self._log_other: dict[int, float] = {}
         self._next_id = 1
 
@@ -241,13 +241,10 @@ class ObjectMap:
         )
         best: tuple[float, int, float, float] | None = None
         candidates = []
-        hybrid = assoc == "hybrid"
-        gated = hybrid or assoc == "centroid"
-        ext_new = _extent(obs.size)
+        gated = assoc in ("centroid", "hybrid")
         for oid, dist in neighbours:
             o = self.objects[oid]
-            # hybrid: the gate grows with the larger of the two objects
-            gate = max(p.gate, p.gate_scale * max(_extent(o.size), ext_new)) if hybrid else p.gate
+            gate = self._gate(o.size, obs.size)
             if assoc == "iou3d":
                 overlap = geo.iou_3d(aabb_new, self._aabb[oid])
                 hit = overlap > thr

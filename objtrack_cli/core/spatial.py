@@ -153,16 +153,17 @@ class Prefetch:
                 dd = dd[np.arange(len(points))[:, None], cols]
             else:
                 cols = np.broadcast_to(np.arange(n_dirty), dd.shape)
-            self._dirty = self._rows(dd, cols, self._dirty_ids, n_dirty)
+            self._dirty = self._rows(dd, cols, self._dirty_ids)
             self._dirty_complete = [len(r) < top or top == n_dirty for r in self._dirty]
         else:
             self._dirty = [[] for _ in range(len(points))]
             self._dirty_complete = [True] * len(points)
 
     @staticmethod
-    def _rows(d: np.ndarray, j: np.ndarray, ids: np.ndarray, n: int | None = None):
-        """Per query, the finite (distance, id) pairs as Python lists."""
-        n = len(ids) if n is None else n
+    def _rows(d: np.ndarray, j: np.ndarray, ids: np.ndarray):
+        """Per query, the finite (distance, id) pairs as Python lists (j indexes ids; missing
+        entries have infinite distance)."""
+        n = len(ids)
         oid = ids[np.minimum(j, max(n - 1, 0))] if n else np.zeros_like(j)
         return [
             [(dist, o) for dist, o in zip(dr, orow, strict=True) if dist < math.inf]
@@ -199,9 +200,8 @@ class Prefetch:
         # 3) changed since the prefetch: current positions
         for oid in changed:
             if index._alive[oid]:
-                q = index._pos[oid]
-                d = math.sqrt((q[0] - p[0]) ** 2 + (q[1] - p[1]) ** 2 + (q[2] - p[2]) ** 2)
+                d = math.dist(index._pos[oid], p)
                 if d <= radius:
-                    found.append((float(d), oid))
+                    found.append((d, oid))
         found.sort()
         return [(oid, d) for d, oid in found[:k]]
