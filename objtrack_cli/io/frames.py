@@ -228,7 +228,6 @@ class FrameSource:
         images = {t for t, k in self.kinds.items() if k in ("color", "depth", "mono")}
         self.tf = TfTree()
         self._stamps: dict[str, list[int]] = {t: [] for t in images}
-        self._first: dict[str, object] = {}
         self._pose_samples: dict[str, tuple[list, list, list]] = {
             t: ([], [], []) for t in pose_topics
         }
@@ -236,7 +235,6 @@ class FrameSource:
             topic = raw.topic
             if topic in images:
                 self._stamps[topic].append(bag.header_stamp(topic, raw.data) or raw.log_ns)
-                self._first.setdefault(topic, raw)
             elif topic in tf_topics:
                 _add_tf(self.tf, bag, raw)
             else:
@@ -253,10 +251,12 @@ class FrameSource:
 
     # ------------------------------------------------------------ stream choice
     def _classify_images(self) -> None:
+        """Each image topic's kind, from its first message (kept: depth setup reads it again)."""
+        self._first: dict[str, object] = {}
         for topic in self.bag.topics_of(*IMAGE_TYPES):
             info = self.bag.topics[topic]
             try:
-                raw = next(iter(self.bag.messages([topic])))
+                raw = self._first[topic] = next(iter(self.bag.messages([topic])))
                 self.kinds[topic] = image_kind(info.msgtype, self.bag.decode(topic, raw.data))
             except StopIteration:
                 self.kinds[topic] = "empty"
@@ -273,6 +273,8 @@ class FrameSource:
                 raise StreamError(f"{flag} {given}: not an Image/CompressedImage topic")
             if k.startswith("unsupported"):
                 raise StreamError(f"{topic}: {k.split(':', 1)[1]} is not a supported encoding")
+            if k == "empty":
+                raise StreamError(f"{flag} {topic}: the topic has no messages")
             return topic, f"given by {flag}"
         cands = sorted(t for t, k in self.kinds.items() if k == kind)
         if not cands:
@@ -303,7 +305,7 @@ class FrameSource:
             "depth", "--depth-topic", o.depth_topic, "depth", ("aligned", "registered", "depth")
         )
 
-        first_rgb = bag.decode(rgb, next(iter(bag.messages([rgb]))).data)
+        first_rgb = bag.decode(rgb, self._first[rgb].data)
         camera_frame = first_rgb.header.frame_id.lstrip("/")
 
         infos = bag.topics_of(INFO_TYPE)
