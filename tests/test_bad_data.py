@@ -192,6 +192,8 @@ def test_missing_depth_pose_and_split_tf(tmp_path):
     with BagWriter(empty, "ros2-mcap") as w:
         w.add("/cam/depth", "sensor_msgs/msg/Image")
     fails(["run", empty, "-o", tmp_path / "o"], 4, "no colour image topic", out=tmp_path / "o")
+    fails(["run", empty, "--rgb-topic", "/cam/depth", "-o", tmp_path / "o"], 4,
+          "/cam/depth", "no messages", out=tmp_path / "o")  # fmt: skip
 
 
 def test_truncated_ros1_bag_and_bz2_chunks(tmp_path):
