@@ -230,7 +230,16 @@ def test_unreadable_bag_says_permission_denied():
             setpriv = shutil.which("setpriv")
             if setpriv is None:
                 pytest.skip("running as root without setpriv: cannot test a permission error")
-            cmd = [setpriv, "--reuid=65534", "--regid=65534", "--clear-groups", *cmd]
+            as_nobody = [setpriv, "--reuid=65534", "--regid=65534", "--clear-groups"]
+            probe = subprocess.run(
+                [*as_nobody, sys.executable, "-c", "import objtrack_cli"],
+                capture_output=True,
+                cwd=ROOT,
+                timeout=60,
+            )
+            if probe.returncode != 0:
+                pytest.skip("the project or its venv is not readable by user nobody here")
+            cmd = [*as_nobody, *cmd]
         res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=120)
         assert res.returncode == 3, res.stderr
         assert "permission denied" in res.stderr.lower() and "Traceback" not in res.stderr
