@@ -1,6 +1,7 @@
 """Per-detection map update time against map size, for both presets and reproj-iou vs iou3d.
 
 python benchmarks/bench_map.py [--sizes 100,1000,10000,100000] [--reps 300] [--per-frame 4]
+                               [--repeats 3]
 
 Two layouts of the stored objects, because the nearest-neighbour search behaves differently:
 - building: objects on floors of a building (about one per 2 m^2, heights 0-2 m per floor);
@@ -19,6 +20,7 @@ import argparse
 import time
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from objtrack_cli.core import Camera, Detection, ObjectMap, Observation, preset
 
@@ -70,6 +72,9 @@ def bench(
     rng = np.random.default_rng(0)
     omap = ObjectMap(preset(name).with_(association=assoc))
     pts = layout(kind, n, rng)
+    # The harness's own neighbour lookup; a per-frame O(n) scan here would evict the map's
+    # memory from the caches in proportion to n and inflate the growth figure.
+    layout_tree = cKDTree(pts)
     overview = Camera(K, W, H, np.eye(4))
     for i, p in enumerate(pts):
         det = Detection((0, 0, 10, 10), 56, "chair", 0.5)
@@ -83,7 +88,7 @@ def bench(
             eye = target + np.append(rng.normal(size=2), 0.3)
             eye = target + (eye - target) / np.linalg.norm(eye - target) * rng.uniform(1, 4)
             cam = Camera(K, W, H, look_at(eye, target))
-            near = np.argsort(np.linalg.norm(pts - target, axis=1))[: 3 * per_frame]
+            near = layout_tree.query(target, k=min(3 * per_frame, n))[1]
             seen = [pts[j] for j in near]
             moved = rng.uniform(size=len(seen)) < 0.3
             seen = [
@@ -112,6 +117,9 @@ def main() -> None:
     ap.add_argument("--sizes", default="100,1000,10000,100000")
     ap.add_argument("--reps", type=int, default=300, help="timed frames per case")
     ap.add_argument("--per-frame", type=int, default=4, help="detections per frame")
+    ap.add_argument(
+        "--repeats", type=int, default=3, help="runs per case; the lowest median is reported"
+    )
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
     print(
@@ -123,7 +131,11 @@ def main() -> None:
     for kind in ("building", "sparse"):
         for name, assoc in runs:
             for n in sizes:
-                med, p99 = bench(name, assoc, kind, n, args.reps, args.per_frame)
+                # A shared VM's noise only ever adds time: report the quietest run.
+                med, p99 = min(
+                    bench(name, assoc, kind, n, args.reps, args.per_frame)
+                    for _ in range(max(1, args.repeats))
+                )
                 res[(name, assoc, kind, n)] = med
                 print(f"{name:7s} {assoc:11s} {kind:8s} {n:8d} {med:9.1f} {p99:8.1f}")
     big, ref = sizes[-1], 1000 if 1000 in sizes else sizes[0]

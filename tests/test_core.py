@@ -121,24 +121,23 @@ def test_project_box_behind_and_outside():
     assert box == pytest.approx((270, 190, 370, 290))
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(
     pts=st.lists(st.tuples(finite, finite, finite), min_size=1, max_size=400),
     q=st.tuples(finite, finite, finite),
     k=st.integers(1, 5),
     radius=st.sampled_from([math.inf, 0.5, 3.0]),
+    cell=st.sampled_from([0.05, 0.5, 1.0, 4.0]),
+    reach=st.integers(1, 4),
 )
-def test_spatial_index_matches_brute_force(pts, q, k, radius):
-    """Inserts, queries (which build the snapshot tree), then moves and removes that leave
-    stale tree entries: answers must still equal a brute-force search."""
-    idx = SpatialIndex()
+def test_spatial_index_matches_brute_force(pts, q, k, radius, cell, reach):
+    """Inserts, moves and removes, then queries: answers must equal a brute-force search,
+    whatever the cell size (tiny cells send most queries past the cubes they visit)."""
+    idx = SpatialIndex(cell, reach)
     P = np.array(pts, dtype=float)
     alive = np.ones(len(P), dtype=bool)
     for i, p in enumerate(P):
         idx.insert(i, p)
-    idx.nearest(q, k)  # builds the snapshot tree once there are enough objects
-    queries = np.array([q, P[0], P[-1] + 0.1])
-    early = idx.prefetch(queries, k, radius)  # answered after the changes below
     for i in range(0, len(P), 3):
         P[i] *= 0.5
         idx.move(i, P[i])
@@ -148,12 +147,21 @@ def test_spatial_index_matches_brute_force(pts, q, k, radius):
 
     def brute(query):
         d = np.linalg.norm(P - np.array(query), axis=1)
-        return sorted(x for x, a in zip(d, alive, strict=True) if a and x <= radius)[:k]
+        return sorted(
+            (x, i) for i, (x, a) in enumerate(zip(d, alive, strict=True)) if a and x <= radius
+        )[:k]
 
-    for n, query in enumerate(queries):
-        assert [dist for _, dist in idx.nearest(query, k, radius)] == pytest.approx(brute(query))
-        assert [dist for _, dist in early.nearest(n)] == pytest.approx(brute(query))
+    for query in (q, P[0], P[-1] + 0.1):
+        got = idx.nearest(query, k, radius)
+        want = brute(query)
+        assert [d for _, d in got] == pytest.approx([d for d, _ in want])
+        assert [i for i, _ in got] == [i for _, i in want]
     assert len(idx) == int(alive.sum())
+
+
+def test_spatial_index_refuses_a_bad_cell():
+    with pytest.raises(ValueError):
+        SpatialIndex(0.0)
 
 
 # ------------------------------------------------------------------ the paper's experiment

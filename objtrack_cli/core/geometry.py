@@ -6,6 +6,7 @@ poses, boxes as (x1, y1, x2, y2) in pixels with x2/y2 exclusive edges.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -159,31 +160,50 @@ def project_box(
     say how the box is rebuilt. We keep the object's metric width/height and draw them,
     fronto-parallel, at the projected centre, then clip to the image. Objects behind the
     camera, or whose box lies wholly outside the image, get None (they are not in view).
-    Plain floats, not numpy: it runs for k candidates of every detection, where numpy's
-    per-call overhead on 3-vectors would dominate.
     """
-    got = project_point(position, camera)
-    if got is None:
-        return None
-    u, v, z = got
-    hw = size[0] * camera.projector[12] / (2 * z)
-    hh = size[1] * camera.projector[13] / (2 * z)
+    xyz = (float(position[0]), float(position[1]), float(position[2]))
+    return project_boxes([xyz], [(float(size[0]), float(size[1]))], camera)[0]
+
+
+def project_boxes(
+    positions: Sequence, sizes: Sequence[tuple[float, float]], camera: Camera
+) -> list[tuple[float, float, float, float] | None]:
+    """`project_box` for several objects (the k candidates of a detection) in one call.
+
+    Positions and sizes must be plain float tuples, not numpy: this runs for the candidates
+    of every detection, where numpy's per-call overhead on 3-vectors would dominate.
+    """
+    r00, r01, r02, r10, r11, r12, r20, r21, r22, tx, ty, tz, fx, fy, cx, cy = camera.projector
     w, h = float(camera.width), float(camera.height)
-    x1, y1 = min(max(u - hw, 0.0), w), min(max(v - hh, 0.0), h)
-    x2, y2 = min(max(u + hw, 0.0), w), min(max(v + hh, 0.0), h)
-    if x2 <= x1 or y2 <= y1:
-        return None
-    return (x1, y1, x2, y2)
+    out: list[tuple[float, float, float, float] | None] = []
+    for (px, py, pz), (sw, sh) in zip(positions, sizes, strict=True):
+        dx, dy, dz = px - tx, py - ty, pz - tz
+        z = r20 * dx + r21 * dy + r22 * dz
+        if z <= NEAR_PLANE_M:
+            out.append(None)
+            continue
+        u = fx * (r00 * dx + r01 * dy + r02 * dz) / z + cx
+        v = fy * (r10 * dx + r11 * dy + r12 * dz) / z + cy
+        hw, hh = sw * fx / (2 * z), sh * fy / (2 * z)
+        x1, y1, x2, y2 = _clip(u - hw, w), _clip(v - hh, h), _clip(u + hw, w), _clip(v + hh, h)
+        out.append((x1, y1, x2, y2) if x2 > x1 and y2 > y1 else None)
+    return out
+
+
+def _clip(x: float, hi: float) -> float:
+    return 0.0 if x < 0.0 else (hi if x > hi else x)
 
 
 def iou_2d(a, b) -> float:
     """Intersection over union of two xyxy boxes; 0 for empty or degenerate boxes."""
-    ix = min(a[2], b[2]) - max(a[0], b[0])
-    iy = min(a[3], b[3]) - max(a[1], b[1])
+    ax1, ay1, ax2, ay2 = a
+    bx1, by1, bx2, by2 = b
+    ix = (ax2 if ax2 < bx2 else bx2) - (ax1 if ax1 > bx1 else bx1)
+    iy = (ay2 if ay2 < by2 else by2) - (ay1 if ay1 > by1 else by1)
     if ix <= 0 or iy <= 0:
         return 0.0
     inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    union = (ax2 - ax1) * (ay2 - ay1) + (bx2 - bx1) * (by2 - by1) - inter
     return float(inter / union) if union > 0 else 0.0
 
 

@@ -164,21 +164,13 @@ class ObjectMap:
         matched: set[int] = set()
         touched: dict[int, set[int]] = {}  # object -> the stored objects its detection met
         results: dict[int, Decision] = {}
-        lifted = [i for i in order if observations[i] is not None]
-        # One tree query for the whole frame; each answer is completed against the map as
-        # it stands when that detection's turn comes.
-        slot = {i: n for n, i in enumerate(lifted)}
-        near = self._index.prefetch(
-            np.array([observations[i].position for i in lifted], dtype=float).reshape(-1, 3),
-            self.params.k,
-        )
         for i in order:
             obs = observations[i]
             if obs is None:
                 why = (reasons or {}).get(i, "not lifted")
                 results[i] = Decision(frame_index, stamp_ns, i, "skipped", reason=why)
                 continue
-            decision = self._associate(obs, camera, i, matched, near.nearest(slot[i]))
+            decision = self._associate(obs, camera, i, matched)
             results[i] = decision
             if decision.object_id is not None:
                 matched.add(decision.object_id)
@@ -213,10 +205,14 @@ class ObjectMap:
         return objectness(s_poc, s_depth, p.alpha), s_poc, s_depth
 
     def _gate(self, a: tuple[float, float], b: tuple[float, float]) -> float:
+        if self.params.association == "hybrid":
+            return self._gate_extent(max(_extent(a), _extent(b)))
+        return self.params.gate
+
+    def _gate_extent(self, extent: float) -> float:
+        """The hybrid gate for a pair whose larger extent is `extent`."""
         p = self.params
-        if p.association == "hybrid":
-            return max(p.gate, p.gate_scale * max(_extent(a), _extent(b)))
-        return p.gate
+        return max(p.gate, p.gate_scale * extent)
 
     def _associate(
         self,
@@ -224,7 +220,6 @@ class ObjectMap:
         camera: Camera,
         index: int,
         matched: set[int],
-        neighbours: list[tuple[int, float]],
     ) -> Decision:
         p = self.params
         s_new, s_poc, s_depth = self._scores(obs)
@@ -236,27 +231,29 @@ class ObjectMap:
 
         thr = p.iou_threshold
         assoc = p.association
-        aabb_new = (
-            geo.world_aabb(obs.position, obs.size, camera.T_world_cam) if assoc == "iou3d" else None
-        )
+        objects = self.objects
+        neighbours = self._index.nearest(obs.position, p.k)
+        near = [objects[oid] for oid, _ in neighbours]
+        if assoc == "iou3d":
+            aabb_new = geo.world_aabb(obs.position, obs.size, camera.T_world_cam)
+            overlaps = [geo.iou_3d(aabb_new, self._aabb[o.id]) for o in near]
+        else:
+            xyz = self._index.positions
+            boxes = geo.project_boxes([xyz[o.id] for o in near], [o.size for o in near], camera)
+            overlaps = [0.0 if b is None else geo.iou_2d(b, obs.box) for b in boxes]
+        gated = assoc in ("centroid", "hybrid")
+        # hybrid's gate scales with the larger extent of the pair (see `_gate`)
+        ext_new = _extent(obs.size)
         best: tuple[float, int, float, float] | None = None
         candidates = []
-        gated = assoc in ("centroid", "hybrid")
-        for oid, dist in neighbours:
-            o = self.objects[oid]
-            gate = self._gate(o.size, obs.size)
-            if assoc == "iou3d":
-                overlap = geo.iou_3d(aabb_new, self._aabb[oid])
+        for (oid, dist), o, overlap in zip(neighbours, near, overlaps, strict=True):
+            gate = self._gate_extent(max(_extent(o.size), ext_new)) if assoc == "hybrid" else p.gate
+            if assoc in ("iou3d", "reproj-iou"):
                 hit = overlap > thr
-            else:
-                box = geo.project_box(o.position, o.size, camera)
-                overlap = geo.iou_2d(box, obs.box) if box is not None else 0.0
-                if assoc == "reproj-iou":
-                    hit = overlap > thr
-                elif assoc == "centroid":
-                    hit = dist <= gate
-                else:  # hybrid: a realistic IoU, or a 3D gate scaled by the object's size
-                    hit = overlap >= thr or dist <= gate
+            elif assoc == "centroid":
+                hit = dist <= gate
+            else:  # hybrid: a realistic IoU, or a 3D gate scaled by the object's size
+                hit = overlap >= thr or dist <= gate
             ok = (
                 hit
                 and (
@@ -326,7 +323,7 @@ class ObjectMap:
         )
         self.objects[oid] = o
         self._log_other[oid] = 0.0
-        self._index.insert(oid, o.position)
+        self._index.insert(oid, obs.position)
         self._bookkeep(o, obs, camera)
         return oid
 
@@ -343,12 +340,12 @@ class ObjectMap:
         elif policy == "latest":
             replace = True
         else:
-            counts = dict(o.class_counts)
-            counts[det.class_name] = counts.get(det.class_name, 0) + 1
-            if policy == "vote":
-                best_prob = dict(o.best_prob)
-                best_prob[det.class_name] = max(best_prob.get(det.class_name, 0.0), s_poc)
-                winner = max(counts, key=lambda c: (counts[c], best_prob.get(c, 0.0), c))
+            name = det.class_name
+            if policy == "vote":  # most observations, then best probability, then name
+                counts, best_prob = o.class_counts, o.best_prob
+                keys = [(c, best_prob.get(n, 0.0), n) for n, c in counts.items() if n != name]
+                keys.append((counts.get(name, 0) + 1, max(best_prob.get(name, 0.0), s_poc), name))
+                winner = max(keys)[2]
             else:  # bayes
                 logs = self._bayes_logs(o, det)
                 winner = max(logs, key=lambda c: (logs[c], c))
@@ -359,7 +356,7 @@ class ObjectMap:
             o.class_id, o.class_name = det.class_id, det.class_name
             o.s_obj, o.s_poc, o.s_depth, o.distance = s_new, s_poc, s_depth, obs.distance
             if not self.params.fuse_position:
-                o.position = np.array(obs.position, dtype=float)
+                self._place(o, obs.position)
                 o.size = tuple(map(float, obs.size))
         return replace
 
@@ -388,10 +385,14 @@ class ObjectMap:
         """What every matched observation adds, whatever the policy decided about the label."""
         det = obs.detection
         o.n_obs += 1
-        o.last_seen_ns = max(o.last_seen_ns, obs.stamp_ns)
-        o.first_seen_ns = min(o.first_seen_ns, obs.stamp_ns)
-        o.class_counts[det.class_name] = o.class_counts.get(det.class_name, 0) + 1
-        o.best_prob[det.class_name] = max(o.best_prob.get(det.class_name, 0.0), float(det.score))
+        if obs.stamp_ns > o.last_seen_ns:
+            o.last_seen_ns = obs.stamp_ns
+        if obs.stamp_ns < o.first_seen_ns:
+            o.first_seen_ns = obs.stamp_ns
+        name, score = det.class_name, float(det.score)
+        o.class_counts[name] = o.class_counts.get(name, 0) + 1
+        if score > o.best_prob.get(name, 0.0):
+            o.best_prob[name] = score
         # Tracked for every policy: bayes decides with it, the BenchBot export reports it.
         add = self._det_log_probs(det)
         self._log_other[o.id] = _add_log_probs(o.log_probs, self._log_other[o.id], add)
@@ -401,20 +402,26 @@ class ObjectMap:
             if o.fused_sum is None:
                 o.fused_sum = [0.0] * 5
             fs = o.fused_sum
-            for i, v in enumerate((*map(float, obs.position), *obs.size)):
-                fs[i] += w * v
+            x, y, z = obs.position
+            fs[0] += w * float(x)
+            fs[1] += w * float(y)
+            fs[2] += w * float(z)
+            fs[3] += w * obs.size[0]
+            fs[4] += w * obs.size[1]
             o.fused_weight += w
             self._set_fused(o)
-        self._index.move(o.id, o.position)
         if self.params.association == "iou3d":
             self._aabb[o.id] = geo.world_aabb(o.position, o.size, camera.T_world_cam)
 
-    @staticmethod
-    def _set_fused(o: MapObject) -> None:
+    def _set_fused(self, o: MapObject) -> None:
         w = o.fused_weight
-        x, y, z, sw, sh = (v / w for v in o.fused_sum)
-        o.position = np.array([x, y, z])
-        o.size = (sw, sh)
+        x, y, z, sw, sh = o.fused_sum
+        self._place(o, (x / w, y / w, z / w))
+        o.size = (sw / w, sh / w)
+
+    def _place(self, o: MapObject, xyz) -> None:
+        o.position = np.array(xyz, dtype=float)
+        self._index.move(o.id, xyz)
 
     def _merge(
         self, touched: dict[int, set[int]], camera: Camera, frame_index: int, stamp_ns: int
@@ -489,6 +496,5 @@ class ObjectMap:
         del self.objects[gone.id]
         self._index.remove(gone.id)
         self._aabb.pop(gone.id, None)
-        self._index.move(keep.id, keep.position)
         if self.params.association == "iou3d":
             self._aabb[keep.id] = geo.world_aabb(keep.position, keep.size, camera.T_world_cam)

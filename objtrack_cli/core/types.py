@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 
@@ -25,15 +24,23 @@ class Camera:
     def fy(self) -> float:
         return float(self.K[1, 1])
 
-    @cached_property
+    @property
     def projector(self) -> tuple[float, ...]:
-        """R^T (row-major), t, fx, fy, cx, cy as plain floats, for per-candidate projection."""
-        R, t, K = self.T_world_cam[:3, :3], self.T_world_cam[:3, 3], self.K
-        return (
-            *R.T.ravel().tolist(),
-            *t.tolist(),
-            *(float(K[i]) for i in ((0, 0), (1, 1), (0, 2), (1, 2))),
-        )
+        """R^T (row-major), t, fx, fy, cx, cy as plain floats, for per-candidate projection.
+
+        Computed once per camera (functools.cached_property takes a lock on every first
+        access, which costs more than the tuple).
+        """
+        got = self.__dict__.get("_projector")
+        if got is None:
+            T, K = self.T_world_cam.tolist(), self.K.tolist()
+            got = (
+                *(float(T[r][c]) for c in range(3) for r in range(3)),  # R^T, row-major
+                *(float(T[r][3]) for r in range(3)),
+                *(float(v) for v in (K[0][0], K[1][1], K[0][2], K[1][2])),
+            )
+            object.__setattr__(self, "_projector", got)
+        return got
 
 
 @dataclass
