@@ -21,7 +21,14 @@ from objtrack_cli.io.bags import Bag
 from objtrack_cli.io.frames import Frame, FrameSource
 from objtrack_cli.io.labels import COCO80, read_labels
 from objtrack_cli.io.recorded import detection_topics, from_jsonl, from_topic
-from objtrack_cli.io.writers import DecisionLog, McapSink, atomic_dir, benchbot_map, write_json
+from objtrack_cli.io.writers import (
+    DecisionLog,
+    McapSink,
+    atomic_dir,
+    benchbot_map,
+    decision_rows,
+    write_json,
+)
 
 Progress = Callable[[int, int, int], None]  # frames done, frames total, objects
 
@@ -214,7 +221,6 @@ def run_bag(
             ):
                 t0 = time.perf_counter()
                 camera = frame.camera
-                stored = omap.projected_boxes(camera) if detections else {}
                 observations, reasons = lift_detections(
                     detections, frame.depth, camera, settings.params, frame.index, frame.stamp_ns
                 )
@@ -227,11 +233,12 @@ def run_bag(
                 )
                 t1 = time.perf_counter()
                 distances = [o.distance if o is not None else None for o in observations]
-                log.write(frame.index, frame.stamp_ns, detections, decisions, distances)
-                jpeg = _jpeg(frame) if outputs.with_images else None
-                mcap.write_frame(
-                    frame.stamp_ns, camera, detections, decisions, stored, omap.snapshot(), jpeg
+                rows = decision_rows(
+                    frame.index, frame.stamp_ns, detections, decisions, distances
                 )
+                log.write(rows)
+                jpeg = _jpeg(frame) if outputs.with_images else None
+                mcap.write_frame(frame.stamp_ns, camera, detections, rows, omap.snapshot(), jpeg)
                 t2 = time.perf_counter()
                 timing["map_s"] += t1 - t0
                 timing["write_s"] += t2 - t1

@@ -65,6 +65,38 @@ def test_mcap_has_foxglove_channels(tmp_path):
     assert topics["/objtrack/decisions"] == "json" and decisions[0]["action"] == "inserted"
     assert times == sorted(times) and times[0] > 1_600_000_000 * 10**9  # bag time, not wall time
     assert not (out / "map.png").exists()
+    # Each frame's annotations: a box per detection, and a thinner one per stored object it
+    # was compared with, drawn where decisions.jsonl says it was re-projected.
+    with (out / "objtrack.mcap").open("rb") as f:
+        reader = make_reader(f)
+        drawn = {}
+        for schema, _, m in reader.iter_messages(topics=["/objtrack/annotations"]):
+            msg = _protobuf_class(schema).FromString(m.data)
+            drawn[m.log_time] = sorted(
+                (p.thickness, [round(v, 3) for q in p.points[::2] for v in (q.x, q.y)])
+                for p in msg.points
+            )
+    by_frame = {}
+    for d in decisions:
+        by_frame.setdefault(d["stamp_ns"], []).append(d)
+    assert set(by_frame) <= set(drawn) and all(not drawn[t] for t in set(drawn) - set(by_frame))
+    for stamp, rows in by_frame.items():
+        stored = {c["id"]: c["box"] for r in rows for c in r.get("candidates", []) if c["box"]}
+        want = sorted(
+            [(3.0, [round(v, 3) for v in r["detection"]["box"]]) for r in rows]
+            + [(1.5, [round(v, 3) for v in box]) for box in stored.values()]
+        )
+        assert drawn[stamp] == want
+
+
+def _protobuf_class(schema):
+    """The message class of a protobuf MCAP schema (its data is a FileDescriptorSet)."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+        pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
 
 
 def test_several_bags_in_parallel_and_json_summary(tmp_path):

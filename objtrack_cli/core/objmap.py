@@ -187,16 +187,6 @@ class ObjectMap:
         m = 1 if tentative else self.params.min_observations
         return [self.objects[k] for k in sorted(self.objects) if self.objects[k].n_obs >= m]
 
-    def projected_boxes(self, camera: Camera) -> dict[int, tuple[float, float, float, float]]:
-        """Every stored object's re-projected box in `camera` (for drawing)."""
-        out = {}
-        for oid in sorted(self.objects):
-            o = self.objects[oid]
-            box = geo.project_box(o.position, o.size, camera)
-            if box is not None:
-                out[oid] = box
-        return out
-
     # ------------------------------------------------------------------ internals
     def _scores(self, obs: Observation) -> tuple[float, float, float]:
         p = self.params
@@ -234,19 +224,20 @@ class ObjectMap:
         objects = self.objects
         neighbours = self._index.nearest(obs.position, p.k)
         near = [objects[oid] for oid, _ in neighbours]
+        # Re-projected boxes: what reproj-iou and hybrid compare, and what a viewer draws.
+        xyz = self._index.positions
+        boxes = geo.project_boxes([xyz[o.id] for o in near], [o.size for o in near], camera)
         if assoc == "iou3d":
             aabb_new = geo.world_aabb(obs.position, obs.size, camera.T_world_cam)
             overlaps = [geo.iou_3d(aabb_new, self._aabb[o.id]) for o in near]
         else:
-            xyz = self._index.positions
-            boxes = geo.project_boxes([xyz[o.id] for o in near], [o.size for o in near], camera)
             overlaps = [0.0 if b is None else geo.iou_2d(b, obs.box) for b in boxes]
         gated = assoc in ("centroid", "hybrid")
         # hybrid's gate scales with the larger extent of the pair (see `_gate`)
         ext_new = _extent(obs.size)
         best: tuple[float, int, float, float] | None = None
         candidates = []
-        for (oid, dist), o, overlap in zip(neighbours, near, overlaps, strict=True):
+        for (oid, dist), o, overlap, box in zip(neighbours, near, overlaps, boxes, strict=True):
             gate = self._gate_extent(max(_extent(o.size), ext_new)) if assoc == "hybrid" else p.gate
             if assoc in ("iou3d", "reproj-iou"):
                 hit = overlap > thr
@@ -271,6 +262,7 @@ class ObjectMap:
                     "distance": dist,
                     "s_stored": o.s_obj,
                     "match": ok,
+                    "box": box,  # the stored object re-projected into this image, or None
                 }
             )
             if ok:

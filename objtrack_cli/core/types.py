@@ -161,8 +161,13 @@ class Decision:
             value = getattr(self, key)
             if value is not None:
                 out[key] = round(value, 6) if isinstance(value, float) else value
-        out["candidates"] = [
-            {k: round(v, 6) if isinstance(v, float) else v for k, v in c.items()}
-            for c in self.candidates
-        ]
+        out["candidates"] = [{k: _rounded(v) for k, v in c.items()} for c in self.candidates]
         return out
+
+
+def _rounded(v):
+    if isinstance(v, float):
+        return round(v, 6)
+    if isinstance(v, tuple | list):
+        return [_rounded(x) for x in v]
+    return v

@@ -88,37 +88,43 @@ def _clean(v):
     return v
 
 
+def decision_rows(
+    frame_index: int,
+    stamp_ns: int,
+    detections: list[Detection],
+    decisions: list[Decision],
+    distances: list[float | None],
+) -> list[dict]:
+    """One frame's decisions as the JSON rows both decisions.jsonl and the MCAP carry."""
+    rows = []
+    for d in decisions:
+        row = {"frame": frame_index, "stamp_ns": stamp_ns, "detection_index": d.detection_index}
+        if d.detection_index >= 0:
+            det = detections[d.detection_index]
+            distance = distances[d.detection_index]
+            row["detection"] = {
+                "box": [round(float(v), 3) for v in det.box],
+                "class_id": det.class_id,
+                "class": det.class_name,
+                "score": round(float(det.score), 6),
+                "distance": None if distance is None else round(distance, 6),
+            }
+        else:
+            row["detection"] = None
+        row.update(d.to_dict())
+        rows.append(_clean(row))
+    return rows
+
+
 class DecisionLog:
     """decisions.jsonl: one line per detection per frame (plus merge events), in frame order."""
 
     def __init__(self, path: Path) -> None:
         self.f = path.open("w")
 
-    def write(
-        self,
-        frame_index: int,
-        stamp_ns: int,
-        detections: list[Detection],
-        decisions: list[Decision],
-        distances: list[float | None],
-    ) -> None:
-        for d in decisions:
-            row = {"frame": frame_index, "stamp_ns": stamp_ns, "detection_index": d.detection_index}
-            if d.detection_index >= 0:
-                det = detections[d.detection_index]
-                row["detection"] = {
-                    "box": [round(float(v), 3) for v in det.box],
-                    "class_id": det.class_id,
-                    "class": det.class_name,
-                    "score": round(float(det.score), 6),
-                    "distance": None
-                    if distances[d.detection_index] is None
-                    else round(distances[d.detection_index], 6),
-                }
-            else:
-                row["detection"] = None
-            row.update(d.to_dict())
-            self.f.write(json.dumps(_clean(row), separators=(",", ":")) + "\n")
+    def write(self, rows: list[dict]) -> None:
+        for row in rows:
+            self.f.write(json.dumps(row, separators=(",", ":")) + "\n")
 
     def close(self) -> None:
         self.f.close()
@@ -199,8 +205,7 @@ class McapSink:
         stamp_ns: int,
         camera: Camera,
         detections: list[Detection],
-        decisions: list[Decision],
-        stored_boxes: dict[int, tuple],
+        rows: list[dict],
         objects: list[MapObject],
         jpeg: bytes | None,
     ) -> None:
@@ -257,18 +262,19 @@ class McapSink:
                 log_time=stamp_ns,
             )
         points, texts = [], []
-        compared = {c["id"] for d in decisions for c in d.candidates}
+        # The stored boxes each detection was compared with, as they were re-projected then.
+        compared = {c["id"]: c["box"] for r in rows for c in r["candidates"]}
         for oid in sorted(compared):
-            if oid in stored_boxes:
-                points.append(self._box(stored_boxes[oid], STORED_COLOUR, ts, 1.5))
-        for d in decisions:
-            if d.detection_index < 0:
+            if compared[oid] is not None:
+                points.append(self._box(compared[oid], STORED_COLOUR, ts, 1.5))
+        for r in rows:
+            if r["detection_index"] < 0:
                 continue
-            det = detections[d.detection_index]
-            rgba = DECISION_COLOURS.get(d.action, (1, 1, 1, 1))
+            det = detections[r["detection_index"]]
+            rgba = DECISION_COLOURS.get(r["action"], (1, 1, 1, 1))
             points.append(self._box(det.box, rgba, ts, 3.0))
-            label = f"{det.class_name} {det.score:.2f} {d.action}" + (
-                f" #{d.object_id}" if d.object_id else ""
+            label = f"{det.class_name} {det.score:.2f} {r['action']}" + (
+                f" #{r['object_id']}" if r.get("object_id") else ""
             )
             texts.append(
                 m.TextAnnotation(
@@ -283,11 +289,8 @@ class McapSink:
         self.annotations.log(
             m.ImageAnnotations(timestamp=ts, points=points, texts=texts), log_time=stamp_ns
         )
-        for d in decisions:
-            self.decisions.log(
-                {"frame": int(d.frame_index), "stamp_ns": int(stamp_ns), **_clean(d.to_dict())},
-                log_time=stamp_ns,
-            )
+        for r in rows:
+            self.decisions.log(r, log_time=stamp_ns)
         self._scene(ts, stamp_ns, objects)
 
     def _box(self, box, rgba, ts, thickness):
