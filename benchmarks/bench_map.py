@@ -8,8 +8,9 @@ Two layouts of the stored objects, because the nearest-neighbour search behaves 
   each frame looks at a stored object from 1-4 m away and detects it and the stored objects
   around it that are in view (up to --per-frame), each either re-observed with a few
   centimetres of noise (70%, the common case in a run) or displaced into a new object (30%);
-- sparse: objects scattered through a volume hundreds of metres wide and every detection is
-  far from all of them (every one is inserted).
+- sparse: objects scattered through a volume hundreds of metres wide, and every detection
+  falls in a small region in front of a fixed camera, far from all of them: the neighbours
+  a detection meets are the objects earlier detections made there (a dense cluster).
 Timed is one `ObjectMap.update` call per frame, as `run` makes them; reported is that time
 divided by the frame's detections.
 """
