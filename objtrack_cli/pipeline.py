@@ -233,9 +233,7 @@ def run_bag(
                 )
                 t1 = time.perf_counter()
                 distances = [o.distance if o is not None else None for o in observations]
-                rows = decision_rows(
-                    frame.index, frame.stamp_ns, detections, decisions, distances
-                )
+                rows = decision_rows(frame.index, frame.stamp_ns, detections, decisions, distances)
                 log.write(rows)
                 jpeg = _jpeg(frame) if outputs.with_images else None
                 mcap.write_frame(frame.stamp_ns, camera, detections, rows, omap.snapshot(), jpeg)
