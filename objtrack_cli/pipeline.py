@@ -266,7 +266,7 @@ def run_bag(
                 tmp / "map.png",
                 trajectory,
                 objects,
-                title=f"{bag_path.name}: {len(objects)} objects, preset {settings.preset}",
+                title=f"{bag_path.name}: {plural(len(objects), 'object')}, preset {settings.preset}",
             )
         timing["plot_s"] += time.perf_counter() - t0
         elapsed = time.perf_counter() - started
@@ -317,11 +317,16 @@ def _jpeg(frame: Frame) -> bytes:
     return buf.tobytes() if ok else b""
 
 
+def plural(n: int, word: str) -> str:
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
+
 def summary_line(summary: dict) -> str:
     d = summary["decisions"]
     return (
-        f"{Path(summary['bag']).name}: {summary['frames']} frames ({summary['frames_dropped']} dropped), "
-        f"{summary['detections']} detections -> {summary['objects']} objects (+{summary['tentative_objects']} tentative) "
+        f"{Path(summary['bag']).name}: {plural(summary['frames'], 'frame')} ({summary['frames_dropped']} dropped), "
+        f"{plural(summary['detections'], 'detection')} -> {plural(summary['objects'], 'object')} "
+        f"(+{summary['tentative_objects']} tentative) "
         f"[inserted {d.get('inserted', 0)}, replaced {d.get('replaced', 0)}, kept {d.get('kept', 0)}, "
         f"skipped {d.get('skipped', 0)}, merged {d.get('merged', 0)}] in {summary['seconds']:.1f} s "
         f"({summary['frames_per_second']} frames/s) -> {summary['out']}"
