@@ -112,6 +112,8 @@ class SpatialIndex:
 
     def nearest(self, p, k: int, radius: float = math.inf) -> list[tuple[int, float]]:
         """Up to k (id, distance) pairs within `radius`, nearest first, ties by id."""
+        if k < 1:
+            return []
         p = (float(p[0]), float(p[1]), float(p[2]))
         inv = self._inv
         x, y, z = p[0] * inv, p[1] * inv, p[2] * inv
