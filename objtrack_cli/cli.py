@@ -496,12 +496,13 @@ def detect(
     """Run a detector once and save its detections, so that `run` and `compare` can reuse them."""
     import os
     import tempfile
+    from contextlib import closing
 
     from objtrack_cli.errors import OutputError
     from objtrack_cli.io.bags import Bag
     from objtrack_cli.io.frames import FrameSource
     from objtrack_cli.io.recorded import detection_to_json
-    from objtrack_cli.pipeline import decoded, open_detections
+    from objtrack_cli.pipeline import decoded, open_detections, read_ahead
 
     settings = settings_from(
         None,
@@ -529,8 +530,13 @@ def detect(
         )
         n = 0
         try:
-            with os.fdopen(fd, "w") as f, _progress(len(src), quiet, "detect") as tick:
-                for frame in decoded(src, need_rgb=True, need_depth=False):
+            frames = read_ahead(decoded(src, need_rgb=True, need_depth=False))
+            with (
+                closing(frames),
+                os.fdopen(fd, "w") as f,
+                _progress(len(src), quiet, "detect") as tick,
+            ):
+                for frame in frames:
                     found = dets.fn(frame) or []
                     n += len(found)
                     f.write(

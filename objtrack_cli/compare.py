@@ -10,6 +10,7 @@ import csv
 import itertools
 import json
 from collections import Counter
+from contextlib import closing
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -61,19 +62,20 @@ def collect(
     with Bag(bag_path) as bag:
         source = FrameSource(bag, settings.streams)
         dets = open_detections(bag, settings.detection)
-        for frame, detections in frames_with_detections(source, dets, timing):
-            cam = frame.camera
-            obs, why = {}, {}
-            for lift in sorted(lifts):
-                obs[lift], why[lift] = lift_detections(
-                    detections,
-                    frame.depth,
-                    cam,
-                    replace(settings.params, lift=lift),
-                    frame.index,
-                    frame.stamp_ns,
-                )
-            frames.append(CachedFrame(frame.index, frame.stamp_ns, cam, obs, why))
+        with closing(frames_with_detections(source, dets, timing)) as pairs:
+            for frame, detections in pairs:
+                cam = frame.camera
+                obs, why = {}, {}
+                for lift in sorted(lifts):
+                    obs[lift], why[lift] = lift_detections(
+                        detections,
+                        frame.depth,
+                        cam,
+                        replace(settings.params, lift=lift),
+                        frame.index,
+                        frame.stamp_ns,
+                    )
+                frames.append(CachedFrame(frame.index, frame.stamp_ns, cam, obs, why))
         info = {
             "frames": len(frames),
             "dropped": sum(source.drops.values()),

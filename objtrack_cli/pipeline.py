@@ -5,9 +5,12 @@ from __future__ import annotations
 import hashlib
 import json
 import platform
+import queue
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
+from contextlib import closing
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -162,26 +165,77 @@ def decoded(source: FrameSource, need_rgb: bool, need_depth: bool = True) -> Ite
         yield frame
 
 
+class _Failed:
+    def __init__(self, err: BaseException) -> None:
+        self.err = err
+
+
+def read_ahead(frames: Iterator[Frame], depth: int = 2) -> Iterator[Frame]:
+    """The same frames, read and decoded up to `depth` ahead in a thread.
+
+    onnxruntime and OpenCV's decoders release the GIL, so with two cores or more the next
+    frame's bag read and JPEG/depth decode run while the network works on this one, instead
+    of adding to it. Order and content are unchanged; an error in the reader is raised here,
+    at the frame where it happened. Close the generator (or exhaust it) to stop the thread.
+    """
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def hand(item) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for frame in frames:
+                if not hand(frame):
+                    return
+            hand(done)
+        except BaseException as err:  # handed over to the consumer, raised there
+            hand(_Failed(err))
+
+    reader = threading.Thread(target=produce, name="objtrack-read-ahead", daemon=True)
+    reader.start()
+    try:
+        while True:
+            item = q.get()
+            if item is done:
+                return
+            if isinstance(item, _Failed):
+                raise item.err
+            yield item
+    finally:
+        stop.set()
+        reader.join()
+
+
 def frames_with_detections(
     source: FrameSource, dets: DetectionSource, timing: Counter, need_rgb: bool = False
 ) -> Iterator[tuple[Frame, list[Detection]]]:
     """Synchronised, decoded frames with their detections (colour decoded when the detector
-    or `need_rgb` asks for it)."""
-    it = decoded(source, dets.needs_rgb or need_rgb)
-    while True:
-        t0 = time.perf_counter()
-        frame = next(it, None)
-        if frame is None:
-            return
-        t1 = time.perf_counter()
-        got = dets.fn(frame)
-        if got is None:
-            dets.problems["frames without a detections message"] += 1
-            got = []
-        t2 = time.perf_counter()
-        timing["read_s"] += t1 - t0
-        timing["detect_s"] += t2 - t1
-        yield frame, got
+    or `need_rgb` asks for it). `read_s` in `timing` is the time spent waiting for a frame:
+    reading runs ahead in a thread, so it counts only what the detector did not hide."""
+    with closing(read_ahead(decoded(source, dets.needs_rgb or need_rgb))) as it:
+        while True:
+            t0 = time.perf_counter()
+            frame = next(it, None)
+            if frame is None:
+                return
+            t1 = time.perf_counter()
+            got = dets.fn(frame)
+            if got is None:
+                dets.problems["frames without a detections message"] += 1
+                got = []
+            t2 = time.perf_counter()
+            timing["read_s"] += t1 - t0
+            timing["detect_s"] += t2 - t1
+            yield frame, got
 
 
 @dataclass
@@ -215,10 +269,9 @@ def run_bag(
         total = len(source)
         done = 0
         timing["setup_s"] = time.perf_counter() - started
+        frames = frames_with_detections(source, dets, timing, need_rgb=outputs.with_images)
         try:
-            for frame, detections in frames_with_detections(
-                source, dets, timing, need_rgb=outputs.with_images
-            ):
+            for frame, detections in frames:
                 t0 = time.perf_counter()
                 camera = frame.camera
                 observations, reasons = lift_detections(
@@ -247,6 +300,7 @@ def run_bag(
                 if progress:
                     progress(done, total, len(omap))
         finally:
+            frames.close()  # stops the read-ahead thread before the bag closes
             log.close()
             mcap.close()
         t0 = time.perf_counter()
