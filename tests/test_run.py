@@ -6,11 +6,16 @@ import json
 import re
 import subprocess
 import sys
+import threading
+import time
+
+import pytest
 
 from conftest import ROOT, YOLOX, need, write_tum_bag
 from typer.testing import CliRunner
 
 from objtrack_cli.cli import app
+from objtrack_cli.pipeline import read_ahead
 
 SAMPLE = ROOT / "sample_data" / "room_loop"
 runner = CliRunner()
@@ -197,3 +202,31 @@ def test_quick_start_command_from_readme(tmp_path):
     )
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "qs" / "objects.json").exists()
+
+
+def test_read_ahead_keeps_order_raises_in_place_and_stops_its_thread():
+    assert list(read_ahead(iter(range(50)))) == list(range(50))
+
+    def broken():
+        yield from range(3)
+        raise ValueError("bad chunk")
+
+    got = []
+    with pytest.raises(ValueError, match="bad chunk"):
+        for x in read_ahead(broken()):
+            got.append(x)
+    assert got == [0, 1, 2]
+
+    pulled = []
+
+    def counted():
+        for i in range(1000):
+            pulled.append(i)
+            yield i
+
+    frames = read_ahead(counted(), depth=2)
+    assert next(frames) == 0
+    time.sleep(0.3)  # the reader fills the queue, then waits
+    assert len(pulled) <= 4  # the one handed out, two queued, one waiting to be queued
+    frames.close()
+    assert not [t for t in threading.enumerate() if t.name == "objtrack-read-ahead"]
