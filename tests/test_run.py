@@ -10,7 +10,6 @@ import threading
 import time
 
 import pytest
-
 from conftest import ROOT, YOLOX, need, write_tum_bag
 from typer.testing import CliRunner
 
