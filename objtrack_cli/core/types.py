@@ -142,6 +142,7 @@ class Decision:
     s_depth: float | None = None
     iou: float | None = None
     distance_3d: float | None = None
+    # the k nearest stored objects compared: id, class, iou, distance, s_stored, match, box
     candidates: list[dict] = field(default_factory=list)
 
     def to_dict(self) -> dict:
