@@ -113,8 +113,13 @@ def to_camera(p_world: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
 
 def project_point(p_world, camera: Camera) -> tuple[float, float, float] | None:
     """p = K [R|t] P, with [R|t] the camera-from-world transform. None behind the camera."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22, tx, ty, tz, fx, fy, cx, cy = camera.projector
-    dx, dy, dz = float(p_world[0]) - tx, float(p_world[1]) - ty, float(p_world[2]) - tz
+    return _project(camera.projector, float(p_world[0]), float(p_world[1]), float(p_world[2]))
+
+
+def _project(proj: tuple[float, ...], px: float, py: float, pz: float):
+    """(u, v, depth) of a world point through `Camera.projector`, or None behind the camera."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22, tx, ty, tz, fx, fy, cx, cy = proj
+    dx, dy, dz = px - tx, py - ty, pz - tz
     z = r20 * dx + r21 * dy + r22 * dz
     if z <= NEAR_PLANE_M:
         return None
@@ -173,17 +178,16 @@ def project_boxes(
     Positions and sizes must be plain float tuples, not numpy: this runs for the candidates
     of every detection, where numpy's per-call overhead on 3-vectors would dominate.
     """
-    r00, r01, r02, r10, r11, r12, r20, r21, r22, tx, ty, tz, fx, fy, cx, cy = camera.projector
+    proj = camera.projector
+    fx, fy = proj[12], proj[13]
     w, h = float(camera.width), float(camera.height)
     out: list[tuple[float, float, float, float] | None] = []
     for (px, py, pz), (sw, sh) in zip(positions, sizes, strict=True):
-        dx, dy, dz = px - tx, py - ty, pz - tz
-        z = r20 * dx + r21 * dy + r22 * dz
-        if z <= NEAR_PLANE_M:
+        got = _project(proj, px, py, pz)
+        if got is None:
             out.append(None)
             continue
-        u = fx * (r00 * dx + r01 * dy + r02 * dz) / z + cx
-        v = fy * (r10 * dx + r11 * dy + r12 * dz) / z + cy
+        u, v, z = got
         hw, hh = sw * fx / (2 * z), sh * fy / (2 * z)
         x1, y1, x2, y2 = _clip(u - hw, w), _clip(v - hh, h), _clip(u + hw, w), _clip(v + hh, h)
         out.append((x1, y1, x2, y2) if x2 > x1 and y2 > y1 else None)
