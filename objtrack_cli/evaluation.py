@@ -21,20 +21,21 @@ def _read_json(path: Path, what: str):
         raise ConfigError(f"{what} {path}: invalid JSON ({err})") from err
 
 
-def entry_from_object(o: MapObject) -> MapEntry:
-    w, h = o.size
+def _entry(position, size, label: str, history: dict[str, int], s_poc: float, flips: int):
+    """One objtrack object as evaluation sees it, from memory or from objects.json alike:
+    a box of width x width x height, class probabilities from its class history."""
+    c = np.asarray(position, float)
+    w, h = size
     half = np.array([w, w, h]) / 2
-    total = sum(o.class_counts.values()) or 1
-    probs = {c: n / total for c, n in o.class_counts.items()}
+    total = sum(history.values()) or 1
+    probs = {k: n / total for k, n in history.items()}
     # The maintained label carries at least its own detector score.
-    probs[o.class_name] = max(probs.get(o.class_name, 0.0), o.s_poc)
-    return MapEntry(
-        np.asarray(o.position, float),
-        o.class_name,
-        np.stack([o.position - half, o.position + half]),
-        probs,
-        o.flips,
-    )
+    probs[label] = max(probs.get(label, 0.0), s_poc)
+    return MapEntry(c, label, np.stack([c - half, c + half]), probs, flips)
+
+
+def entry_from_object(o: MapObject) -> MapEntry:
+    return _entry(o.position, o.size, o.class_name, o.class_counts, o.s_poc, o.flips)
 
 
 def load_map(path: Path) -> list[MapEntry]:
@@ -53,16 +54,15 @@ def load_map(path: Path) -> list[MapEntry]:
             out.append(MapEntry(c, label, np.stack([c - e / 2, c + e / 2]), probs))
         return out
     for o in data.get("objects", []):
-        c = np.asarray(o["position"], float)
-        w, h = o["size"]
-        half = np.array([w, w, h]) / 2
-        hist = o.get("class_history") or {o["class"]: 1}
-        total = sum(hist.values()) or 1
-        probs = {k: v / total for k, v in hist.items()}
-        probs[o["class"]] = max(probs.get(o["class"], 0.0), o.get("s_poc", 0.0))
+        history = o.get("class_history") or {o["class"]: 1}
         out.append(
-            MapEntry(
-                c, o["class"], np.stack([c - half, c + half]), probs, int(o.get("label_changes", 0))
+            _entry(
+                o["position"],
+                o["size"],
+                o["class"],
+                history,
+                o.get("s_poc", 0.0),
+                int(o.get("label_changes", 0)),
             )
         )
     return out
