@@ -162,6 +162,7 @@ class McapSink:
 
     def __init__(self, path: Path, world_frame: str, camera_frame: str, with_images: bool) -> None:
         import foxglove
+        from foxglove import messages
         from foxglove.channels import (
             CameraCalibrationChannel,
             CompressedImageChannel,
@@ -169,9 +170,6 @@ class McapSink:
             ImageAnnotationsChannel,
             SceneUpdateChannel,
         )
-
-        self.fg = foxglove
-        from foxglove import messages
 
         self.m = messages
         self.ctx = foxglove.Context()
