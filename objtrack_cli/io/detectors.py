@@ -164,6 +164,16 @@ class OnnxDetector:
         return out
 
 
+def _top_class(cls: np.ndarray, objectness: np.ndarray | None, threshold: float):
+    """Per candidate row: the best class, its score (times the objectness where the model
+    has one), and which rows reach the score threshold."""
+    cid = cls.argmax(1)
+    scores = cls[np.arange(len(cls)), cid]
+    if objectness is not None:
+        scores = objectness * scores
+    return cid, scores, scores >= threshold
+
+
 def _grid(hw: tuple[int, int], strides, offset: float) -> tuple[np.ndarray, np.ndarray]:
     cells, st = [], []
     for s in strides:
@@ -193,9 +203,7 @@ class Yolox(OnnxDetector):
         if len(out) != len(self.grid):
             self.grid, self.strides = _grid(self.hw, (8, 16, 32), 0.0)
         cls = out[:, 5:]
-        cid = cls.argmax(1)
-        scores = out[:, 4] * cls[np.arange(len(cls)), cid]
-        keep = scores >= self.score_threshold
+        cid, scores, keep = _top_class(cls, out[:, 4], self.score_threshold)
         out, cid, scores, cls = out[keep], cid[keep], scores[keep], cls[keep]
         s = self.strides[keep][:, None]
         xy = (out[:, :2] + self.grid[keep]) * s
@@ -218,9 +226,7 @@ class Yolov5(OnnxDetector):
         r, (ox, oy) = ctx
         out = outputs[0][0]
         cls = out[:, 5:]
-        cid = cls.argmax(1)
-        scores = out[:, 4] * cls[np.arange(len(cls)), cid]
-        keep = scores >= self.score_threshold
+        cid, scores, keep = _top_class(cls, out[:, 4], self.score_threshold)
         out, cid, scores, cls = out[keep], cid[keep], scores[keep], cls[keep]
         boxes = _cxcywh(out[:, :4], ox, oy, r)
         return self._finish(boxes, scores, cid, cls * out[:, 4:5], image_hw)
@@ -243,9 +249,7 @@ class Ultralytics(Yolov5):
         r, (ox, oy) = ctx
         out = outputs[0][0].T
         cls = out[:, 4:]
-        cid = cls.argmax(1)
-        scores = cls[np.arange(len(cls)), cid]
-        keep = scores >= self.score_threshold
+        cid, scores, keep = _top_class(cls, None, self.score_threshold)
         out, cid, scores, cls = out[keep], cid[keep], scores[keep], cls[keep]
         return self._finish(_cxcywh(out[:, :4], ox, oy, r), scores, cid, cls, image_hw)
 
@@ -320,9 +324,8 @@ class Picodet(OnnxDetector):
             cls, reg = cls[0], reg[0]
             n = len(cls)
             stride = _stride_for(n, self.hw)
-            cid = cls.argmax(1)
-            sc = cls[np.arange(n), cid]
-            keep = np.flatnonzero(sc >= self.score_threshold)
+            cid, sc, ok = _top_class(cls, None, self.score_threshold)
+            keep = np.flatnonzero(ok)
             if not len(keep):
                 continue
             gw = math.ceil(self.hw[1] / stride)
