@@ -122,14 +122,15 @@ def from_topic(bag: Bag, topic: str, labels: list[str] | None = None) -> Recorde
     return RecordedDetections(by_stamp, f"topic {topic}", problems)
 
 
-def detection_to_json(det: Detection) -> dict:
+def detection_to_json(det: Detection, probs: bool = True) -> dict:
+    """A detection as the JSON Lines files (and, without probs, decisions.jsonl) write it."""
     out = {
         "box": [round(float(v), 3) for v in det.box],
         "class_id": det.class_id,
         "class": det.class_name,
         "score": round(float(det.score), 6),
     }
-    if det.probs is not None:
+    if probs and det.probs is not None:
         out["probs"] = [round(float(v), 5) for v in det.probs]
     return out
 

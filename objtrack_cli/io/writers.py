@@ -21,6 +21,7 @@ import numpy as np
 from objtrack_cli.core.poses import matrix_to_quat
 from objtrack_cli.core.types import Camera, Decision, Detection, MapObject
 from objtrack_cli.errors import OutputError
+from objtrack_cli.io.recorded import detection_to_json
 
 DECISION_COLOURS = {
     "inserted": (0.2, 0.8, 0.2, 1.0),
@@ -103,10 +104,7 @@ def decision_rows(
             det = detections[d.detection_index]
             distance = distances[d.detection_index]
             row["detection"] = {
-                "box": [round(float(v), 3) for v in det.box],
-                "class_id": det.class_id,
-                "class": det.class_name,
-                "score": round(float(det.score), 6),
+                **detection_to_json(det, probs=False),
                 "distance": None if distance is None else round(distance, 6),
             }
         else:
