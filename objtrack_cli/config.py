@@ -51,6 +51,10 @@ class RunSettings:
 _SECTIONS = {"map": MapParams, "streams": StreamOptions, "detection": DetectionOptions}
 
 
+def _no_settings() -> dict[str, dict]:
+    return {"top": {}, **{name: {} for name in _SECTIONS}}
+
+
 def _section_of(key: str) -> str | None:
     for name, cls in _SECTIONS.items():
         if key in {f.name for f in fields(cls)}:
@@ -67,7 +71,7 @@ def load_toml(path: str | Path) -> dict[str, dict]:
         raise ConfigError(f"--config {p}: cannot read ({err.strerror})") from err
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ConfigError(f"--config {p}: invalid TOML ({err})") from err
-    out: dict[str, dict] = {"top": {}, "map": {}, "streams": {}, "detection": {}}
+    out = _no_settings()
     for key, value in data.items():
         if key in _SECTIONS and isinstance(value, dict):
             valid = {f.name for f in fields(_SECTIONS[key])}
@@ -118,7 +122,7 @@ def build_settings(
     config: str | Path | None = None, preset_name: str | None = None, **flags
 ) -> RunSettings:
     """Preset < config file < flags. Flags whose value is None are 'not given'."""
-    file = load_toml(config) if config else {"top": {}, "map": {}, "streams": {}, "detection": {}}
+    file = load_toml(config) if config else _no_settings()
     name = preset_name or file["top"].get("preset") or "robust"
     params = preset(name)
     streams = StreamOptions()
