@@ -8,7 +8,9 @@ sync, lift, map, decisions.jsonl, objtrack.mcap, objects.json, run.json, map.png
 - replaying the recorded detections (target >= 100 frames/s: the map and writers are not
   the bottleneck);
 - with the real YOLOX-Nano model (../shared/models/), against the detector's own time per
-  frame on the same images (target: run adds at most 15%).
+  frame on the same images, run serially (preprocess, network, decode) in a loop (target:
+  run adds at most 15%). In the run, reading, image decoding and the detector's
+  preprocessing of the next frames overlap the network in a thread.
 """
 
 from __future__ import annotations
@@ -95,15 +97,16 @@ def main() -> None:
         per = secs / n
         t = run["timings_s"]
         d = run["detector_timing_s"]
-        inside = (d["pre"] + d["model"] + d["post"]) / d["frames"]
-        loop = (t["read_s"] + t["detect_s"] + t["map_s"] + t["write_s"]) / n
         print(
             f"YOLOX-Nano alone (same images, decoded beforehand): {1000 * det_s:.1f} ms/frame\n"
             f"objtrack run with it: {1000 * per:.1f} ms/frame overall ({n / secs:.1f} frames/s, "
             f"start-up and map.png included): {100 * (per / det_s - 1):+.0f}% on the detector alone\n"
-            f"  per frame in the run: detector {1000 * inside:.1f} ms, everything else "
-            f"(read, decode, lift, map, write) {1000 * (loop - inside):.1f} ms = "
-            f"{100 * (loop - inside) / inside:.0f}% of the detector's time"
+            f"  main thread, per frame: network and decoding {1000 * t['detect_s'] / n:.1f} ms, "
+            f"lift and map {1000 * t['map_s'] / n:.2f} ms, writers {1000 * t['write_s'] / n:.2f} ms, "
+            f"waiting for a frame {1000 * t['read_s'] / n:.2f} ms\n"
+            f"  read-ahead thread, per frame: the detector's preprocessing {1000 * d['pre'] / n:.2f} ms "
+            f"(besides reading the bag and decoding the images)\n"
+            f"  once per run: start-up {t['setup_s']:.2f} s, map.png {t['plot_s']:.2f} s"
         )
         print(f"(python {sys.version.split()[0]}, single process)")
 

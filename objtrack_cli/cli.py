@@ -496,13 +496,12 @@ def detect(
     """Run a detector once and save its detections, so that `run` and `compare` can reuse them."""
     import os
     import tempfile
+    from collections import Counter
     from contextlib import closing
 
     from objtrack_cli.errors import OutputError
-    from objtrack_cli.io.bags import Bag
-    from objtrack_cli.io.frames import FrameSource
     from objtrack_cli.io.recorded import detection_to_json
-    from objtrack_cli.pipeline import decoded, open_detections, read_ahead
+    from objtrack_cli.pipeline import frames_with_detections, opened
 
     settings = settings_from(
         None,
@@ -522,22 +521,19 @@ def detect(
     if output.exists() and not force:
         raise OutputError(f"{output} exists; pass --force to replace it")
     _check_bags([bag])
-    with Bag(bag) as b:
-        src = FrameSource(b, settings.streams)
-        dets = open_detections(b, settings.detection)
+    with opened(bag, settings) as (_, src, dets):
         fd, tmp = tempfile.mkstemp(
             prefix=f".{output.name}.", dir=output.parent if str(output.parent) else "."
         )
         n = 0
         try:
-            frames = read_ahead(decoded(src, need_rgb=True, need_depth=False))
+            frames = frames_with_detections(src, dets, Counter(), need_depth=False)
             with (
                 closing(frames),
                 os.fdopen(fd, "w") as f,
                 _progress(len(src), quiet, "detect") as tick,
             ):
-                for frame in frames:
-                    found = dets.fn(frame) or []
+                for frame, found in frames:
                     n += len(found)
                     f.write(
                         json.dumps(

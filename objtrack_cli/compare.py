@@ -23,9 +23,7 @@ from objtrack_cli.core.params import MapParams
 from objtrack_cli.core.types import Camera, Observation
 from objtrack_cli.errors import ConfigError
 from objtrack_cli.evaluation import entry_from_object, find_gt, load_gt
-from objtrack_cli.io.bags import Bag
-from objtrack_cli.io.frames import FrameSource
-from objtrack_cli.pipeline import frames_with_detections, open_detections
+from objtrack_cli.pipeline import frames_with_detections, opened
 
 
 def parse_sweep(text: str | None, cast=float) -> list | None:
@@ -59,9 +57,7 @@ def collect(
     """Read, detect and lift once; keep only what the map needs."""
     timing: Counter = Counter()
     frames = []
-    with Bag(bag_path) as bag:
-        source = FrameSource(bag, settings.streams)
-        dets = open_detections(bag, settings.detection)
+    with opened(bag_path, settings) as (_, source, dets):
         with closing(frames_with_detections(source, dets, timing)) as pairs:
             for frame, detections in pairs:
                 cam = frame.camera

@@ -10,10 +10,12 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
-from contextlib import closing
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import closing, contextmanager
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
+from typing import TypeVar
 
 from objtrack_cli import __version__
 from objtrack_cli.config import DetectionOptions, RunSettings
@@ -34,35 +36,65 @@ from objtrack_cli.io.writers import (
 )
 
 Progress = Callable[[int, int, int], None]  # frames done, frames total, objects
+T = TypeVar("T")
+_Item = TypeVar("_Item")
 
 
 @dataclass
 class DetectionSource:
-    """Where a frame's detections come from, and whether it needs the colour image."""
+    """Where a frame's detections come from, and whether it needs the colour image.
+
+    `prepare(frame)` runs in the read-ahead thread (a detector's preprocessing) and its
+    result is handed to `fn(frame, prepared)` on the main thread."""
 
     describe: str
     class_names: list[str]
     needs_rgb: bool
-    fn: Callable[[Frame], list[Detection] | None]
+    fn: Callable[[Frame, object], list[Detection] | None]
     detector: object = None
     problems: Counter = field(default_factory=Counter)
+    prepare: Callable[[Frame], object] | None = None
 
 
-def open_detections(bag: Bag, opts: DetectionOptions) -> DetectionSource:
+def load_model(opts: DetectionOptions):
+    from objtrack_cli.io.detectors import load_detector
+
+    return load_detector(
+        opts.model,
+        opts.model_format,
+        labels=opts.labels,
+        score_threshold=opts.score_threshold,
+        nms_iou=opts.nms_iou,
+        threads=opts.threads,
+    )
+
+
+def in_background(fn: Callable[..., T], *args) -> Future[T]:
+    """Start fn(*args) in a thread now; `.result()` waits for it and re-raises its error.
+
+    For setup work that releases the GIL and does not touch the bag (onnxruntime building
+    its session, hashing the input), so that it overlaps opening the bag and pass 1 of the
+    sync instead of adding to them."""
+    pool = ThreadPoolExecutor(1, thread_name_prefix="objtrack-setup")
+    try:
+        return pool.submit(fn, *args)
+    finally:
+        pool.shutdown(wait=False)
+
+
+def open_detections(bag: Bag, opts: DetectionOptions, model=None) -> DetectionSource:
+    """Detections for the bag's frames: from `model` (loaded from opts when not given), a
+    JSONL file, or a recorded topic."""
     labels = read_labels(opts.labels) if opts.labels else None
     if opts.model:
-        from objtrack_cli.io.detectors import load_detector
-
-        det = load_detector(
-            opts.model,
-            opts.model_format,
-            labels=opts.labels,
-            score_threshold=opts.score_threshold,
-            nms_iou=opts.nms_iou,
-            threads=opts.threads,
-        )
+        det = model if model is not None else load_model(opts)
         return DetectionSource(
-            f"model {opts.model} ({det.layout})", det.class_names, True, lambda f: det(f.bgr), det
+            f"model {opts.model} ({det.layout})",
+            det.class_names,
+            True,
+            lambda _f, prepared: det.detect(prepared),
+            det,
+            prepare=lambda f: det.prepare(f.bgr),
         )
     if opts.detections:
         rec = from_jsonl(opts.detections, labels)
@@ -91,11 +123,22 @@ def open_detections(bag: Bag, opts: DetectionOptions) -> DetectionSource:
         rec.source,
         names,
         False,
-        lambda f: rec.for_stamp(f.stamp_ns, int(opts.match_tolerance_ms * 1e6)),
+        lambda f, _: rec.for_stamp(f.stamp_ns, int(opts.match_tolerance_ms * 1e6)),
         None,
         rec.problems,
     )
     return src
+
+
+@contextmanager
+def opened(
+    bag_path: Path, settings: RunSettings
+) -> Iterator[tuple[Bag, FrameSource, DetectionSource]]:
+    """The bag, its synchronised frames and their detections; a model loads meanwhile."""
+    model = in_background(load_model, settings.detection) if settings.detection.model else None
+    with Bag(bag_path) as bag:
+        source = FrameSource(bag, settings.streams)
+        yield bag, source, open_detections(bag, settings.detection, model and model.result())
 
 
 def file_digest(path: Path) -> dict:
@@ -170,8 +213,8 @@ class _Failed:
         self.err = err
 
 
-def read_ahead(frames: Iterator[Frame], depth: int = 2) -> Iterator[Frame]:
-    """The same frames, read and decoded up to `depth` ahead in a thread.
+def read_ahead(frames: Iterator[_Item], depth: int = 2) -> Iterator[_Item]:
+    """The same items (frames), read and decoded up to `depth` ahead in a thread.
 
     onnxruntime and OpenCV's decoders release the GIL, so with two cores or more the next
     frame's bag read and JPEG/depth decode run while the network works on this one, instead
@@ -216,19 +259,28 @@ def read_ahead(frames: Iterator[Frame], depth: int = 2) -> Iterator[Frame]:
 
 
 def frames_with_detections(
-    source: FrameSource, dets: DetectionSource, timing: Counter, need_rgb: bool = False
+    source: FrameSource,
+    dets: DetectionSource,
+    timing: Counter,
+    need_rgb: bool = False,
+    need_depth: bool = True,
 ) -> Iterator[tuple[Frame, list[Detection]]]:
     """Synchronised, decoded frames with their detections (colour decoded when the detector
-    or `need_rgb` asks for it). `read_s` in `timing` is the time spent waiting for a frame:
-    reading runs ahead in a thread, so it counts only what the detector did not hide."""
-    with closing(read_ahead(decoded(source, dets.needs_rgb or need_rgb))) as it:
+    or `need_rgb` asks for it). Reading, decoding and the detector's preprocessing run ahead
+    in a thread, so `read_s` in `timing` counts only the waits for a frame that the network
+    did not hide, and `detect_s` the network and its decoding."""
+    frames = decoded(source, dets.needs_rgb or need_rgb, need_depth)
+    prepare = dets.prepare
+    staged = ((f, prepare(f) if prepare else None) for f in frames)
+    with closing(read_ahead(staged)) as it:
         while True:
             t0 = time.perf_counter()
-            frame = next(it, None)
-            if frame is None:
+            item = next(it, None)
+            if item is None:
                 return
+            frame, prepared = item
             t1 = time.perf_counter()
-            got = dets.fn(frame)
+            got = dets.fn(frame, prepared)
             if got is None:
                 dets.problems["frames without a detections message"] += 1
                 got = []
@@ -256,9 +308,8 @@ def run_bag(
     """The main job for one bag; writes OUT atomically and returns the summary."""
     started = time.perf_counter()
     timing: Counter = Counter()
-    with atomic_dir(out, outputs.force) as tmp, Bag(bag_path) as bag:
-        source = FrameSource(bag, settings.streams)
-        dets = open_detections(bag, settings.detection)
+    digest = in_background(file_digest, Path(bag_path))
+    with atomic_dir(out, outputs.force) as tmp, opened(bag_path, settings) as (bag, source, dets):
         omap = ObjectMap(settings.params, dets.class_names)
         log = DecisionLog(tmp / "decisions.jsonl")
         s = source.streams
@@ -342,7 +393,7 @@ def run_bag(
         run = {
             "summary": summary,
             "parameters": settings.to_dict(),
-            "inputs": [file_digest(Path(bag_path))],
+            "inputs": [digest.result()],
             "versions": versions(),
             "bag": {
                 "kind": bag.kind,

@@ -9,6 +9,7 @@ from __future__ import annotations
 import ast
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
@@ -22,6 +23,15 @@ from objtrack_cli.io.labels import COCO80, coco91, name_of, names_from, read_lab
 FORMATS = ("auto", "yolox", "ultralytics", "yolov5", "rcnn", "picodet")
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """One image made ready for the network: its input tensors, and what decoding needs."""
+
+    feed: dict[str, np.ndarray]
+    ctx: object  # scale (and padding) of the letterbox
+    image_hw: tuple[int, int]
 
 
 class Detector(Protocol):
@@ -81,24 +91,20 @@ class OnnxDetector:
         self.input_shape = inp.shape
         self.output_names = [o.name for o in session.get_outputs()]
         self.timing = {"pre": 0.0, "model": 0.0, "post": 0.0, "frames": 0}
-        self._blob: np.ndarray | None = None
 
     def blob(self, img: np.ndarray, rgb: bool, gain=1.0, bias=0.0) -> np.ndarray:
-        """HWC uint8 -> NCHW float32 (channel c = img[..., c] * gain[c] - bias[c]), written into
-        one buffer kept between frames: a fresh 2 MB array per frame costs more in page faults
-        than the arithmetic. session.run copies its input, so reusing it is safe."""
+        """HWC uint8 -> NCHW float32 (channel c = img[..., c] * gain[c] - bias[c]) in a buffer
+        of its own, so that the next image can be prepared while the network runs on this one."""
         h, w = img.shape[:2]
-        if self._blob is None or self._blob.shape != (1, 3, h, w):
-            self._blob = np.empty((1, 3, h, w), np.float32)
-        out = self._blob[0]
+        blob = np.empty((1, 3, h, w), np.float32)
         gain, bias = np.broadcast_to(gain, 3), np.broadcast_to(bias, 3)
         for c in range(3):
             np.multiply(
-                img[..., 2 - c if rgb else c], np.float32(gain[c]), out=out[c], casting="unsafe"
+                img[..., 2 - c if rgb else c], np.float32(gain[c]), out=blob[0, c], casting="unsafe"
             )
             if bias[c]:
-                out[c] -= np.float32(bias[c])
-        return self._blob
+                blob[0, c] -= np.float32(bias[c])
+        return blob
 
     def input_hw(self, default: tuple[int, int] = (640, 640)) -> tuple[int, int]:
         shape = self.input_shape
@@ -106,23 +112,30 @@ class OnnxDetector:
         return (h if isinstance(h, int) else default[0], w if isinstance(w, int) else default[1])
 
     def __call__(self, bgr: np.ndarray) -> list[Detection]:
+        return self.detect(self.prepare(bgr))
+
+    def prepare(self, bgr: np.ndarray) -> Prepared:
+        """The network's input for one image. Independent of other calls, so a reader thread
+        can prepare the next frames while `detect` runs on this one."""
         t0 = time.perf_counter()
         feed, ctx = self.preprocess(bgr)
-        t1 = time.perf_counter()
+        self.timing["pre"] += time.perf_counter() - t0
+        return Prepared(feed, ctx, bgr.shape[:2])
+
+    def detect(self, prepared: Prepared) -> list[Detection]:
+        t0 = time.perf_counter()
         try:
-            outputs = self.session.run(None, feed)
+            outputs = self.session.run(None, prepared.feed)
         except Exception as err:  # onnxruntime raises its own types
-            h, w = bgr.shape[:2]
+            h, w = prepared.image_hw
             raise DetectorError(
                 f"{self.path.name}: inference failed on a {w}x{h} image "
                 f"({str(err).splitlines()[0][:200]}); check --model-format"
             ) from err
-        t2 = time.perf_counter()
-        dets = self.postprocess(outputs, ctx, bgr.shape[:2])
-        t3 = time.perf_counter()
-        self.timing["pre"] += t1 - t0
-        self.timing["model"] += t2 - t1
-        self.timing["post"] += t3 - t2
+        t1 = time.perf_counter()
+        dets = self.postprocess(outputs, prepared.ctx, prepared.image_hw)
+        self.timing["model"] += t1 - t0
+        self.timing["post"] += time.perf_counter() - t1
         self.timing["frames"] += 1
         return dets
 
@@ -217,8 +230,11 @@ class Yolov5(OnnxDetector):
 
     layout = "yolov5"
 
-    def preprocess(self, bgr):
+    def __init__(self, *a, **k) -> None:
+        super().__init__(*a, **k)
         self.hw = self.input_hw()
+
+    def preprocess(self, bgr):
         img, r, pad = letterbox(bgr, self.hw, centre=True)
         return {self.input_name: self.blob(img, rgb=True, gain=1 / 255)}, (r, pad)
 

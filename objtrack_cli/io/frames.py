@@ -219,18 +219,17 @@ class FrameSource:
         self._plan()
 
     def _scan(self) -> None:
-        """Pass 1, in one read of the bag: tf, the samples of every pose topic, and the header
+        """Pass 1, in one read of the bag: tf, the messages of every pose topic, and the header
         stamps of every usable image topic. Reading a big bag costs the same for one topic as
-        for all of them (chunks interleave topics), so streams are chosen afterwards."""
+        for all of them (chunks interleave topics), so streams are chosen afterwards; pose
+        messages are kept as bytes and only the chosen topic's are decoded."""
         bag = self.bag
         tf_topics = set(bag.topics_of(TF_TYPE))
         pose_topics = set(bag.topics_of(*POSE_TYPES))
         images = {t for t, k in self.kinds.items() if k in ("color", "depth", "mono")}
         self.tf = TfTree()
         self._stamps: dict[str, list[int]] = {t: [] for t in images}
-        self._pose_samples: dict[str, tuple[list, list, list]] = {
-            t: ([], [], []) for t in pose_topics
-        }
+        self._pose_raw: dict[str, list[tuple[int, bytes]]] = {t: [] for t in pose_topics}
         for raw in bag.messages(tf_topics | pose_topics | images):
             topic = raw.topic
             if topic in images:
@@ -238,16 +237,23 @@ class FrameSource:
             elif topic in tf_topics:
                 _add_tf(self.tf, bag, raw)
             else:
-                try:
-                    msg = bag.decode(topic, raw.data)
-                except DecodeError:
-                    self.drops["undecodable pose message"] += 1
-                    continue
-                _, _, t, q = pose_of(bag.topics[topic].msgtype, msg)
-                st, ts, qs = self._pose_samples[topic]
-                st.append(_stamp(msg, raw.log_ns))
-                ts.append(t)
-                qs.append(q)
+                self._pose_raw[topic].append((raw.log_ns, bytes(raw.data)))
+
+    def _pose_samples(self, topic: str) -> tuple[list[int], list[tuple], list[tuple]]:
+        """Stamps, translations and quaternions of one pose topic, in bag order."""
+        bag, msgtype = self.bag, self.bag.topics[topic].msgtype
+        stamps, ts, qs = [], [], []
+        for log_ns, data in self._pose_raw[topic]:
+            try:
+                msg = bag.decode(topic, data)
+            except DecodeError:
+                self.drops["undecodable pose message"] += 1
+                continue
+            _, _, t, q = pose_of(msgtype, msg)
+            stamps.append(_stamp(msg, log_ns))
+            ts.append(t)
+            qs.append(q)
+        return stamps, ts, qs
 
     # ------------------------------------------------------------ stream choice
     def _classify_images(self) -> None:
@@ -442,6 +448,7 @@ class FrameSource:
         ok_rgb = np.array(sorted(pairs), dtype=np.int64)
         stamps = rgb[ok_rgb] if len(ok_rgb) else np.zeros(0, np.int64)
         T, code = self._poses(stamps)
+        self._pose_raw.clear()  # decoded where used; the bytes are not needed again
         plan = []
         for j, ri in enumerate(ok_rgb):
             if code[j] == 1:
@@ -492,7 +499,7 @@ class FrameSource:
             got = self.tf.lookup(s.world_frame, s.camera_frame, stamps, gap, slack)
             assert got is not None
             return got
-        st, ts, qs = self._pose_samples[s.pose]
+        st, ts, qs = self._pose_samples(s.pose)
         series = PoseSeries.from_samples(st, ts, qs)
         if st and not len(series):
             raise StreamError(
