@@ -31,6 +31,23 @@ def real_images():
 
 
 @pytest.mark.parametrize("model", [YOLOX, PICODET], ids=["yolox", "picodet"])
+def test_prepared_images_do_not_share_buffers(model):
+    """The read-ahead thread prepares the next images while the network runs on this one:
+    preparing them all first must detect the same as one call per image."""
+    det = load_detector(need(model), score_threshold=0.1)
+    imgs = real_images()
+
+    def as_json(found):
+        return [[detection_to_json(d) for d in dets] for dets in found]
+
+    one_by_one = as_json(det(img) for img in imgs)
+    prepared = [det.prepare(img) for img in imgs]
+    assert as_json(det.detect(p) for p in prepared) == one_by_one
+    assert sum(map(len, one_by_one)) >= 3
+    assert det.timing["frames"] == 2 * len(imgs)
+
+
+@pytest.mark.parametrize("model", [YOLOX, PICODET], ids=["yolox", "picodet"])
 def test_real_model_boxes_scores_and_flip(model):
     det = load_detector(need(model), score_threshold=0.25)
     low = load_detector(need(model), score_threshold=0.05)

@@ -229,3 +229,24 @@ def test_read_ahead_keeps_order_raises_in_place_and_stops_its_thread():
     assert len(pulled) <= 4  # the one handed out, two queued, one waiting to be queued
     frames.close()
     assert not [t for t in threading.enumerate() if t.name == "objtrack-read-ahead"]
+
+
+def test_model_in_the_run_decides_as_its_recorded_detections(tmp_path):
+    """The model run inside `run` (preprocessing in the read-ahead thread, model loaded while
+    the bag opens) decides exactly as `detect` followed by `run --detections` does."""
+    bag = write_tum_bag(tmp_path / "t", "ros2-mcap", limit=40)
+    dets = tmp_path / "dets.jsonl"
+    assert run_cli("detect", bag, "-m", need(YOLOX), "-o", dets, "-q").exit_code == 0
+    for name, source in (("model", ["-m", YOLOX]), ("replay", ["--detections", dets])):
+        res = run_cli("run", bag, *source, "-o", tmp_path / name, "-q", "--no-plot")
+        assert res.exit_code == 0, res.output
+
+    def decided(name):
+        rows = [json.loads(x) for x in (tmp_path / name / "decisions.jsonl").open()]
+        return [
+            (r["frame"], r["detection"]["class"], r["action"], r.get("object_id")) for r in rows
+        ]
+
+    assert decided("model") == decided("replay") and len(decided("model")) >= 20
+    run = json.loads((tmp_path / "model" / "run.json").read_text())
+    assert run["detector_timing_s"]["frames"] == run["summary"]["frames"]
