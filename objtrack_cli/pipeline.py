@@ -37,7 +37,6 @@ from objtrack_cli.io.writers import (
 
 Progress = Callable[[int, int, int], None]  # frames done, frames total, objects
 T = TypeVar("T")
-_Item = TypeVar("_Item")
 
 
 @dataclass
@@ -213,7 +212,7 @@ class _Failed:
         self.err = err
 
 
-def read_ahead(frames: Iterator[_Item], depth: int = 2) -> Iterator[_Item]:
+def read_ahead(frames: Iterator[T], depth: int = 2) -> Iterator[T]:
     """The same items (frames), read and decoded up to `depth` ahead in a thread.
 
     onnxruntime and OpenCV's decoders release the GIL, so with two cores or more the next
