@@ -136,6 +136,8 @@ def opened(
     """The bag, its synchronised frames and their detections; a model loads meanwhile."""
     model = in_background(load_model, settings.detection) if settings.detection.model else None
     with Bag(bag_path) as bag:
+        if model is not None and model.done():
+            model.result()  # a model that failed to load stops the run before pass 1
         source = FrameSource(bag, settings.streams)
         yield bag, source, open_detections(bag, settings.detection, model and model.result())
 
