@@ -139,7 +139,8 @@ def opened(
         if model is not None and model.done():
             model.result()  # a model that failed to load stops the run before pass 1
         source = FrameSource(bag, settings.streams)
-        yield bag, source, open_detections(bag, settings.detection, model and model.result())
+        detector = model.result() if model is not None else None
+        yield bag, source, open_detections(bag, settings.detection, detector)
 
 
 def file_digest(path: Path) -> dict:

@@ -2,6 +2,8 @@
 
 det = load_detector("yolox_nano.onnx")        # layout recognised from the graph
 detections = det(bgr_image)                   # list[Detection], boxes in image pixels
+detections = det.detect(det.prepare(bgr))     # the same in two steps: a reader thread
+                                              # can prepare the next image meanwhile
 """
 
 from __future__ import annotations
