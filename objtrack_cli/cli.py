@@ -531,9 +531,10 @@ def detect(
             with (
                 closing(frames),
                 os.fdopen(fd, "w") as f,
-                _progress(len(src), quiet, "detect") as tick,
+                _progress(quiet, "detect", "detections") as tick,
             ):
-                for frame, found in frames:
+                tick(0, len(src), 0)
+                for done, (frame, found) in enumerate(frames, 1):
                     n += len(found)
                     f.write(
                         json.dumps(
@@ -546,7 +547,7 @@ def detect(
                         )
                         + "\n"
                     )
-                    tick(1, n)
+                    tick(done, len(src), n)
             os.replace(tmp, output)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
@@ -562,15 +563,19 @@ def detect(
 
 
 class _progress:
-    """A rich progress bar on a terminal; nothing otherwise."""
+    """A rich progress bar on a terminal, nothing otherwise: frames done of the total, frames/s
+    since the frames started (opening the bag and pass 1 of the sync come before), and a
+    running count named by `unit` (objects, detections)."""
 
-    def __init__(self, total: int, quiet: bool, what: str) -> None:
+    def __init__(self, quiet: bool, what: str, unit: str | None = None) -> None:
         self.enabled = not quiet and sys.stderr.isatty()
-        self.total, self.what = total, what
+        self.what, self.unit = what, unit
 
     def __enter__(self):
         if not self.enabled:
             return lambda *_: None
+        import time
+
         from rich.progress import (
             BarColumn,
             MofNCompleteColumn,
@@ -589,21 +594,17 @@ class _progress:
             transient=True,
         )
         self.bar.start()
-        self.task = self.bar.add_task(self.what, total=self.total, rate="-", extra="")
-        import time
+        self.task = self.bar.add_task(self.what, total=None, rate="-", extra="")
+        t0 = None
 
-        self.t0 = time.perf_counter()
-        self.done = 0
-
-        def tick(step: int, count: int) -> None:
-            self.done += step
-            rate = self.done / max(time.perf_counter() - self.t0, 1e-9)
-            self.bar.update(
-                self.task,
-                advance=step,
-                rate=f"{rate:.1f}",
-                extra=f"{count} {'objects' if self.what == 'run' else 'detections'}",
-            )
+        def tick(done: int, total: int | None, count: int | None = None) -> None:
+            nonlocal t0
+            now = time.perf_counter()
+            if t0 is None or done == 0:
+                t0 = now
+            rate = f"{done / (now - t0):.1f}" if done and now > t0 else "-"
+            extra = f"{count} {self.unit}" if self.unit and count is not None else ""
+            self.bar.update(self.task, completed=done, total=total, rate=rate, extra=extra)
 
         return tick
 
@@ -746,12 +747,8 @@ def run(
                 summaries.append(f.result())
     else:
         for b, o in zip(bags, targets, strict=True):
-            with _progress(0, quiet or json_out, "run") as tick:
-                # run_bag reports once per frame: one step each, with the objects so far.
-                def progress(_done, _total, objects, _tick=tick):
-                    _tick(1, objects)
-
-                summaries.append(run_bag(b, o, settings, outputs, progress))
+            with _progress(quiet or json_out, f"run {b.name}", "objects") as tick:
+                summaries.append(run_bag(b, o, settings, outputs, tick))
     failed = [s for s in summaries if "error" in s]
     for s in summaries:
         if json_out:
@@ -923,14 +920,8 @@ def simulate(
         compress=compress,
         detector=det,
     )
-    with _progress(0, quiet, "render") as tick:
-        state = {"n": 0}
-
-        def progress(done, total):
-            tick(done - state["n"], done)
-            state["n"] = done
-
-        result = run_sim(out, fmt, opts, str(model) if model else None, progress)
+    with _progress(quiet, "render") as tick:
+        result = run_sim(out, fmt, opts, str(model) if model else None, tick)
     if not quiet:
         typer.echo(
             f"{out}: {result['frames']} frames, {result['objects']} objects; ground truth in {result['ground_truth']}",

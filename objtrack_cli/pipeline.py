@@ -35,7 +35,7 @@ from objtrack_cli.io.writers import (
     write_json,
 )
 
-Progress = Callable[[int, int, int], None]  # frames done, frames total, objects
+Progress = Callable[[int, int, int], None]  # frames done, frames planned, objects reported
 T = TypeVar("T")
 
 
@@ -322,6 +322,8 @@ def run_bag(
         total = len(source)
         done = 0
         timing["setup_s"] = time.perf_counter() - started
+        if progress:
+            progress(0, total, 0)
         frames = frames_with_detections(source, dets, timing, need_rgb=outputs.with_images)
         try:
             for frame, detections in frames:
@@ -342,7 +344,8 @@ def run_bag(
                 rows = decision_rows(frame.index, frame.stamp_ns, detections, decisions, distances)
                 log.write(rows)
                 jpeg = _jpeg(frame) if outputs.with_images else None
-                mcap.write_frame(frame.stamp_ns, camera, detections, rows, omap.snapshot(), jpeg)
+                reported = omap.snapshot()
+                mcap.write_frame(frame.stamp_ns, camera, detections, rows, reported, jpeg)
                 t2 = time.perf_counter()
                 timing["map_s"] += t1 - t0
                 timing["write_s"] += t2 - t1
@@ -351,7 +354,7 @@ def run_bag(
                 trajectory.append([float(v) for v in camera.T_world_cam[:3, 3]])
                 done += 1
                 if progress:
-                    progress(done, total, len(omap))
+                    progress(done, total, len(reported))
         finally:
             frames.close()  # stops the read-ahead thread before the bag closes
             log.close()
