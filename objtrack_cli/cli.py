@@ -438,12 +438,20 @@ def _print_info(out: dict) -> None:
 
     con = Console()
     con.print(f"[bold]{out['path']}[/] ({out['kind']}), {out['duration_s']} s")
+    # Topic names are what the flags take: they keep their width, the other columns give way.
     table = Table(show_edge=False)
-    for col in ("topic", "type", "count", "Hz", "note"):
-        table.add_column(col)
-    for t in out["topics"]:
-        note = t["note"] or ("" if t["decodable"] else "not decoded")
-        table.add_row(t["topic"], t["type"], str(t["count"]), str(t["rate_hz"] or ""), note)
+    longest = max((len(t["topic"]) for t in out["topics"]), default=5)
+    table.add_column("topic", no_wrap=True, min_width=min(longest, max(con.width - 30, 20)))
+    table.add_column("type", overflow="fold")
+    table.add_column("count", justify="right")
+    table.add_column("Hz", justify="right")
+    notes = [t["note"] or ("" if t["decodable"] else "not decoded") for t in out["topics"]]
+    if any(notes):
+        table.add_column("note", overflow="fold")
+    for t, note in zip(out["topics"], notes, strict=True):
+        kind = t["type"].replace("/msg/", "/", 1)  # sensor_msgs/Image, as ROS tools print it
+        row = [t["topic"], kind, str(t["count"]), str(t["rate_hz"] or "")]
+        table.add_row(*row, *([note] if any(notes) else []))
     con.print(table)
     ot = out["objtrack"]
     if "error" in ot:
