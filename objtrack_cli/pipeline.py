@@ -315,7 +315,16 @@ def run_bag(
         omap = ObjectMap(settings.params, dets.class_names)
         log = DecisionLog(tmp / "decisions.jsonl")
         s = source.streams
-        mcap = McapSink(tmp / "objtrack.mcap", s.world_frame, s.camera_frame, outputs.with_images)
+        about = {
+            "objtrack": __version__,
+            "bag": str(bag_path),
+            "preset": settings.preset,
+            "detections": dets.describe,
+            "parameters": json.dumps(settings.to_dict(), sort_keys=True),
+        }
+        mcap = McapSink(
+            tmp / "objtrack.mcap", s.world_frame, s.camera_frame, outputs.with_images, about
+        )
         actions: Counter = Counter()
         trajectory = []
         n_det = 0

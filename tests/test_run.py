@@ -60,6 +60,7 @@ def test_mcap_has_foxglove_channels(tmp_path):
             json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/objtrack/decisions"])
         ]
         times = [m.log_time for _, _, m in reader.iter_messages(topics=["/objtrack/objects"])]
+        about = {m.name: m.metadata for m in reader.iter_metadata()}["objtrack"]
     assert {
         "foxglove.SceneUpdate",
         "foxglove.ImageAnnotations",
@@ -69,6 +70,11 @@ def test_mcap_has_foxglove_channels(tmp_path):
     assert topics["/objtrack/decisions"] == "json" and decisions[0]["action"] == "inserted"
     assert times == sorted(times) and times[0] > 1_600_000_000 * 10**9  # bag time, not wall time
     assert not (out / "map.png").exists()
+    assert about["bag"] == str(SAMPLE) and about["preset"] == "robust"
+    assert (
+        json.loads(about["parameters"])["map"]["alpha"]
+        == json.loads((out / "run.json").read_text())["parameters"]["map"]["alpha"]
+    )
     # Each frame's annotations: a box per detection, and a thinner one per stored object it
     # was compared with, drawn where decisions.jsonl says it was re-projected.
     with (out / "objtrack.mcap").open("rb") as f:

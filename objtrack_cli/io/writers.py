@@ -158,7 +158,16 @@ def benchbot_map(objects: list[MapObject], class_names: list[str]) -> dict:
 class McapSink:
     """objtrack.mcap for Foxglove: SceneUpdate, ImageAnnotations, FrameTransforms, decisions (JSON)."""
 
-    def __init__(self, path: Path, world_frame: str, camera_frame: str, with_images: bool) -> None:
+    def __init__(
+        self,
+        path: Path,
+        world_frame: str,
+        camera_frame: str,
+        with_images: bool,
+        about: dict[str, str] | None = None,
+    ) -> None:
+        """`about`: how the file was made (tool version, bag, parameters), written as the MCAP
+        metadata record "objtrack", which Foxglove lists among the file's metadata."""
         import foxglove
         from foxglove import messages
         from foxglove.channels import (
@@ -172,6 +181,8 @@ class McapSink:
         self.m = messages
         self.ctx = foxglove.Context()
         self.writer = foxglove.open_mcap(str(path), context=self.ctx)
+        if about:
+            self.writer.write_metadata("objtrack", about)
         self.world, self.cam = world_frame, camera_frame or "camera"
         self.scene = SceneUpdateChannel("/objtrack/objects", context=self.ctx)
         self.annotations = ImageAnnotationsChannel("/objtrack/annotations", context=self.ctx)
