@@ -61,15 +61,22 @@ def test_mcap_has_foxglove_channels(tmp_path):
         ]
         times = [m.log_time for _, _, m in reader.iter_messages(topics=["/objtrack/objects"])]
         about = {m.name: m.metadata for m in reader.iter_metadata()}["objtrack"]
+        tf_times = [m.log_time for _, _, m in reader.iter_messages(topics=["/tf"])]
+        (path,) = [
+            (m.log_time, _protobuf_class(sc).FromString(m.data))
+            for sc, _, m in reader.iter_messages(topics=["/objtrack/camera_path"])
+        ]
     assert {
         "foxglove.SceneUpdate",
         "foxglove.ImageAnnotations",
         "foxglove.FrameTransforms",
         "foxglove.CompressedImage",
-    } <= schemas
+    } <= schemas and "/objtrack/camera_path" in topics
     assert topics["/objtrack/decisions"] == "json" and decisions[0]["action"] == "inserted"
     assert times == sorted(times) and times[0] > 1_600_000_000 * 10**9  # bag time, not wall time
     assert not (out / "map.png").exists()
+    # The camera path: one line through every frame's camera position, shown from the start.
+    assert path[0] == tf_times[0] and len(path[1].entities[0].lines[0].points) == len(tf_times)
     assert about["bag"] == str(SAMPLE) and about["preset"] == "robust"
     assert (
         json.loads(about["parameters"])["map"]["alpha"]

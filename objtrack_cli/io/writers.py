@@ -30,6 +30,7 @@ DECISION_COLOURS = {
     "skipped": (0.6, 0.6, 0.6, 1.0),
 }
 STORED_COLOUR = (1.0, 1.0, 0.0, 0.9)
+PATH_COLOUR = (0.85, 0.85, 0.85, 1.0)  # the camera path in the 3D panel
 
 
 def class_colour(name: str) -> tuple[float, float, float]:
@@ -156,7 +157,8 @@ def benchbot_map(objects: list[MapObject], class_names: list[str]) -> dict:
 
 
 class McapSink:
-    """objtrack.mcap for Foxglove: SceneUpdate, ImageAnnotations, FrameTransforms, decisions (JSON)."""
+    """objtrack.mcap for Foxglove: SceneUpdate (objects, camera path), ImageAnnotations,
+    FrameTransforms, decisions (JSON)."""
 
     def __init__(
         self,
@@ -199,7 +201,10 @@ class McapSink:
         self.images = (
             CompressedImageChannel("/objtrack/image", context=self.ctx) if with_images else None
         )
+        self.path = SceneUpdateChannel("/objtrack/camera_path", context=self.ctx)
         self._known: set[int] = set()
+        self._path: list[tuple[float, float, float]] = []  # camera positions, frame by frame
+        self._first_ns: int | None = None
 
     def _ts(self, ns: int):
         return self.m.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
@@ -219,6 +224,9 @@ class McapSink:
         m, ts = self.m, self._ts(stamp_ns)
         T = camera.T_world_cam
         q = matrix_to_quat(T[:3, :3])
+        self._path.append((float(T[0, 3]), float(T[1, 3]), float(T[2, 3])))
+        if self._first_ns is None:
+            self._first_ns = stamp_ns
         self.tf.log(
             m.FrameTransforms(
                 transforms=[
@@ -372,5 +380,27 @@ class McapSink:
         self._known = ids
         self.scene.log(m.SceneUpdate(deletions=deletions, entities=entities), log_time=stamp_ns)
 
+    def _camera_path(self) -> None:
+        """The whole camera path as one line, stamped at the first frame and kept for good, so
+        that the 3D panel shows where the robot went whatever time one seeks to. It is known
+        only at the end; MCAP indexes let it be written last with an earlier log time."""
+        m = self.m
+        ts = self._ts(self._first_ns)
+        line = m.LinePrimitive(
+            type=m.LinePrimitiveLineType.LineStrip,
+            pose=m.Pose(
+                position=m.Vector3(x=0.0, y=0.0, z=0.0),
+                orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
+            ),
+            thickness=2.0,
+            scale_invariant=True,
+            points=[m.Point3(x=x, y=y, z=z) for x, y, z in self._path],
+            color=self._colour(PATH_COLOUR),
+        )
+        entity = m.SceneEntity(timestamp=ts, frame_id=self.world, id="camera-path", lines=[line])
+        self.path.log(m.SceneUpdate(entities=[entity]), log_time=self._first_ns)
+
     def close(self) -> None:
+        if self._path:
+            self._camera_path()
         self.writer.close()
