@@ -29,7 +29,7 @@ def test_sample_run_outputs_agree_and_are_deterministic(tmp_path):
     for out in (a, b):
         res = run_cli("run", SAMPLE, "-o", out, "--quiet", "--format", "benchbot")
         assert res.exit_code == 0, res.output
-    for name in ("objects.json", "decisions.jsonl", "benchbot.json"):
+    for name in ("objects.json", "decisions.jsonl", "benchbot.json", "objtrack.mcap", "map.png"):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
     objects = json.loads((a / "objects.json").read_text())["objects"]
     rows = [json.loads(line) for line in (a / "decisions.jsonl").read_text().splitlines()]
