@@ -386,6 +386,7 @@ def run_bag(
                 trajectory,
                 objects,
                 title=f"{bag_path.name}: {plural(len(objects), 'object')}, preset {settings.preset}",
+                frame=s.world_frame,
             )
         timing["plot_s"] += time.perf_counter() - t0
         elapsed = time.perf_counter() - started

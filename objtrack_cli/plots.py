@@ -20,15 +20,20 @@ def _pyplot():
 
 
 def draw_map(
-    ax, trajectory: list[list[float]], objects: list[MapObject], gt: list[dict] | None = None
+    ax,
+    trajectory: list[list[float]],
+    objects: list[MapObject],
+    gt: list[dict] | None = None,
+    frame: str | None = None,
 ) -> None:
-    """Top-down (x, y) view: trajectory, objects as labelled squares; * marks a changed class."""
+    """Top-down (x, y) view in the world `frame`: trajectory, objects as labelled squares;
+    * marks a changed class."""
     from matplotlib.patches import Rectangle
 
     if trajectory:
         t = np.asarray(trajectory)
         ax.plot(t[:, 0], t[:, 1], "-", color="0.35", lw=1.2, label="camera path")
-        ax.plot(t[0, 0], t[0, 1], "o", color="0.35", ms=5)
+        ax.plot(t[0, 0], t[0, 1], "o", color="0.35", ms=5, label="start")
     for g in gt or []:
         lo, hi = np.asarray(g["aabb"][0]), np.asarray(g["aabb"][1])
         ax.add_patch(Rectangle(lo[:2], *(hi - lo)[:2], fill=False, ls="--", ec="0.6", lw=1))
@@ -54,16 +59,21 @@ def draw_map(
             va="bottom",
         )
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+    where = f" in {frame}" if frame else ""
+    ax.set_xlabel(f"x [m]{where}")
+    ax.set_ylabel(f"y [m]{where}")
+    if trajectory:
+        ax.legend(loc="best", fontsize=7, framealpha=0.8)
     ax.grid(True, lw=0.3)
     ax.autoscale_view()
 
 
-def save_map_png(path: Path, trajectory, objects: list[MapObject], title: str, gt=None) -> None:
+def save_map_png(
+    path: Path, trajectory, objects: list[MapObject], title: str, gt=None, frame=None
+) -> None:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 7), dpi=100)
-    draw_map(ax, trajectory, objects, gt)
+    draw_map(ax, trajectory, objects, gt, frame)
     ax.set_title(title + "\n(* = detector gave more than one class)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, metadata={"Software": None})
