@@ -84,254 +84,158 @@ def _floats(text: str | None, n: int, flag: str) -> tuple[float, ...] | None:
     return values
 
 
+def _panel(name: str):
+    """typer.Option for the options of one --help panel (the same flags serve several commands)."""
+
+    def option(*flags: str, help: str):
+        return typer.Option(*flags, help=help, rich_help_panel=name)
+
+    return option
+
+
+_streams, _detections, _map = _panel("Streams"), _panel("Detections"), _panel("Map")
+
 RgbTopic = Annotated[
     str | None,
-    typer.Option(
+    _streams(
         "--rgb-topic",
         help="Colour image topic (auto: the only Image/CompressedImage with a colour encoding).",
-        rich_help_panel="Streams",
     ),
 ]
 DepthTopic = Annotated[
     str | None,
-    typer.Option(
-        "--depth-topic",
-        help="Depth topic: 16UC1/mono16 mm, 32FC1 m, PNG or compressedDepth.",
-        rich_help_panel="Streams",
+    _streams(
+        "--depth-topic", help="Depth topic: 16UC1/mono16 mm, 32FC1 m, PNG or compressedDepth."
     ),
 ]
 InfoTopic = Annotated[
     str | None,
-    typer.Option(
-        "--camera-info-topic",
-        help="CameraInfo of the colour camera (auto: the one beside it).",
-        rich_help_panel="Streams",
+    _streams(
+        "--camera-info-topic", help="CameraInfo of the colour camera (auto: the one beside it)."
     ),
 ]
 PoseTopic = Annotated[
     str | None,
-    typer.Option(
+    _streams(
         "--pose-topic",
         help="Odometry/PoseStamped/PoseWithCovarianceStamped/TransformStamped topic, or 'tf'.",
-        rich_help_panel="Streams",
     ),
 ]
 WorldFrame = Annotated[
     str | None,
-    typer.Option(
-        "--world-frame",
-        help="World frame for tf (auto: map, else odom, else the tf root).",
-        rich_help_panel="Streams",
-    ),
+    _streams("--world-frame", help="World frame for tf (auto: map, else odom, else the tf root)."),
 ]
 BaseFrame = Annotated[
     str | None,
-    typer.Option(
+    _streams(
         "--base-frame",
         help="Frame a PoseStamped topic describes, to find the camera extrinsic in tf.",
-        rich_help_panel="Streams",
     ),
 ]
 Extrinsic = Annotated[
     str | None,
-    typer.Option(
-        "--extrinsic",
-        help="Body -> camera optical frame as x,y,z,qx,qy,qz,qw (instead of tf).",
-        rich_help_panel="Streams",
+    _streams(
+        "--extrinsic", help="Body -> camera optical frame as x,y,z,qx,qy,qz,qw (instead of tf)."
     ),
 ]
 Intrinsics = Annotated[
-    str | None,
-    typer.Option(
-        "--intrinsics",
-        help="fx,fy,cx,cy when the bag has no usable CameraInfo.",
-        rich_help_panel="Streams",
-    ),
+    str | None, _streams("--intrinsics", help="fx,fy,cx,cy when the bag has no usable CameraInfo.")
 ]
 SyncTol = Annotated[
     float | None,
-    typer.Option(
-        "--sync-tolerance-ms",
-        help="Max colour/depth stamp difference (default: 30).",
-        rich_help_panel="Streams",
-    ),
+    _streams("--sync-tolerance-ms", help="Max colour/depth stamp difference (default: 30)."),
 ]
 PoseGap = Annotated[
     float | None,
-    typer.Option(
-        "--max-pose-gap-ms",
-        help="Max gap between the poses bracketing a frame (default: 250).",
-        rich_help_panel="Streams",
+    _streams(
+        "--max-pose-gap-ms", help="Max gap between the poses bracketing a frame (default: 250)."
     ),
 ]
 
 Model = Annotated[
-    Path | None,
-    typer.Option(
-        "--model",
-        "-m",
-        help="ONNX detector to run on the colour images.",
-        rich_help_panel="Detections",
-    ),
+    Path | None, _detections("--model", "-m", help="ONNX detector to run on the colour images.")
 ]
 ModelFormat = Annotated[
-    str,
-    typer.Option(
-        "--model-format",
-        help="auto|yolox|ultralytics|yolov5|rcnn|picodet.",
-        rich_help_panel="Detections",
-    ),
+    str, _detections("--model-format", help="auto|yolox|ultralytics|yolov5|rcnn|picodet.")
 ]
 Labels = Annotated[
     Path | None,
-    typer.Option(
-        "--labels",
-        help="Class names: one per line or JSON (else model metadata, else COCO-80).",
-        rich_help_panel="Detections",
+    _detections(
+        "--labels", help="Class names: one per line or JSON (else model metadata, else COCO-80)."
     ),
 ]
 ScoreThr = Annotated[
-    float | None,
-    typer.Option(
-        "--score-threshold",
-        help="Detector score threshold (default: 0.3).",
-        rich_help_panel="Detections",
-    ),
+    float | None, _detections("--score-threshold", help="Detector score threshold (default: 0.3).")
 ]
-NmsIou = Annotated[
-    float | None,
-    typer.Option(
-        "--nms-iou", help="Detector NMS IoU (default: 0.45).", rich_help_panel="Detections"
-    ),
-]
+NmsIou = Annotated[float | None, _detections("--nms-iou", help="Detector NMS IoU (default: 0.45).")]
 Threads = Annotated[
     int | None,
-    typer.Option(
-        "--threads",
-        help="onnxruntime intra-op threads (default: 1); spinning is off above 1.",
-        rich_help_panel="Detections",
+    _detections(
+        "--threads", help="onnxruntime intra-op threads (default: 1); spinning is off above 1."
     ),
 ]
 DetTopic = Annotated[
     str | None,
-    typer.Option(
-        "--detections-topic",
-        help="vision_msgs/Detection2DArray topic recorded in the bag.",
-        rich_help_panel="Detections",
+    _detections(
+        "--detections-topic", help="vision_msgs/Detection2DArray topic recorded in the bag."
     ),
 ]
 DetFile = Annotated[
     Path | None,
-    typer.Option(
-        "--detections",
-        help="Detections JSON Lines file (from `objtrack detect`).",
-        rich_help_panel="Detections",
-    ),
+    _detections("--detections", help="Detections JSON Lines file (from `objtrack detect`)."),
 ]
 
 Preset = Annotated[
     str | None,
-    typer.Option(
-        "--preset",
-        help="robust (default: holds on real poses) or paper (exactly Choi et al.).",
-        rich_help_panel="Map",
-    ),
+    _map("--preset", help="robust (default: holds on real poses) or paper (exactly Choi et al.)."),
 ]
 PresetSweep = Annotated[
     str | None,
-    typer.Option(
+    _map(
         "--preset",
         help="Starting point(s) of the sweep: robust (default), paper, or paper,robust for both.",
-        rich_help_panel="Map",
     ),
 ]
 Config = Annotated[
     Path | None,
-    typer.Option(
-        "--config",
-        "-c",
-        help="TOML file with any of these settings; flags override it.",
-        rich_help_panel="Map",
-    ),
+    _map("--config", "-c", help="TOML file with any of these settings; flags override it."),
 ]
 Alpha = Annotated[
-    float | None,
-    typer.Option(
-        "--alpha",
-        help="Weight of the class probability in S_obj (paper: 0.4).",
-        rich_help_panel="Map",
-    ),
+    float | None, _map("--alpha", help="Weight of the class probability in S_obj (paper: 0.4).")
 ]
 Dmin = Annotated[
-    float | None,
-    typer.Option(
-        "--dmin", help="S_depth is 0 at this distance, metres (paper: 0.8).", rich_help_panel="Map"
-    ),
+    float | None, _map("--dmin", help="S_depth is 0 at this distance, metres (paper: 0.8).")
 ]
 Dmax = Annotated[
-    float | None,
-    typer.Option(
-        "--dmax", help="S_depth is 1 at this distance, metres (paper: 3.0).", rich_help_panel="Map"
-    ),
+    float | None, _map("--dmax", help="S_depth is 1 at this distance, metres (paper: 3.0).")
 ]
 DepthScore = Annotated[
-    str | None,
-    typer.Option(
-        "--depth-score",
-        help="clamp (paper) or plateau (falls again beyond dmax).",
-        rich_help_panel="Map",
-    ),
+    str | None, _map("--depth-score", help="clamp (paper) or plateau (falls again beyond dmax).")
 ]
 Lift = Annotated[
-    str | None,
-    typer.Option(
-        "--lift",
-        help="mean (paper) or median-inner (robust) depth of the box.",
-        rich_help_panel="Map",
-    ),
+    str | None, _map("--lift", help="mean (paper) or median-inner (robust) depth of the box.")
 ]
 Iou = Annotated[
     float | None,
-    typer.Option(
-        "--iou",
-        help="Association threshold (reproj-iou: 0.9, hybrid: 0.3, iou3d: 0.25).",
-        rich_help_panel="Map",
-    ),
+    _map("--iou", help="Association threshold (reproj-iou: 0.9, hybrid: 0.3, iou3d: 0.25)."),
 ]
-K = Annotated[
-    int | None,
-    typer.Option("--k", help="Nearest stored objects compared (paper: 3).", rich_help_panel="Map"),
-]
+K = Annotated[int | None, _map("--k", help="Nearest stored objects compared (paper: 3).")]
 Assoc = Annotated[
     str | None,
-    typer.Option(
-        "--association",
-        help="reproj-iou (paper) | hybrid (robust) | iou3d | centroid.",
-        rich_help_panel="Map",
-    ),
+    _map("--association", help="reproj-iou (paper) | hybrid (robust) | iou3d | centroid."),
 ]
 Policy = Annotated[
     str | None,
-    typer.Option(
-        "--label-policy",
-        help="objectness (paper) | maxprob | latest | vote (robust) | bayes.",
-        rich_help_panel="Map",
-    ),
+    _map("--label-policy", help="objectness (paper) | maxprob | latest | vote (robust) | bayes."),
 ]
 Gate = Annotated[
     float | None,
-    typer.Option(
-        "--gate",
-        help="3D gate of centroid/hybrid association, metres (default: 0.5).",
-        rich_help_panel="Map",
-    ),
+    _map("--gate", help="3D gate of centroid/hybrid association, metres (default: 0.5)."),
 ]
 MinObs = Annotated[
     int | None,
-    typer.Option(
-        "--min-observations",
-        help="Report objects seen at least this often (paper: 1, robust: 2).",
-        rich_help_panel="Map",
+    _map(
+        "--min-observations", help="Report objects seen at least this often (paper: 1, robust: 2)."
     ),
 ]
 
