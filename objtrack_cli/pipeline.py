@@ -326,7 +326,8 @@ def run_bag(
             tmp / "objtrack.mcap", s.world_frame, s.camera_frame, outputs.with_images, about
         )
         actions: Counter = Counter()
-        trajectory = []
+        trajectory: list[list[float]] = []  # camera positions, frame by frame
+        first_ns = 0
         n_det = 0
         total = len(source)
         done = 0
@@ -361,9 +362,13 @@ def run_bag(
                 actions.update(d.action for d in decisions)
                 n_det += len(detections)
                 trajectory.append([float(v) for v in camera.T_world_cam[:3, 3]])
+                if not done:
+                    first_ns = frame.stamp_ns
                 done += 1
                 if progress:
                     progress(done, total, len(reported))
+            if trajectory:
+                mcap.write_camera_path(first_ns, trajectory)
         finally:
             frames.close()  # stops the read-ahead thread before the bag closes
             log.close()

@@ -203,11 +203,16 @@ class McapSink:
         )
         self.path = SceneUpdateChannel("/objtrack/camera_path", context=self.ctx)
         self._known: set[int] = set()
-        self._path: list[tuple[float, float, float]] = []  # camera positions, frame by frame
-        self._first_ns: int | None = None
 
     def _ts(self, ns: int):
         return self.m.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
+
+    def _at(self, x: float, y: float, z: float):
+        """A pose at (x, y, z), axes aligned with the world."""
+        m = self.m
+        return m.Pose(
+            position=m.Vector3(x=x, y=y, z=z), orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+        )
 
     def _colour(self, rgba):
         return self.m.Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
@@ -224,9 +229,6 @@ class McapSink:
         m, ts = self.m, self._ts(stamp_ns)
         T = camera.T_world_cam
         q = matrix_to_quat(T[:3, :3])
-        self._path.append((float(T[0, 3]), float(T[1, 3]), float(T[2, 3])))
-        if self._first_ns is None:
-            self._first_ns = stamp_ns
         self.tf.log(
             m.FrameTransforms(
                 transforms=[
@@ -332,20 +334,8 @@ class McapSink:
             ids.add(o.id)
             r, g, b = class_colour(o.class_name)
             w, h = o.size
-            pose = m.Pose(
-                position=m.Vector3(
-                    x=float(o.position[0]), y=float(o.position[1]), z=float(o.position[2])
-                ),
-                orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
-            )
-            top = m.Pose(
-                position=m.Vector3(
-                    x=float(o.position[0]),
-                    y=float(o.position[1]),
-                    z=float(o.position[2]) + h / 2 + 0.1,
-                ),
-                orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
-            )
+            x, y, z = (float(v) for v in o.position)
+            pose, top = self._at(x, y, z), self._at(x, y, z + h / 2 + 0.1)
             entities.append(
                 m.SceneEntity(
                     timestamp=ts,
@@ -380,27 +370,22 @@ class McapSink:
         self._known = ids
         self.scene.log(m.SceneUpdate(deletions=deletions, entities=entities), log_time=stamp_ns)
 
-    def _camera_path(self) -> None:
+    def write_camera_path(self, first_ns: int, positions: list[list[float]]) -> None:
         """The whole camera path as one line, stamped at the first frame and kept for good, so
         that the 3D panel shows where the robot went whatever time one seeks to. It is known
         only at the end; MCAP indexes let it be written last with an earlier log time."""
         m = self.m
-        ts = self._ts(self._first_ns)
+        ts = self._ts(first_ns)
         line = m.LinePrimitive(
             type=m.LinePrimitiveLineType.LineStrip,
-            pose=m.Pose(
-                position=m.Vector3(x=0.0, y=0.0, z=0.0),
-                orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
-            ),
+            pose=self._at(0.0, 0.0, 0.0),
             thickness=2.0,
             scale_invariant=True,
-            points=[m.Point3(x=x, y=y, z=z) for x, y, z in self._path],
+            points=[m.Point3(x=x, y=y, z=z) for x, y, z in positions],
             color=self._colour(PATH_COLOUR),
         )
         entity = m.SceneEntity(timestamp=ts, frame_id=self.world, id="camera-path", lines=[line])
-        self.path.log(m.SceneUpdate(entities=[entity]), log_time=self._first_ns)
+        self.path.log(m.SceneUpdate(entities=[entity]), log_time=first_ns)
 
     def close(self) -> None:
-        if self._path:
-            self._camera_path()
         self.writer.close()
