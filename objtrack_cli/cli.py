@@ -406,12 +406,10 @@ def detect(
     intrinsics: Intrinsics = None,
 ) -> None:
     """Run a detector once and save its detections, so that `run` and `compare` can reuse them."""
-    import os
-    import tempfile
     from collections import Counter
     from contextlib import closing
 
-    from objtrack_cli.errors import OutputError
+    from objtrack_cli.io.outdir import atomic_output
     from objtrack_cli.io.recorded import detection_to_json
     from objtrack_cli.pipeline import frames_with_detections, opened
 
@@ -430,40 +428,34 @@ def detect(
         pose_topic=pose_topic,
         intrinsics=intrinsics,
     )
-    if output.exists() and not force:
-        raise OutputError(f"{output} exists; pass --force to replace it")
     _check_bags([bag])
-    with opened(bag, settings) as (_, src, dets):
-        fd, tmp = tempfile.mkstemp(
-            prefix=f".{output.name}.", dir=output.parent if str(output.parent) else "."
-        )
+    inputs = [bag, model, labels]
+    with (
+        atomic_output(output, force, inputs, kind="file") as tmp,
+        opened(bag, settings) as (_, src, dets),
+    ):
         n = 0
-        try:
-            frames = frames_with_detections(src, dets, Counter(), need_depth=False)
-            with (
-                closing(frames),
-                os.fdopen(fd, "w") as f,
-                _progress(quiet, "detect", "detections") as tick,
-            ):
-                tick(0, len(src), 0)
-                for done, (frame, found) in enumerate(frames, 1):
-                    n += len(found)
-                    f.write(
-                        json.dumps(
-                            {
-                                "stamp_ns": frame.stamp_ns,
-                                "width": frame.width,
-                                "height": frame.height,
-                                "detections": [detection_to_json(d) for d in found],
-                            }
-                        )
-                        + "\n"
+        frames = frames_with_detections(src, dets, Counter(), need_depth=False)
+        with (
+            closing(frames),
+            tmp.open("w") as f,
+            _progress(quiet, "detect", "detections") as tick,
+        ):
+            tick(0, len(src), 0)
+            for done, (frame, found) in enumerate(frames, 1):
+                n += len(found)
+                f.write(
+                    json.dumps(
+                        {
+                            "stamp_ns": frame.stamp_ns,
+                            "width": frame.width,
+                            "height": frame.height,
+                            "detections": [detection_to_json(d) for d in found],
+                        }
                     )
-                    tick(done, len(src), n)
-            os.replace(tmp, output)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+                    + "\n"
+                )
+                tick(done, len(src), n)
     t = dets.detector.timing
     if not quiet:
         dropped = sum(src.drops.values())

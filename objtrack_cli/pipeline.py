@@ -25,11 +25,11 @@ from objtrack_cli.errors import DetectorError
 from objtrack_cli.io.bags import Bag
 from objtrack_cli.io.frames import Frame, FrameSource
 from objtrack_cli.io.labels import COCO80, read_labels
+from objtrack_cli.io.outdir import atomic_output
 from objtrack_cli.io.recorded import detection_topics, from_jsonl, from_topic
 from objtrack_cli.io.writers import (
     DecisionLog,
     McapSink,
-    atomic_dir,
     benchbot_map,
     decision_rows,
     write_json,
@@ -311,7 +311,13 @@ def run_bag(
     started = time.perf_counter()
     timing: Counter = Counter()
     digest = in_background(file_digest, Path(bag_path))
-    with atomic_dir(out, outputs.force) as tmp, opened(bag_path, settings) as (bag, source, dets):
+    d = settings.detection
+    inputs = [Path(bag_path), *(Path(p) for p in (d.model, d.labels, d.detections) if p)]
+    marker = {"written_by": "objtrack", "version": __version__, "command": "run"}
+    with (
+        atomic_output(out, outputs.force, inputs, marker=marker) as tmp,
+        opened(bag_path, settings) as (bag, source, dets),
+    ):
         omap = ObjectMap(settings.params, dets.class_names)
         log = DecisionLog(tmp / "decisions.jsonl")
         s = source.streams

@@ -77,8 +77,13 @@ def _vision_msgs_types(store, ros1: bool) -> None:
     from rosbags.typesys import get_types_from_msg
 
     sub = "ros1" if ros1 else "ros2"
+    found = sorted((MSGDEF_DIR / sub).glob("*.msg"))
+    if not found:  # a packaging bug, not the user's: say so instead of failing later
+        raise RuntimeError(
+            f"objtrack is installed without its message definitions ({MSGDEF_DIR / sub})"
+        )
     types = {}
-    for f in sorted((MSGDEF_DIR / sub).glob("*.msg")):
+    for f in found:
         pkg = "tf2_msgs" if f.stem == "TFMessage" else "vision_msgs"
         types.update(get_types_from_msg(f.read_text(), f"{pkg}/msg/{f.stem}"))
     # A bag's own definitions may already have registered a different layout: keep those.

@@ -1,26 +1,19 @@
 """Result sinks: JSON files, the Foxglove MCAP, the BenchBot export. Plots live in plots.py.
 
-Everything goes into a temporary sibling of the output folder, renamed into place only
-when the run succeeded (`atomic_dir`): an interrupted or failed run leaves the previous
-results or nothing, never a half-written file.
+The output folder itself, written atomically and replaced only under objtrack's own rule,
+is `io/outdir.py`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import os
-import shutil
-import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from objtrack_cli.core.poses import matrix_to_quat
 from objtrack_cli.core.types import Camera, Decision, Detection, MapObject
-from objtrack_cli.errors import OutputError
 from objtrack_cli.io.recorded import detection_to_json
 
 DECISION_COLOURS = {
@@ -41,33 +34,6 @@ def class_colour(name: str) -> tuple[float, float, float]:
     import colorsys
 
     return colorsys.hsv_to_rgb((h % 360) / 360.0, 0.75, 0.95)
-
-
-@contextlib.contextmanager
-def atomic_dir(out: Path, force: bool) -> Iterator[Path]:
-    """Yield a temporary folder beside `out`; rename it to `out` on success, delete it on failure."""
-    out = Path(out)
-    if out.exists() and not force:
-        raise OutputError(f"{out} exists; pass --force to replace it")
-    parent = out.parent if str(out.parent) else Path(".")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent))
-    except OSError as err:
-        raise OutputError(f"cannot create output folder beside {out}: {err.strerror}") from err
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    tmp.chmod(0o755)  # mkdtemp makes it private; results are ordinary files
-    old = None
-    if out.exists():
-        old = parent / f".{out.name}.old-{os.getpid()}"
-        os.rename(out, old)
-    os.rename(tmp, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def write_json(path: Path, data) -> None:

@@ -1,0 +1,189 @@
+"""Where results go, and the one rule for what `--force` may replace.
+
+Every command that writes (run, detect, compare, simulate) goes through `atomic_output`:
+- results are written into a temporary sibling and renamed into place only when the command
+  succeeded, so a failed or interrupted run leaves the previous results or nothing;
+- an existing output is replaced only with `--force`, and then only when objtrack wrote it
+  (a folder holding the `.objtrack` marker, or the `run.json` of an older objtrack);
+- never, with or without `--force`, an input of the command, a folder that holds an input,
+  a folder inside an input bag, the current folder or one above it, the home folder or `/`;
+- temporaries left by a killed run (SIGKILL, power loss) of the same output are removed by
+  the next run, once the process that made them is gone.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import socket
+import tempfile
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+from objtrack_cli.errors import OutputError
+
+MARKER = ".objtrack"  # in every output folder objtrack writes; --force replaces only those
+_HOST = socket.gethostname().replace(".", "_").replace("-", "_") or "host"
+
+
+def _resolved(p: Path) -> Path:
+    return Path(os.path.abspath(Path(p).expanduser())).resolve()
+
+
+def _inside(child: Path, parent: Path) -> bool:
+    return child == parent or parent in child.parents
+
+
+def check_target(out: Path, inputs: Iterable[Path] = ()) -> Path:
+    """Refuse outputs that would overwrite or delete what the user must keep; the resolved path."""
+    target = _resolved(out)
+    protected = {Path("/"): "the root folder", _resolved(Path.home()): "your home folder"}
+    cwd = _resolved(Path.cwd())
+    if _inside(cwd, target):
+        what = "the current folder" if target == cwd else "a folder above the current one"
+        raise OutputError(
+            f"{out}: is {what}; objtrack writes its results into a folder of their own"
+        )
+    for place, what in protected.items():
+        if target == place or _inside(place, target):
+            raise OutputError(f"{out}: is {what} (or above it); choose a folder of its own with -o")
+    for given in inputs:
+        if given is None:
+            continue
+        src = _resolved(Path(given))
+        if _inside(src, target):
+            what = "is" if src == target else "holds"
+            raise OutputError(
+                f"{out}: {what} the input {given}; objtrack never writes over its inputs, "
+                "choose another output with -o"
+            )
+        if src.is_dir() and _inside(target, src):
+            raise OutputError(
+                f"{out}: lies inside the input {given}; choose an output outside the bag folder"
+            )
+    return target
+
+
+def written_by_objtrack(folder: Path) -> bool:
+    """A folder objtrack made: its marker, or the run.json of a version before the marker."""
+    if (folder / MARKER).is_file():
+        return True
+    run = folder / "run.json"
+    if not run.is_file() or run.stat().st_size > 1 << 24:
+        return False
+    try:
+        data = json.loads(run.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return isinstance(data, dict) and "objtrack" in (data.get("versions") or {})
+
+
+def _temp_prefix(name: str, kind: str) -> str:
+    return f".{name}.{kind}-{_HOST}.{os.getpid()}."
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def clean_stale(parent: Path, name: str) -> list[Path]:
+    """Remove the temporaries of `name` that a killed objtrack on this host left in `parent`."""
+    removed = []
+    for kind in ("partial", "old"):
+        for p in parent.glob(f".{name}.{kind}-*"):
+            rest = p.name[len(f".{name}.{kind}-") :]
+            host, _, tail = rest.partition(".")
+            pid_text = tail.split(".", 1)[0]
+            # This version's names carry host.pid: skip those of a live process or another
+            # host. An older version's name has no pid; a run of that version cannot be
+            # resumed, so its leftovers go.
+            mine = pid_text.isdigit() and host == _HOST
+            if pid_text.isdigit() and (not mine or _alive(int(pid_text))):
+                continue
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                with contextlib.suppress(OSError):
+                    p.unlink()
+            removed.append(p)
+    return removed
+
+
+def _check_replace(out: Path, force: bool, kind: str) -> None:
+    if not (out.exists() or out.is_symlink()):
+        return
+    if not force:
+        raise OutputError(f"{out} exists; pass --force to replace it")
+    if out.is_symlink():
+        raise OutputError(
+            f"{out} is a symbolic link; objtrack will not replace it, remove it first"
+        )
+    if kind == "dir":
+        if not out.is_dir():
+            raise OutputError(f"{out} exists and is not a folder; choose another output")
+        if not written_by_objtrack(out):
+            raise OutputError(
+                f"{out} was not written by objtrack (it has no {MARKER} marker); --force replaces "
+                "only objtrack's own output folders: move it away or choose another output"
+            )
+    elif out.is_dir():
+        raise OutputError(f"{out} is a folder; give a file name for the output")
+
+
+@contextlib.contextmanager
+def atomic_output(
+    out: Path,
+    force: bool,
+    inputs: Iterable[Path] = (),
+    kind: str = "dir",
+    marker: dict | None = None,
+) -> Iterator[Path]:
+    """Yield a temporary path beside `out` (a folder for kind "dir", a file path for "file");
+    on success it replaces `out`, on any failure it is removed and `out` is untouched."""
+    out = Path(out)
+    target = check_target(out, inputs)
+    _check_replace(out, force, kind)
+    parent, name = target.parent, target.name
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        clean_stale(parent, name)
+        tmp = Path(tempfile.mkdtemp(prefix=_temp_prefix(name, "partial"), dir=parent))
+    except OSError as err:
+        raise OutputError(f"cannot create the output beside {out}: {err.strerror}") from err
+    work = tmp if kind == "dir" else tmp / name
+    try:
+        yield work
+        if kind == "dir":
+            (tmp / MARKER).write_text(json.dumps(marker or {"written_by": "objtrack"}) + "\n")
+            tmp.chmod(0o755)  # mkdtemp makes it private; results are ordinary files
+        _replace(work, target, parent, name)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    finally:
+        if kind == "file":
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _replace(work: Path, target: Path, parent: Path, name: str) -> None:
+    """Put `work` where `target` is; the old target goes only after the new one is in place."""
+    old = None
+    if target.exists():
+        old = Path(tempfile.mkdtemp(prefix=_temp_prefix(name, "old"), dir=parent)) / name
+        os.rename(target, old)
+    try:
+        os.rename(work, target)
+    except OSError:
+        if old is not None:
+            os.rename(old, target)  # put the previous results back
+        raise
+    if old is not None:
+        shutil.rmtree(old.parent, ignore_errors=True)

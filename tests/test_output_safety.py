@@ -1,0 +1,159 @@
+"""What `--force` may replace: only objtrack's own outputs, never an input, never a parent of one.
+
+Each case builds its own bag folder in tmp_path and checks that every byte of it survives.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import ROOT, fails
+from typer.testing import CliRunner
+
+from objtrack_cli.cli import app
+from objtrack_cli.io.outdir import MARKER, atomic_output, clean_stale
+
+SAMPLE = ROOT / "sample_data" / "room_loop"
+
+
+def _tree_digest(path: Path) -> dict[str, str]:
+    files = sorted(p for p in path.rglob("*") if p.is_file())
+    return {str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
+
+
+@pytest.fixture
+def bag(tmp_path, monkeypatch) -> Path:
+    """A copy of the sample bag in data/room_loop, with a neighbour file beside it."""
+    monkeypatch.chdir(tmp_path)
+    data = tmp_path / "data"
+    shutil.copytree(SAMPLE, data / "room_loop")
+    (data / "notes.txt").write_text("the user's own file\n")
+    return data / "room_loop"
+
+
+def _run(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+@pytest.mark.parametrize(
+    "target",
+    [
+        lambda bag: bag,  # the input itself
+        lambda bag: bag.parent,  # the folder that holds it (and its neighbours)
+        lambda bag: bag / "out",  # inside the bag folder
+        lambda bag: Path("."),  # the current folder
+        lambda bag: Path(".."),  # above it
+        lambda bag: Path("/"),
+        lambda bag: Path("~"),
+    ],
+    ids=["input", "parent", "inside-input", "cwd", "above-cwd", "root", "home"],
+)
+def test_force_never_touches_inputs_or_their_parents(bag, target):
+    before = _tree_digest(bag.parent.parent)
+    out = target(bag)
+    fails(["run", bag, "-o", out, "--force", "-q", "--no-plot"], 6, "objtrack")
+    assert _tree_digest(bag.parent.parent) == before
+    assert not list(bag.parent.parent.rglob("*.partial-*"))
+
+
+def test_force_refuses_a_folder_objtrack_did_not_write(bag, tmp_path):
+    mine = tmp_path / "results"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("keep me")
+    fails(["run", bag, "-o", mine, "--force", "-q"], 6, "not written by objtrack", MARKER)
+    assert (mine / "thesis.tex").read_text() == "keep me"
+
+
+def test_force_replaces_its_own_output(bag, tmp_path):
+    out = tmp_path / "o"
+    assert _run("run", bag, "-o", out, "-q", "--no-plot").exit_code == 0
+    assert (out / MARKER).is_file()
+    (out / "stale.txt").write_text("from before")
+    fails(["run", bag, "-o", out, "-q", "--no-plot"], 6, "--force")
+    assert _run("run", bag, "-o", out, "-q", "--no-plot", "--force").exit_code == 0
+    assert not (out / "stale.txt").exists() and (out / "objects.json").is_file()
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".o.")] == []
+
+
+def test_symlink_to_an_input_is_refused(bag, tmp_path):
+    link = tmp_path / "link"
+    link.symlink_to(bag)
+    before = _tree_digest(bag)
+    fails(["run", bag, "-o", link, "--force", "-q"], 6)
+    assert _tree_digest(bag) == before and link.is_symlink()
+
+
+def test_detect_never_writes_over_its_bag(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    bag = tmp_path / "room.mcap"
+    shutil.copy(SAMPLE / "room_loop.mcap", bag)
+    model = tmp_path / "model.onnx"
+    model.write_bytes(b"not a model")
+    digest = hashlib.sha256(bag.read_bytes()).hexdigest()
+    for target in (bag, model):
+        fails(["detect", bag, "-m", model, "-o", target, "--force", "-q"], 6, "input")
+    assert hashlib.sha256(bag.read_bytes()).hexdigest() == digest
+
+
+def test_stale_partials_of_a_killed_run_are_cleaned(tmp_path):
+    """A run killed with SIGKILL leaves its temporary folder; the next run of that output removes
+    it, but never the temporary of a run still going."""
+    script = (
+        "import os, sys\n"
+        "from pathlib import Path\n"
+        "from objtrack_cli.io.outdir import atomic_output\n"
+        "with atomic_output(Path(sys.argv[1]), False) as tmp:\n"
+        "    (tmp / 'half.json').write_text('{')\n"
+        "    os.kill(os.getpid(), 9)\n"
+    )
+    out = tmp_path / "out"
+    import objtrack_cli  # the child imports the same objtrack as this test (checkout or wheel)
+
+    env = {**os.environ, "PYTHONPATH": str(Path(objtrack_cli.__file__).parents[1])}
+    proc = subprocess.run(
+        [sys.executable, "-c", script, str(out)], cwd=tmp_path, env=env, check=False
+    )
+    assert proc.returncode == -9
+    left = list(tmp_path.glob(".out.partial-*"))
+    assert len(left) == 1 and (left[0] / "half.json").exists()
+    with atomic_output(out, False) as tmp:
+        live = list(tmp_path.glob(".out.partial-*"))
+        assert live == [tmp]  # the dead one is gone, ours is there
+        assert clean_stale(tmp_path, "out") == []  # a live process's temporary is kept
+        (tmp / "objects.json").write_text("{}")
+    assert (out / "objects.json").is_file() and not list(tmp_path.glob(".out.*"))
+
+
+def test_failure_inside_leaves_previous_output_whole(tmp_path):
+    out = tmp_path / "o"
+    with atomic_output(out, False) as tmp:
+        (tmp / "a.txt").write_text("first")
+    with pytest.raises(RuntimeError), atomic_output(out, True) as tmp:
+        (tmp / "a.txt").write_text("second")
+        raise RuntimeError("boom")
+    assert (out / "a.txt").read_text() == "first"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o"]
+
+
+def test_file_output_is_atomic_and_refuses_folders(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    target = tmp_path / "dets.jsonl"
+    with atomic_output(target, False, kind="file") as tmp:
+        tmp.write_text("line\n")
+        assert not target.exists()
+    assert target.read_text() == "line\n"
+    (tmp_path / "d").mkdir()
+    from objtrack_cli.errors import OutputError
+
+    with (
+        pytest.raises(OutputError, match="folder"),
+        atomic_output(tmp_path / "d", True, kind="file"),
+    ):
+        pass
+    assert sorted(os.listdir(tmp_path)) == ["d", "dets.jsonl"]
