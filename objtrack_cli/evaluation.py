@@ -1,8 +1,15 @@
-"""Load maps and ground truth from files for `objtrack eval` and `objtrack compare`."""
+"""Load maps and ground truth from files for `objtrack eval` and `objtrack compare`.
+
+Ground truth: the `simulate` sidecar (`<bag>.gt.json`, objects with `aabb`), or BenchBot style
+(objects with `centroid` or `center`, and `extent`; `class`, `class_name`, `label`, or
+`class_id` into a top-level `class_list`; optional `difficult`). Maps: objtrack's
+`objects.json` (or its folder) and BenchBot results files (`class_list` + `label_probs`).
+"""
 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -14,28 +21,89 @@ from objtrack_cli.errors import ConfigError
 
 def _read_json(path: Path, what: str):
     try:
-        return json.loads(Path(path).read_text())
+        return json.loads(Path(path).read_text(encoding="utf-8-sig"))
     except OSError as err:
         raise ConfigError(f"{what} {path}: cannot read ({err.strerror})") from err
-    except json.JSONDecodeError as err:
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ConfigError(f"{what} {path}: invalid JSON ({err})") from err
 
 
-def _entry(position, size, label: str, history: dict[str, int], s_poc: float, flips: int):
-    """One objtrack object as evaluation sees it, from memory or from objects.json alike:
-    a box of width x width x height, class probabilities from its class history."""
-    c = np.asarray(position, float)
-    w, h = size
-    half = np.array([w, w, h]) / 2
+def _vector(value, what: str, n: int = 3, positive: bool = False) -> np.ndarray:
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what} must be {n} numbers, got {value!r}") from None
+    if v.shape != (n,) or not np.isfinite(v).all():
+        raise ConfigError(f"{what} must be {n} finite numbers, got {value!r}")
+    if positive and (v < 0).any():
+        raise ConfigError(f"{what} must not be negative, got {value!r}")
+    return v
+
+
+def _box(o: dict, what: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """(aabb (2, 3), centre or None) of an object dict in any of the accepted spellings."""
+    if "aabb" in o:
+        lo = _vector((o["aabb"] or [None, None])[0], f"{what} aabb min")
+        hi = _vector((o["aabb"] or [None, None])[-1], f"{what} aabb max")
+        if (hi < lo).any():
+            raise ConfigError(f"{what}: aabb max is below its min")
+        return np.stack([lo, hi]), None
+    if "bbox" in o and isinstance(o["bbox"], dict) and "min" in o["bbox"]:
+        lo, hi = (
+            _vector(o["bbox"]["min"], f"{what} bbox min"),
+            _vector(o["bbox"]["max"], f"{what} bbox max"),
+        )
+        return np.stack([lo, hi]), None
+    centre = o.get("centroid", o.get("center", o.get("position")))
+    if centre is None or "extent" not in o:
+        raise ConfigError(
+            f"{what} has neither 'aabb' nor 'centroid'/'center' with 'extent' (keys: {', '.join(sorted(o))})"
+        )
+    c = _vector(centre, f"{what} centroid")
+    e = _vector(o["extent"], f"{what} extent", positive=True)
+    return np.stack([c - e / 2, c + e / 2]), c
+
+
+def _class_of(o: dict, classes: list | None, what: str) -> str:
+    for key in ("class", "class_name", "label"):
+        if isinstance(o.get(key), str) and o[key]:
+            return o[key]
+    cid = o.get("class_id")
+    if classes and isinstance(cid, int) and not isinstance(cid, bool) and 0 <= cid < len(classes):
+        return str(classes[cid])
+    raise ConfigError(f"{what} has no class ('class', 'class_name', 'label' or 'class_id')")
+
+
+def _objects(data, path: Path, what: str) -> list:
+    if isinstance(data, list):
+        objs = data
+    elif isinstance(data, dict):
+        objs = data.get("objects", [])
+    else:
+        raise ConfigError(
+            f"{what} {path}: expected a JSON object with 'objects', got {type(data).__name__}"
+        )
+    if not isinstance(objs, list) or not all(isinstance(o, dict) for o in objs):
+        raise ConfigError(f"{what} {path}: 'objects' must be a list of objects")
+    return objs
+
+
+def _entry(c, aabb, label: str, probs: dict[str, float], flips: int, oid) -> MapEntry:
+    return MapEntry(np.asarray(c, float), label, np.asarray(aabb, float), probs, flips, oid)
+
+
+def history_probs(history: dict[str, int], label: str, s_poc: float) -> dict[str, float]:
+    """Class probabilities of an object written before objects.json carried `label_probs`:
+    the share of each class in its history, the label at least its own detector score."""
     total = sum(history.values()) or 1
     probs = {k: n / total for k, n in history.items()}
-    # The maintained label carries at least its own detector score.
     probs[label] = max(probs.get(label, 0.0), s_poc)
-    return MapEntry(c, label, np.stack([c - half, c + half]), probs, flips)
+    return probs
 
 
 def entry_from_object(o: MapObject) -> MapEntry:
-    return _entry(o.position, o.size, o.class_name, o.class_counts, o.s_poc, o.flips)
+    lo, hi = o.bounds()
+    return _entry(o.position, np.stack([lo, hi]), o.class_name, o.label_probs(), o.flips, o.id)
 
 
 def load_map(path: Path) -> list[MapEntry]:
@@ -45,45 +113,57 @@ def load_map(path: Path) -> list[MapEntry]:
         path = path / "objects.json"
     data = _read_json(path, "map")
     out = []
-    if "class_list" in data:
-        classes = data["class_list"]
-        for o in data.get("objects", []):
-            c, e = np.asarray(o["centroid"], float), np.asarray(o["extent"], float)
-            probs = dict(zip(classes, o["label_probs"], strict=False))
-            label = o.get("label") or max(probs, key=probs.get)
-            out.append(MapEntry(c, label, np.stack([c - e / 2, c + e / 2]), probs))
+    if isinstance(data, dict) and "class_list" in data:
+        classes = [str(c) for c in data["class_list"]]
+        for i, o in enumerate(_objects(data, path, "map")):
+            what = f"map {path} object {i}"
+            aabb, c = _box(o, what)
+            raw = o.get("label_probs")
+            if not isinstance(raw, list) or len(raw) != len(classes):
+                raise ConfigError(f"{what}: label_probs must have one value per class_list entry")
+            probs = {
+                k: float(v) for k, v in zip(classes, raw, strict=True) if math.isfinite(float(v))
+            }
+            real = {k: v for k, v in probs.items() if k != "background"}
+            label = o.get("label") or (max(real, key=real.get) if real else "background")
+            centre = c if c is not None else aabb.mean(axis=0)
+            out.append(_entry(centre, aabb, label, probs, 0, o.get("id", i)))
         return out
-    for o in data.get("objects", []):
-        history = o.get("class_history") or {o["class"]: 1}
+    for i, o in enumerate(_objects(data, path, "map")):
+        what = f"map {path} object {o.get('id', i)}"
+        label = _class_of(o, None, what)
+        if "bbox" in o:
+            aabb, _ = _box(o, what)
+        else:  # objects.json before 3D boxes: a w x w x h box at the position
+            c = _vector(o.get("position"), f"{what} position")
+            w, h = _vector(o.get("size"), f"{what} size", n=2, positive=True)
+            aabb = np.stack([c - np.array([w, w, h]) / 2, c + np.array([w, w, h]) / 2])
+        centre = _vector(o["position"], f"{what} position") if "position" in o else aabb.mean(0)
+        probs = o.get("label_probs")
+        if isinstance(probs, dict):
+            probs = {str(k): float(v) for k, v in probs.items()}
+        else:
+            history = o.get("class_history") or {label: 1}
+            probs = history_probs(history, label, float(o.get("s_poc", 0.0)))
         out.append(
-            _entry(
-                o["position"],
-                o["size"],
-                o["class"],
-                history,
-                o.get("s_poc", 0.0),
-                int(o.get("label_changes", 0)),
-            )
+            _entry(centre, aabb, label, probs, int(o.get("label_changes", 0)), o.get("id", i))
         )
     return out
 
 
 def load_gt(path: Path) -> list[GtEntry]:
-    """The `simulate` sidecar (<bag>.gt.json) or BenchBot ground truth (objects with centroid/extent/class)."""
+    """The `simulate` sidecar (<bag>.gt.json) or BenchBot-style ground truth (see the module doc)."""
     data = _read_json(path, "--gt")
+    classes = data.get("class_list") if isinstance(data, dict) else None
     out = []
-    for i, o in enumerate(data.get("objects", [])):
-        if "aabb" in o:
-            aabb = np.asarray(o["aabb"], float)
-        else:
-            c, e = np.asarray(o["centroid"], float), np.asarray(o["extent"], float)
-            aabb = np.stack([c - e / 2, c + e / 2])
+    for i, o in enumerate(_objects(data, path, "--gt")):
+        what = f"--gt {path} object {o.get('id', i)}"
+        aabb, centre = _box(o, what)
+        gid = o.get("id", i + 1)
+        if not isinstance(gid, (int, str)) or isinstance(gid, bool):
+            gid = str(gid)
         out.append(
-            GtEntry(
-                int(o.get("id", i + 1)),
-                o.get("class") or o.get("class_name") or o.get("label"),
-                aabb,
-            )
+            GtEntry(gid, _class_of(o, classes, what), aabb, bool(o.get("difficult", False)), centre)
         )
     if not out:
         raise ConfigError(f"--gt {path}: no objects in ground truth")

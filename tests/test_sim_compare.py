@@ -194,7 +194,12 @@ def test_eval_on_hand_built_maps():
     )
     relabelled = [MapEntry(perfect[0].center, "bench", perfect[0].aabb, {"bench": 1.0}), perfect[1]]
     m = evaluate(relabelled, gt)
-    assert m["f1"] == 1 and m["class_accuracy"] == 0.5 and m["omq"] == pytest.approx(0.5, abs=1e-4)
+    # BenchBot's OMQ: the "bench" object gives the chair probability 0, so it pairs with nothing
+    # (quality 0): a false positive costing its top probability 1, and the chair a miss.
+    # OMQ = 1 (tv) / (1 TP + 1 FN + 1.0 FP cost).
+    assert (
+        m["f1"] == 1 and m["class_accuracy"] == 0.5 and m["omq"] == pytest.approx(1 / 3, abs=1e-4)
+    )
     shifted = [
         MapEntry(
             p.center + np.array([0.5, 0, 0]),

@@ -1,8 +1,26 @@
-"""Score a map against ground truth: matching, precision/recall, class accuracy, duplicates, OMQ."""
+"""Score a map against ground truth: detection metrics by centre distance, and BenchBot's OMQ.
+
+Two matchings, each the one its metric is defined with:
+- precision / recall / F1, class accuracy, class-aware F1 and duplicates pair map objects with
+  ground-truth objects by centre distance (Hungarian, pairs farther than `gate` never match);
+- OMQ is BenchBot's object map quality exactly (benchbot-addons/eval_omq): pairwise quality is
+  the geometric mean of the 3D IoU (axis-aligned boxes) and the probability the object gives
+  the true class; the Hungarian assignment minimises 1 - quality over a square table padded
+  with zero-quality pairs, with no gate; assigned pairs of quality > 0 are true positives, other
+  objects false positives that cost their highest class probability (background excluded),
+  other ground-truth objects false negatives; OMQ = sum(quality) / (TP + FN + FP cost).
+
+Ground-truth objects marked `difficult` (seen in a few frames, heavily truncated, or with an
+uncertain box) are "don't care", as in PASCAL VOC: a map object that matches one counts neither
+as a true nor as a false positive, and a difficult object left unmatched is not a miss. Both
+matchings first pair the map with the ordinary objects; what is left of the map is then paired
+with the difficult ones, and those pairs leave the evaluation. `count_difficult=True` scores
+difficult objects like any other.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -12,113 +30,229 @@ from objtrack_cli.core.geometry import iou_3d
 
 @dataclass
 class MapEntry:
-    """What evaluation needs of one map object."""
+    """What evaluation needs of one map object: its world box and class distribution."""
 
     center: np.ndarray
     class_name: str
-    aabb: np.ndarray  # (2, 3)
-    label_probs: dict[str, float]
+    aabb: np.ndarray  # (2, 3): min, max corners
+    label_probs: dict[str, float]  # over classes; what is missing up to 1 is background
     flips: int = 0
+    object_id: int | str | None = None
 
 
 @dataclass
 class GtEntry:
-    id: int
+    id: int | str
     class_name: str
     aabb: np.ndarray
+    difficult: bool = False
+    center_: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def center(self) -> np.ndarray:
+        if self.center_ is not None:
+            return self.center_
         return (self.aabb[0] + self.aabb[1]) / 2
 
 
-def evaluate(objects: list[MapEntry], gt: list[GtEntry], gate: float = 0.5) -> dict:
-    """Hungarian matching on 3D centre distance (pairs farther than `gate` never match).
+def _distance_table(objects: list[MapEntry], gt: list[GtEntry]) -> np.ndarray:
+    if not objects or not gt:
+        return np.zeros((len(objects), len(gt)))
+    a = np.array([o.center for o in objects], dtype=float)
+    b = np.array([g.center for g in gt], dtype=float)
+    return np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
 
-    OMQ follows BenchBot: pairwise quality sqrt(IoU3D * p(true class)), false positives
-    cost their highest class probability, OMQ = sum(q) / (TP + FN + FP cost).
-    """
-    n, m = len(objects), len(gt)
-    matches: list[tuple[int, int, float]] = []
-    if n and m:
-        C = np.linalg.norm(
-            np.array([o.center for o in objects])[:, None, :]
-            - np.array([g.center for g in gt])[None, :, :],
-            axis=2,
-        )
-        big = 1e6
-        rows, cols = linear_sum_assignment(np.where(gate >= C, C, big))
-        matches = [
-            (int(r), int(c), float(C[r, c]))
-            for r, c in zip(rows, cols, strict=True)
-            if C[r, c] <= gate
-        ]
-    tp = len(matches)
+
+def match_by_distance(
+    objects: list[MapEntry], gt: list[GtEntry], gate: float
+) -> list[tuple[int, int, float]]:
+    """(object index, gt index, distance) of the Hungarian pairing on centre distance within `gate`."""
+    C = _distance_table(objects, gt)
+    if not C.size:
+        return []
+    rows, cols = linear_sum_assignment(np.where(gate >= C, C, 1e6))
+    return [
+        (int(r), int(c), float(C[r, c])) for r, c in zip(rows, cols, strict=True) if C[r, c] <= gate
+    ]
+
+
+def pair_quality(o: MapEntry, g: GtEntry) -> tuple[float, float, float]:
+    """BenchBot's (overall, spatial, label) quality of one pair."""
+    spatial = float(iou_3d(o.aabb, g.aabb))
+    label = float(o.label_probs.get(g.class_name, 0.0))
+    return float(np.sqrt(spatial * label)), spatial, label
+
+
+def omq(objects: list[MapEntry], gt: list[GtEntry]) -> dict:
+    """BenchBot's object map quality of one map, with the counts and averages it reports."""
+    fp_cost_of = [max((v for k, v in o.label_probs.items() if k != "background"), default=0.0)
+                  for o in objects]  # fmt: skip
+    if not objects or not gt:
+        return {
+            "omq": 0.0,
+            "tp": 0,
+            "fp": len(objects),
+            "fn": len(gt),
+            "fp_cost": float(sum(fp_cost_of)),
+            "avg_pairwise": 0.0,
+            "avg_spatial": 0.0,
+            "avg_label": 0.0,
+            "pairs": {},
+        }
+    n = max(len(objects), len(gt))
+    overall = np.zeros((n, n))
+    spatial = np.zeros((n, n))
+    label = np.zeros((n, n))
+    for c, g in enumerate(gt):
+        for r, o in enumerate(objects):
+            overall[c, r], spatial[c, r], label[c, r] = pair_quality(o, g)
+    # BenchBot builds its cost table in float32; keep that so ties break the same way.
+    cost = (1.0 - overall).astype(np.float32)
+    rows, cols = linear_sum_assignment(cost)
+    quality = 1.0 - cost.astype(np.float64)
+    tp = fp = fn = 0
+    fp_cost = total = tot_spatial = tot_label = 0.0
+    pairs: dict[int, tuple[int, float]] = {}  # gt index -> (object index, quality)
+    for c, r in zip(rows, cols, strict=True):
+        q = float(quality[c, r])
+        total += q
+        if q > 0:
+            tp += 1
+            tot_spatial += spatial[c, r]
+            tot_label += label[c, r]
+            pairs[int(c)] = (int(r), q)
+            continue
+        if c < len(gt):
+            fn += 1
+        if r < len(objects):
+            fp += 1
+            fp_cost += fp_cost_of[r]
+    denom = tp + fn + fp_cost
+    return {
+        "omq": total / denom if denom > 0 else 0.0,
+        "tp": tp,
+        "fp": fp,
+        "fn": fn,
+        "fp_cost": fp_cost,
+        "avg_pairwise": total / tp if tp else 0.0,
+        "avg_spatial": float(tot_spatial / tp) if tp else 0.0,
+        "avg_label": float(tot_label / tp) if tp else 0.0,
+        "pairs": pairs,
+    }
+
+
+def _split_difficult(
+    objects: list[MapEntry], gt: list[GtEntry], matcher
+) -> tuple[list[int], list[int], list[tuple[int, int]]]:
+    """Indices of the objects and ground truth that stay in the evaluation, and the
+    (object, difficult gt) pairs that leave it."""
+    easy = [i for i, g in enumerate(gt) if not g.difficult]
+    hard = [i for i, g in enumerate(gt) if g.difficult]
+    if not hard:
+        return list(range(len(objects))), easy, []
+    used = {r for r, _ in matcher(objects, [gt[i] for i in easy])}
+    rest = [r for r in range(len(objects)) if r not in used]
+    ignored = [
+        (rest[r], hard[c]) for r, c in matcher([objects[r] for r in rest], [gt[i] for i in hard])
+    ]
+    gone = {r for r, _ in ignored}
+    return [r for r in range(len(objects)) if r not in gone], easy, ignored
+
+
+def evaluate(
+    objects: list[MapEntry], gt: list[GtEntry], gate: float = 0.5, count_difficult: bool = False
+) -> dict:
+    """Every figure `objtrack eval` prints, and a row per ground-truth object and per false positive."""
+    if count_difficult:
+        gt = [GtEntry(g.id, g.class_name, g.aabb, False, g.center_) for g in gt]
+
+    def by_distance(objs, gts):
+        return [(r, c) for r, c, _ in match_by_distance(objs, gts, gate)]
+
+    def by_quality(objs, gts):
+        res = omq(objs, gts)
+        return [(r, c) for c, (r, _) in res["pairs"].items()]
+
+    # --- detection metrics, by centre distance
+    keep, easy, ignored = _split_difficult(objects, gt, by_distance)
+    objs = [objects[i] for i in keep]
+    gts = [gt[i] for i in easy]
+    matches = [(keep[r], easy[c], d) for r, c, d in match_by_distance(objs, gts, gate)]
+    n, m, tp = len(objs), len(gts), len(matches)
     precision = tp / n if n else 0.0
     recall = tp / m if m else 0.0
     f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
-    correct = [(r, c) for r, c, _ in matches if objects[r].class_name == gt[c].class_name]
-    cp = len(correct) / n if n else 0.0
-    cr = len(correct) / m if m else 0.0
+    correct = sum(objects[r].class_name == gt[c].class_name for r, c, _ in matches)
+    cp = correct / n if n else 0.0
+    cr = correct / m if m else 0.0
     matched_obj = {r for r, _, _ in matches}
-    matched_gt = {c for _, c, _ in matches}
-    duplicates = 0
-    for r in range(n):
-        if r in matched_obj:
+    ignored_obj = {r for r, _ in ignored}
+    D = _distance_table(objects, gt)
+    fps = []
+    for r in range(len(objects)):
+        if r in matched_obj or r in ignored_obj:
             continue
-        if any(np.linalg.norm(objects[r].center - gt[c].center) <= gate for c in matched_gt):
-            duplicates += 1
-    quality = 0.0
-    per_gt = []
-    for r, c, dist in matches:
-        q = float(
-            np.sqrt(
-                iou_3d(objects[r].aabb, gt[c].aabb)
-                * objects[r].label_probs.get(gt[c].class_name, 0.0)
-            )
-        )
-        quality += q
-        per_gt.append(
+        near = int(np.argmin(D[r])) if len(gt) else None
+        dup = [c for _, c, _ in matches if D[r, c] <= gate]
+        fps.append(
             {
-                "gt_id": gt[c].id,
-                "gt_class": gt[c].class_name,
-                "map_index": r,
-                "map_class": objects[r].class_name,
-                "distance": round(dist, 4),
-                "quality": round(q, 4),
+                "object_id": objects[r].object_id,
+                "class": objects[r].class_name,
+                "nearest_gt": gt[near].id if near is not None else None,
+                "distance": round(float(D[r, near]), 4) if near is not None else None,
+                "duplicate_of": gt[min(dup, key=lambda c: D[r, c])].id if dup else None,
             }
         )
-    fp_cost = sum(
-        max(objects[r].label_probs.values(), default=1.0) for r in range(n) if r not in matched_obj
-    )
-    denom = tp + (m - tp) + fp_cost
-    for c in range(m):
-        if c not in matched_gt:
-            per_gt.append(
-                {
-                    "gt_id": gt[c].id,
-                    "gt_class": gt[c].class_name,
-                    "map_index": None,
-                    "map_class": None,
-                    "distance": None,
-                    "quality": 0.0,
-                }
-            )
-    per_gt.sort(key=lambda row: row["gt_id"])
+    duplicates = sum(f["duplicate_of"] is not None for f in fps)
+
+    # --- OMQ, BenchBot's matching
+    keep_q, easy_q, ignored_q = _split_difficult(objects, gt, by_quality)
+    q = omq([objects[i] for i in keep_q], [gt[i] for i in easy_q])
+    omq_pair = {easy_q[c]: (keep_q[r], v) for c, (r, v) in q["pairs"].items()}
+
+    per_gt = []
+    by_gt = {c: (r, d) for r, c, d in matches}
+    by_gt.update({c: (r, None) for r, c in ignored})
+    for c, g in enumerate(gt):
+        r, d = by_gt.get(c, (None, None))
+        if d is None and r is not None:
+            d = float(D[r, c])
+        qr, qv = omq_pair.get(c, (None, 0.0))
+        per_gt.append(
+            {
+                "gt_id": g.id,
+                "gt_class": g.class_name,
+                "difficult": g.difficult,
+                "object_id": objects[r].object_id if r is not None else None,
+                "map_index": r,
+                "map_class": objects[r].class_name if r is not None else None,
+                "distance": round(d, 4) if d is not None else None,
+                "iou": round(float(iou_3d(objects[r].aabb, g.aabb)), 4) if r is not None else None,
+                "omq_object_id": objects[qr].object_id if qr is not None else None,
+                "quality": round(qv, 4),
+            }
+        )
     return {
         "objects": n,
         "ground_truth": m,
         "matched": tp,
+        "difficult_ground_truth": len(gt) - len(easy),
+        "matched_difficult": len(ignored),
         "precision": round(precision, 4),
         "recall": round(recall, 4),
         "f1": round(f1, 4),
-        "class_accuracy": round(len(correct) / tp, 4) if tp else 0.0,
+        "class_accuracy": round(correct / tp, 4) if tp else 0.0,
         "class_f1": round(2 * cp * cr / (cp + cr), 4) if cp + cr else 0.0,
         "duplicates": duplicates,
-        "label_flips": int(sum(o.flips for o in objects)),
-        "omq": round(quality / denom, 4) if denom else 0.0,
+        "label_flips": int(sum(objects[i].flips for i in keep)),
+        "omq": round(q["omq"], 4),
+        "omq_detail": {
+            k: round(v, 4) if isinstance(v, float) else v for k, v in q.items() if k != "pairs"
+        }
+        | {"ignored_as_difficult": len(ignored_q)},
         "gate_m": gate,
         "per_object": per_gt,
+        "false_positives": fps,
     }
 
 

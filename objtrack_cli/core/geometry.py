@@ -14,6 +14,7 @@ import numpy as np
 from objtrack_cli.core.types import Camera, Detection
 
 NEAR_PLANE_M = 0.05
+MIN_SIDE = 0.03  # metres: the thickness a flat face counts with in 3D overlaps
 
 
 @dataclass(frozen=True)
@@ -250,3 +251,58 @@ def iou_3d(a, b) -> float:
         va *= ahi[i] - alo[i]
         vb *= bhi[i] - blo[i]
     return vi / (va + vb - vi)
+
+
+def project_aabb(lo, hi, camera: Camera) -> tuple[float, float, float, float] | None:
+    """The image box that a world axis-aligned box covers: its 8 corners projected, clipped.
+
+    Corners behind the camera are dropped (the box is then cut by the near plane, which only
+    makes it smaller); None when no corner is in front or the box lies outside the image."""
+    proj = camera.projector
+    w, h = float(camera.width), float(camera.height)
+    us, vs = [], []
+    for x in (float(lo[0]), float(hi[0])):
+        for y in (float(lo[1]), float(hi[1])):
+            for z in (float(lo[2]), float(hi[2])):
+                got = _project(proj, x, y, z)
+                if got is not None:
+                    us.append(got[0])
+                    vs.append(got[1])
+    if not us:
+        return None
+    x1, y1, x2, y2 = _clip(min(us), w), _clip(min(vs), h), _clip(max(us), w), _clip(max(vs), h)
+    return (x1, y1, x2, y2) if x2 > x1 and y2 > y1 else None
+
+
+def box_overlap(alo, ahi, blo, bhi) -> tuple[float, float]:
+    """(3D IoU, intersection over the smaller volume) of two axis-aligned boxes; boxes of zero
+    thickness along an axis count as MIN_SIDE thick there so that a flat face still overlaps."""
+    inter = va = vb = 1.0
+    for i in range(3):
+        a0, a1, b0, b1 = float(alo[i]), float(ahi[i]), float(blo[i]), float(bhi[i])
+        if a1 - a0 < MIN_SIDE:
+            m = (a0 + a1) / 2
+            a0, a1 = m - MIN_SIDE / 2, m + MIN_SIDE / 2
+        if b1 - b0 < MIN_SIDE:
+            m = (b0 + b1) / 2
+            b0, b1 = m - MIN_SIDE / 2, m + MIN_SIDE / 2
+        e = min(a1, b1) - max(a0, b0)
+        if e <= 0:
+            return 0.0, 0.0
+        inter *= e
+        va *= a1 - a0
+        vb *= b1 - b0
+    return inter / (va + vb - inter), inter / min(va, vb)
+
+
+def volume(lo, hi) -> float:
+    """Volume of an axis-aligned box, each side at least MIN_SIDE (a face seen edge-on)."""
+    v = 1.0
+    for a, b in zip(lo, hi, strict=True):
+        v *= max(float(b) - float(a), MIN_SIDE)
+    return v
+
+
+def volume_ratio(a_lo, a_hi, b_lo, b_hi) -> float:
+    va, vb = volume(a_lo, a_hi), volume(b_lo, b_hi)
+    return max(va, vb) / min(va, vb)

@@ -20,36 +20,27 @@ from collections.abc import Sequence
 import numpy as np
 
 from objtrack_cli.core import geometry as geo
+from objtrack_cli.core.association import ASSOCIATIONS, Candidate, Pair, size_ratio
+from objtrack_cli.core.fusion import BoxFusion
+from objtrack_cli.core.labels import LABEL_POLICIES, Vote, add_log_probs, detection_log_probs
 from objtrack_cli.core.objectness import depth_score, objectness
-from objtrack_cli.core.params import MapParams, preset
+from objtrack_cli.core.params import MapParams, parse_up, preset
 from objtrack_cli.core.spatial import SpatialIndex
+from objtrack_cli.core.surface import SurfaceParams, surface
 from objtrack_cli.core.types import Camera, Decision, Detection, MapObject, Observation
-
-DEFAULT_NUM_CLASSES = 80
-_LOG_FLOOR = 1e-6
 
 
 def _extent(size: tuple[float, float]) -> float:
     return max(size[0], size[1])
 
 
-def _add_log_probs(logs: dict[str, float], log_other: float, add: dict[str, float]) -> float:
-    """Add one detection's log probabilities to `logs` in place; return the new 'other' total.
-
-    A class first seen now starts from what every unseen class has accumulated so far.
-    """
-    rest = add["__other__"]
-    for name in add:
-        if name != "__other__":
-            logs.setdefault(name, log_other)
-    for name in logs:
-        logs[name] += add.get(name, rest)
-    return log_other + rest
-
-
-def _size_ratio(a: tuple[float, float], b: tuple[float, float]) -> float:
-    ea, eb = max(math.sqrt(a[0] * a[1]), 1e-6), max(math.sqrt(b[0] * b[1]), 1e-6)
-    return max(ea, eb) / min(ea, eb)
+def surface_params(params: MapParams) -> SurfaceParams:
+    return SurfaceParams(
+        inner_fraction=params.inner_fraction,
+        min_depth=params.min_depth,
+        max_depth=params.max_depth,
+        support=params.support,
+    )
 
 
 def reject_reason(det: Detection, camera: Camera, min_score: float) -> str | None:
@@ -74,8 +65,15 @@ def lift_detections(
     params: MapParams,
     frame_index: int = 0,
     stamp_ns: int = 0,
+    up: Sequence[float] | None = None,
 ) -> tuple[list[Observation | None], dict[int, str]]:
-    """Observations (None where a detection cannot be lifted) and the reason for each None."""
+    """Observations (None where a detection cannot be lifted) and the reason for each None.
+
+    With the `points` extent each observation is the object's own depth surface in its box
+    (core/surface.py): a world box, and its centre as the position; otherwise (the paper) one
+    point at the box centre and the configured depth estimate."""
+    if params.extent == "points":
+        return _lift_surfaces(detections, depth, camera, params, frame_index, stamp_ns, up)
     observations: list[Observation | None] = []
     reasons: dict[int, str] = {}
     for i, det in enumerate(detections):
@@ -104,6 +102,42 @@ def lift_detections(
     return observations, reasons
 
 
+def _lift_surfaces(detections, depth, camera, params, frame_index, stamp_ns, up):
+    sp = surface_params(params)
+    up_v = None if up is None else np.asarray(up, dtype=float)
+    observations: list[Observation | None] = []
+    reasons: dict[int, str] = {}
+    for i, det in enumerate(detections):
+        why = reject_reason(det, camera, params.min_score)
+        if why is None:
+            box = geo.clip_box(det.box, camera.width, camera.height)
+            got = surface(depth, box, camera.K, camera.T_world_cam, sp, det.mask, up_v)
+            if isinstance(got, str):
+                why = got
+        if why is not None:
+            reasons[i] = why
+            observations.append(None)
+            continue
+        z = got.z_ref
+        size = ((box[2] - box[0]) * z / camera.fx, (box[3] - box[1]) * z / camera.fy)
+        observations.append(
+            Observation(
+                det,
+                got.center,
+                z,
+                size,
+                stamp_ns,
+                frame_index,
+                box,
+                lo=got.lo,
+                hi=got.hi,
+                coverage=got.coverage,
+                n_points=len(got.points),
+            )
+        )
+    return observations, reasons
+
+
 class ObjectMap:
     """Maintained objects, updated one frame of observations at a time."""
 
@@ -111,14 +145,22 @@ class ObjectMap:
         self,
         params: MapParams | None = None,
         class_names: Sequence[str] | None = None,
+        up: Sequence[float] | None = None,
     ) -> None:
+        """`up`: the world's up direction (unit vector), for the support removal of the
+        `points` extent and for the boxes of objects without points; default: the `up`
+        parameter, or +z when that is `auto` and the caller did not estimate it."""
         self.params = (params or preset()).validate()
         self.class_names = list(class_names) if class_names else None
         self.objects: dict[int, MapObject] = {}
         self._index = SpatialIndex()
-        self._aabb: dict[int, tuple] = {}  # world boxes, kept for iou3d only
-        self._log_other: dict[int, float] = {}
+        self._aabb: dict[int, tuple] = {}  # world boxes, kept for iou3d with the size extent
         self._next_id = 1
+        given = parse_up(self.params.up)
+        self.up = tuple(map(float, up if up is not None else given or (0.0, 0.0, 1.0)))
+        self._rule = ASSOCIATIONS[self.params.association]
+        self._policy = LABEL_POLICIES[self.params.label_policy]
+        self._points = self.params.extent == "points"
 
     def __len__(self) -> int:
         return len(self.objects)
@@ -135,7 +177,7 @@ class ObjectMap:
     ) -> tuple[list[Observation | None], list[Decision]]:
         """Lift the detections of one frame with the configured depth estimate, then update."""
         observations, reasons = lift_detections(
-            detections, depth, camera, self.params, frame_index, stamp_ns
+            detections, depth, camera, self.params, frame_index, stamp_ns, self.up
         )
         decisions = self.update(
             observations, camera, frame_index=frame_index, stamp_ns=stamp_ns, reasons=reasons
@@ -175,7 +217,7 @@ class ObjectMap:
             if decision.object_id is not None:
                 matched.add(decision.object_id)
                 met = touched.setdefault(decision.object_id, set())
-                met.update(c["id"] for c in decision.candidates)
+                met.update(c.id for c in decision.candidates)
         decisions = [results[i] for i in range(len(observations))]
         if self.params.merge_duplicates and touched:
             decisions.extend(self._merge(touched, camera, frame_index, stamp_ns))
@@ -195,7 +237,8 @@ class ObjectMap:
         return objectness(s_poc, s_depth, p.alpha), s_poc, s_depth
 
     def _gate(self, a: tuple[float, float], b: tuple[float, float]) -> float:
-        if self.params.association == "hybrid":
+        """The 3D gate of a pair: hybrid and geometric scale it with the larger extent."""
+        if self._rule.gated and self._rule.name != "centroid":
             return self._gate_extent(max(_extent(a), _extent(b)))
         return self.params.gate
 
@@ -219,56 +262,57 @@ class ObjectMap:
             oid = self._insert(obs, s_new, s_poc, s_depth, camera)
             return Decision(obs.frame_index, obs.stamp_ns, index, "inserted", oid, **base)
 
+        rule = self._rule
         thr = p.iou_threshold
-        assoc = p.association
         objects = self.objects
         neighbours = self._index.nearest(obs.position, p.k)
         near = [objects[oid] for oid, _ in neighbours]
-        # Re-projected boxes: what reproj-iou and hybrid compare, and what a viewer draws.
-        xyz = self._index.positions
-        boxes = geo.project_boxes([xyz[o.id] for o in near], [o.size for o in near], camera)
-        if assoc == "iou3d":
+        # Re-projected boxes: what the 2D overlap compares, and what a viewer draws.
+        boxes = self._projected(near, camera)
+        with_boxes = self._points and obs.has_box
+        if rule.overlap_3d and not self._points:  # the size extent's boxes, as before
             aabb_new = geo.world_aabb(obs.position, obs.size, camera.T_world_cam)
-            overlaps = [geo.iou_3d(aabb_new, self._aabb[o.id]) for o in near]
+            overlap3 = [(geo.iou_3d(aabb_new, self._aabb[o.id]), 0.0) for o in near]
+        elif rule.overlap_3d and with_boxes:
+            overlap3 = [geo.box_overlap(obs.lo, obs.hi, *o.bounds()) for o in near]
         else:
-            overlaps = [0.0 if b is None else geo.iou_2d(b, obs.box) for b in boxes]
-        gated = assoc in ("centroid", "hybrid")
-        # hybrid's gate scales with the larger extent of the pair (see `_gate`)
+            overlap3 = [(0.0, 0.0)] * len(near)
         ext_new = _extent(obs.size)
+        shown_3d = rule.name == "iou3d"
         best: tuple[float, int, float, float] | None = None
         candidates = []
-        for (oid, dist), o, overlap, box in zip(neighbours, near, overlaps, boxes, strict=True):
-            gate = self._gate_extent(max(_extent(o.size), ext_new)) if assoc == "hybrid" else p.gate
-            if assoc in ("iou3d", "reproj-iou"):
-                hit = overlap > thr
-            elif assoc == "centroid":
-                hit = dist <= gate
-            else:  # hybrid: a realistic IoU, or a 3D gate scaled by the object's size
-                hit = overlap >= thr or dist <= gate
+        for (oid, dist), o, box, (iou3, cont) in zip(
+            neighbours, near, boxes, overlap3, strict=True
+        ):
+            iou2 = 0.0 if box is None else geo.iou_2d(box, obs.box)
+            # hybrid and geometric scale their gate with the pair's larger extent (see `_gate`)
+            gate = p.gate
+            if rule.gated and rule.name != "centroid":
+                gate = self._gate_extent(max(_extent(o.size), ext_new))
+            hit, rank = rule.fn(
+                Pair(iou2, dist, gate, o.class_name == det.class_name, iou3, cont), p, thr
+            )
             ok = (
                 hit
-                and (
-                    not p.class_compatible
-                    or o.class_name == det.class_name
-                    or _size_ratio(o.size, obs.size) <= p.max_size_ratio
-                )
+                and (not p.class_compatible or self._compatible(o, obs))
                 and not (p.one_to_one and oid in matched)
             )
+            shown = iou3 if shown_3d else iou2
             candidates.append(
-                {
-                    "id": oid,
-                    "class": o.class_name,
-                    "iou": overlap,
-                    "distance": dist,
-                    "s_stored": o.s_obj,
-                    "match": ok,
-                    "box": box,  # the stored object re-projected into this image, or None
-                }
+                Candidate(
+                    oid,
+                    o.class_name,
+                    shown,
+                    dist,
+                    o.s_obj,
+                    ok,
+                    box,  # the stored object re-projected into this image, or None
+                    iou3 if with_boxes and rule.overlap_3d else None,
+                    cont if with_boxes and rule.overlap_3d else None,
+                )
             )
-            if ok:
-                rank = overlap - dist / gate if gated else overlap
-                if best is None or rank > best[0]:
-                    best = (rank, oid, overlap, dist)
+            if ok and (best is None or rank > best[0]):
+                best = (rank, oid, shown, dist)
         if best is None:
             oid = self._insert(obs, s_new, s_poc, s_depth, camera)
             return Decision(
@@ -293,6 +337,29 @@ class ObjectMap:
             **base,
         )
 
+    def _projected(self, near: list[MapObject], camera: Camera) -> list:
+        """The stored objects re-projected into this image: their 3D boxes' corners with the
+        points extent, else (the paper) their metric width and height at the projected centre."""
+        if self._points:
+            return [
+                geo.project_aabb(*o.bounds(), camera)
+                if o.geometry is not None and o.geometry.n
+                else geo.project_box(o.position, o.size, camera)
+                for o in near
+            ]
+        xyz = self._index.positions
+        return geo.project_boxes([xyz[o.id] for o in near], [o.size for o in near], camera)
+
+    def _compatible(self, o: MapObject, obs: Observation) -> bool:
+        """May a stored object of another class be what this observation sees? Only if they are
+        of a similar size: a cup or a book on a table is not the table."""
+        if o.class_name == obs.detection.class_name:
+            return True
+        if self._points and obs.has_box and o.geometry is not None and o.geometry.n:
+            lo, hi = o.bounds()
+            return geo.volume_ratio(lo, hi, obs.lo, obs.hi) <= self.params.max_volume_ratio
+        return size_ratio(o.size, obs.size) <= self.params.max_size_ratio
+
     def _insert(
         self, obs: Observation, s_new: float, s_poc: float, s_depth: float, camera: Camera
     ) -> int:
@@ -312,9 +379,9 @@ class ObjectMap:
             first_seen_ns=obs.stamp_ns,
             last_seen_ns=obs.stamp_ns,
             n_obs=0,
+            up=self.up,
         )
         self.objects[oid] = o
-        self._log_other[oid] = 0.0
         self._index.insert(oid, obs.position)
         self._bookkeep(o, obs, camera)
         return oid
@@ -323,25 +390,8 @@ class ObjectMap:
         self, o: MapObject, obs: Observation, s_new: float, s_poc: float, s_depth: float
     ) -> bool:
         """Decide whether o_new's label (and, without fusion, its whole record) replaces o's."""
-        policy = self.params.label_policy
         det = obs.detection
-        if policy == "objectness":
-            replace = s_new > o.s_obj
-        elif policy == "maxprob":
-            replace = s_poc > o.s_poc
-        elif policy == "latest":
-            replace = True
-        else:
-            name = det.class_name
-            if policy == "vote":  # most observations, then best probability, then name
-                counts, best_prob = o.class_counts, o.best_prob
-                keys = [(c, best_prob.get(n, 0.0), n) for n, c in counts.items() if n != name]
-                keys.append((counts.get(name, 0) + 1, max(best_prob.get(name, 0.0), s_poc), name))
-                winner = max(keys)[2]
-            else:  # bayes
-                logs = self._bayes_logs(o, det)
-                winner = max(logs, key=lambda c: (logs[c], c))
-            replace = winner == det.class_name and winner != o.class_name
+        replace = self._policy.fn(o, Vote(det, s_new, s_poc), self.class_names)
         if replace:
             if det.class_name != o.class_name:
                 o.flips += 1
@@ -350,28 +400,9 @@ class ObjectMap:
             if not self.params.fuse_position:
                 self._place(o, obs.position)
                 o.size = tuple(map(float, obs.size))
+                if o.geometry is not None:
+                    o.geometry = BoxFusion()  # replaced wholesale; _bookkeep adds this view
         return replace
-
-    def _bayes_logs(self, o: MapObject, det: Detection) -> dict[str, float]:
-        """Accumulated log class probabilities with this detection added (o is not changed)."""
-        logs = dict(o.log_probs)
-        _add_log_probs(logs, self._log_other[o.id], self._det_log_probs(det))
-        return logs
-
-    def _det_log_probs(self, det: Detection) -> dict[str, float]:
-        if det.probs is not None and self.class_names and len(det.probs) == len(self.class_names):
-            probs = np.clip(np.asarray(det.probs, dtype=float), _LOG_FLOOR, 1.0)
-            out = {
-                name: float(np.log(pv))
-                for name, pv in zip(self.class_names, probs, strict=True)
-                if pv > 0.01
-            }
-            out["__other__"] = float(np.log(_LOG_FLOOR + 0.01))
-            out.setdefault(det.class_name, float(np.log(max(det.score, _LOG_FLOOR))))
-            return out
-        n = len(self.class_names) if self.class_names else DEFAULT_NUM_CLASSES
-        s = min(max(det.score, _LOG_FLOOR), 1 - _LOG_FLOOR)
-        return {det.class_name: math.log(s), "__other__": math.log((1 - s) / max(n - 1, 1))}
 
     def _bookkeep(self, o: MapObject, obs: Observation, camera: Camera) -> None:
         """What every matched observation adds, whatever the policy decided about the label."""
@@ -383,11 +414,16 @@ class ObjectMap:
             o.first_seen_ns = obs.stamp_ns
         name, score = det.class_name, float(det.score)
         o.class_counts[name] = o.class_counts.get(name, 0) + 1
+        o.score_sums[name] = o.score_sums.get(name, 0.0) + min(max(score, 0.0), 1.0)
         if score > o.best_prob.get(name, 0.0):
             o.best_prob[name] = score
         # Tracked for every policy: bayes decides with it, the BenchBot export reports it.
-        add = self._det_log_probs(det)
-        self._log_other[o.id] = _add_log_probs(o.log_probs, self._log_other[o.id], add)
+        add = detection_log_probs(det, self.class_names)
+        o.log_other = add_log_probs(o.log_probs, o.log_other, add)
+        if self._points and obs.has_box:
+            if o.geometry is None:
+                o.geometry = BoxFusion()
+            o.geometry.add(obs.lo, obs.hi)
         if self.params.fuse_position:
             # Depth noise of structured-light/ToF sensors grows roughly with d^2.
             w = 1.0 / max(obs.distance, 0.5) ** 2
@@ -406,9 +442,14 @@ class ObjectMap:
             self._aabb[o.id] = geo.world_aabb(o.position, o.size, camera.T_world_cam)
 
     def _set_fused(self, o: MapObject) -> None:
+        """Position and size fused over the observations: the centre of the fused 3D box
+        with the points extent, else the 1/d^2-weighted mean of the observed points."""
         w = o.fused_weight
         x, y, z, sw, sh = o.fused_sum
-        self._place(o, (x / w, y / w, z / w))
+        if o.geometry is not None and o.geometry.n:
+            self._place(o, o.geometry.center())
+        else:
+            self._place(o, (x / w, y / w, z / w))
         o.size = (sw / w, sh / w)
 
     def _place(self, o: MapObject, xyz) -> None:
@@ -440,7 +481,7 @@ class ObjectMap:
                 q = self.objects[other_id]
                 if q.class_name != o.class_name or dist > 0.5 * self._gate(o.size, q.size):
                     continue
-                if _size_ratio(o.size, q.size) > self.params.max_size_ratio:
+                if size_ratio(o.size, q.size) > self.params.max_size_ratio:
                     continue
                 keep, gone = (o, q) if o.id < q.id else (q, o)
                 self._absorb(keep, gone, camera)
@@ -472,11 +513,17 @@ class ObjectMap:
             keep.class_counts[name] = keep.class_counts.get(name, 0) + c
         for name, v in gone.best_prob.items():
             keep.best_prob[name] = max(keep.best_prob.get(name, 0.0), v)
+        for name, v in gone.score_sums.items():
+            keep.score_sums[name] = keep.score_sums.get(name, 0.0) + v
         for name in set(keep.log_probs) | set(gone.log_probs):
-            keep.log_probs[name] = keep.log_probs.get(
-                name, self._log_other[keep.id]
-            ) + gone.log_probs.get(name, self._log_other[gone.id])
-        self._log_other[keep.id] += self._log_other.pop(gone.id)
+            keep.log_probs[name] = keep.log_probs.get(name, keep.log_other) + gone.log_probs.get(
+                name, gone.log_other
+            )
+        keep.log_other += gone.log_other
+        if gone.geometry is not None:
+            if keep.geometry is None:
+                keep.geometry = BoxFusion()
+            keep.geometry.absorb(gone.geometry)
         keep.n_obs += gone.n_obs
         keep.first_seen_ns = min(keep.first_seen_ns, gone.first_seen_ns)
         keep.last_seen_ns = max(keep.last_seen_ns, gone.last_seen_ns)

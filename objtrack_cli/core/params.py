@@ -5,15 +5,18 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields, replace
 
+from objtrack_cli.core import association, labels
 from objtrack_cli.errors import ConfigError
 
-ASSOCIATIONS = ("reproj-iou", "iou3d", "centroid", "hybrid")
-LABEL_POLICIES = ("objectness", "maxprob", "latest", "vote", "bayes")
+ASSOCIATIONS = tuple(association.ASSOCIATIONS)
+LABEL_POLICIES = tuple(labels.LABEL_POLICIES)
 LIFTS = ("mean", "median-inner")
 DEPTH_SCORES = ("clamp", "plateau")
+EXTENTS = ("size", "points")
+UP_AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
 
 # The IoU threshold each association uses when none is given (reproj-iou: the paper's 0.9).
-DEFAULT_IOU = {"reproj-iou": 0.9, "iou3d": 0.25, "centroid": 0.0, "hybrid": 0.3}
+DEFAULT_IOU = {name: r.default_iou for name, r in association.ASSOCIATIONS.items()}
 
 
 @dataclass(frozen=True)
@@ -41,6 +44,16 @@ class MapParams:
     one_to_one: bool = False  # at most one detection of a frame per stored object
     min_score: float = 0.0  # detections below this class probability are skipped
     min_observations: int = 1  # objects seen fewer times stay tentative: kept, not reported
+    extent: str = (
+        "size"  # size (paper: w x h at the box's depth) | points (box of the depth points)
+    )
+    iou_3d: float = 0.2  # geometric association: 3D IoU of the boxes that joins them
+    containment: float = 0.5  # geometric association: share of the smaller box inside the other
+    max_volume_ratio: float = 8.0  # extent points: different classes match within this volume ratio
+    support: bool = True  # extent points: drop the table/floor an object stands on (needs up)
+    up: str = (
+        "auto"  # the world's up: auto (estimated per bag) | x | -x | y | -y | z | -z | ux,uy,uz
+    )
 
     @property
     def iou_threshold(self) -> float:
@@ -72,6 +85,12 @@ class MapParams:
             raise bad("gate", "must be positive")
         if self.max_size_ratio < 1:
             raise bad("max_size_ratio", "must be >= 1")
+        if self.max_volume_ratio < 1:
+            raise bad("max_volume_ratio", "must be >= 1")
+        for key in ("iou_3d", "containment"):
+            if not 0.0 <= getattr(self, key) <= 1.0:
+                raise bad(key, f"must be in [0, 1], got {getattr(self, key)}")
+        parse_up(self.up)
         if self.min_observations < 1:
             raise bad("min_observations", f"must be >= 1, got {self.min_observations}")
         if not 0.0 <= self.min_score <= 1.0:
@@ -81,6 +100,7 @@ class MapParams:
             ("label_policy", LABEL_POLICIES),
             ("lift", LIFTS),
             ("depth_score", DEPTH_SCORES),
+            ("extent", EXTENTS),
         ):
             if getattr(self, key) not in allowed:
                 raise bad(key, f"must be one of {', '.join(allowed)}; got {getattr(self, key)!r}")
@@ -96,6 +116,27 @@ class MapParams:
         if unknown:
             raise ConfigError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
         return replace(self, **changes).validate()
+
+
+def parse_up(text: str) -> tuple[float, float, float] | None:
+    """The up vector a setting names (unit length), or None for `auto`."""
+    t = str(text).strip().lower()
+    if t == "auto":
+        return None
+    axes = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+    if t.lstrip("+-") in axes:
+        sign = -1.0 if t.startswith("-") else 1.0
+        return tuple(sign * v for v in axes[t.lstrip("+-")])
+    try:
+        v = [float(x) for x in t.split(",")]
+    except ValueError:
+        v = []
+    n = math.sqrt(sum(x * x for x in v)) if len(v) == 3 else 0.0
+    if not (len(v) == 3 and all(map(math.isfinite, v)) and n > 1e-9):
+        raise ConfigError(
+            f"parameter 'up' must be auto, x, -x, y, -y, z, -z or a non-zero vector ux,uy,uz; got {text!r}"
+        )
+    return (v[0] / n, v[1] / n, v[2] / n)
 
 
 PRESETS: dict[str, MapParams] = {

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from objtrack_cli.core.fusion import BoxFusion
+
 
 @dataclass(frozen=True)
 class Camera:
@@ -70,7 +72,12 @@ class Detection:
 
 @dataclass
 class Observation:
-    """A detection lifted into the world: where it is, how far it was, how big it looked."""
+    """A detection lifted into the world: where it is, how far it was, how big it looked.
+
+    With the `points` extent it also carries the world box of the object's own depth pixels
+    (`lo`, `hi`) and the share of the box's depth samples they are (`coverage`); `position`
+    is then that box's centre.
+    """
 
     detection: Detection
     position: np.ndarray  # (3,) world frame, metres
@@ -79,6 +86,14 @@ class Observation:
     stamp_ns: int
     frame_index: int
     box: tuple[float, float, float, float]  # detection box clipped to the image
+    lo: np.ndarray | None = None  # (3,) world box of the surface points, min corner
+    hi: np.ndarray | None = None
+    coverage: float | None = None
+    n_points: int = 0
+
+    @property
+    def has_box(self) -> bool:
+        return self.lo is not None
 
 
 @dataclass
@@ -98,13 +113,39 @@ class MapObject:
     last_seen_ns: int
     n_obs: int = 1
     class_counts: dict[str, int] = field(default_factory=dict)
+    score_sums: dict[str, float] = field(default_factory=dict)
     log_probs: dict[str, float] = field(default_factory=dict)
+    log_other: float = 0.0  # what every class not in log_probs has accumulated
     best_prob: dict[str, float] = field(default_factory=dict)
     fused_sum: list[float] | None = None  # weighted sums of x, y, z, width, height
     fused_weight: float = 0.0
     flips: int = 0
+    geometry: BoxFusion | None = None  # the fused 3D box (extent "points")
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)  # the world's up, for boxes without points
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """World axis-aligned box (min, max corners): the fused box of the object's depth points,
+        or, without points, its metric width and height at its position (height along up)."""
+        if self.geometry is not None and self.geometry.n:
+            return self.geometry.bounds()
+        w, h = self.size
+        up = np.abs(np.asarray(self.up, dtype=float))
+        half = (w * (1.0 - up) + h * up) / 2
+        c = np.asarray(self.position, dtype=float)
+        return c - half, c + half
+
+    def label_probs(self) -> dict[str, float]:
+        """The object's class distribution: the share of its observations that gave each class,
+        scaled by their mean detector score; what is missing up to 1 is background."""
+        total = sum(self.class_counts.values())
+        if not total:
+            return {self.class_name: min(max(self.s_poc, 0.0), 1.0)}
+        return {
+            k: self.score_sums.get(k, 0.0) / total for k, n in sorted(self.class_counts.items())
+        }
 
     def to_dict(self, world_frame: str) -> dict:
+        lo, hi = self.bounds()
         return {
             "id": self.id,
             "class_id": self.class_id,
@@ -115,11 +156,18 @@ class MapObject:
             "position": [round(float(v), 6) for v in self.position],
             "frame_id": world_frame,
             "size": [round(float(v), 6) for v in self.size],
+            "bbox": {
+                "min": [round(float(v), 6) for v in lo],
+                "max": [round(float(v), 6) for v in hi],
+                "extent": [round(float(b - a), 6) for a, b in zip(lo, hi, strict=True)],
+                "from": "depth points" if self.geometry is not None and self.geometry.n else "size",
+            },
             "distance_at_label": round(self.distance, 6),
             "first_seen_ns": self.first_seen_ns,
             "last_seen_ns": self.last_seen_ns,
             "observations": self.n_obs,
             "class_history": dict(sorted(self.class_counts.items())),
+            "label_probs": {k: round(v, 6) for k, v in self.label_probs().items()},
             "label_changes": self.flips,
         }
 
@@ -142,8 +190,8 @@ class Decision:
     s_depth: float | None = None
     iou: float | None = None
     distance_3d: float | None = None
-    # the k nearest stored objects compared: id, class, iou, distance, s_stored, match, box
-    candidates: list[dict] = field(default_factory=list)
+    # the k nearest stored objects compared (core/association.py Candidate)
+    candidates: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
         out = {"action": self.action}
@@ -162,7 +210,9 @@ class Decision:
             value = getattr(self, key)
             if value is not None:
                 out[key] = round(value, 6) if isinstance(value, float) else value
-        out["candidates"] = [{k: _rounded(v) for k, v in c.items()} for c in self.candidates]
+        out["candidates"] = [
+            {k: _rounded(v) for k, v in c.to_dict().items()} for c in self.candidates
+        ]
         return out
 
 

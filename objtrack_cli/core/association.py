@@ -1,0 +1,138 @@
+"""Association rules: is a stored object the one a new observation sees?
+
+Each rule is a function of one (observation, stored object) `Pair`, registered by name in
+`ASSOCIATIONS`; `objtrack run --association NAME` and `--help` come from this table. A rule
+answers whether the pair may be the same object and how good the pair is (the best-ranked
+matching candidate is the one updated). Class checks are separate (`compatible`): they say
+whether two classes may name the same physical object, from its size.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # params validates names against this module's registry
+    from objtrack_cli.core.params import MapParams
+
+
+@dataclass
+class Candidate:
+    """One stored object a detection was compared with, as decisions.jsonl reports it."""
+
+    id: int
+    class_name: str
+    iou: float  # the overlap the rule ranks by: re-projected 2D IoU (3D IoU for iou3d)
+    distance: float  # centre distance, metres
+    s_stored: float
+    match: bool
+    box: tuple[float, float, float, float] | None  # the stored object re-projected, or None
+    iou_3d: float | None = None  # 3D IoU of the observation's and the object's boxes
+    containment: float | None = None  # their intersection over the smaller box's volume
+
+    def to_dict(self) -> dict:
+        out = {
+            "id": self.id,
+            "class": self.class_name,
+            "iou": self.iou,
+            "distance": self.distance,
+            "s_stored": self.s_stored,
+            "match": self.match,
+            "box": self.box,
+        }
+        if self.iou_3d is not None:
+            out["iou_3d"] = self.iou_3d
+            out["containment"] = self.containment
+        return out
+
+
+@dataclass(frozen=True)
+class Pair:
+    """What a rule may look at: the overlaps of the pair, its distance and its gate."""
+
+    iou_2d: float  # re-projected stored box vs detection box
+    distance: float  # centre distance, metres
+    gate: float  # the 3D gate for this pair, metres
+    same_class: bool
+    iou_3d: float = 0.0  # observation box vs stored box (world, axis-aligned)
+    containment: float = 0.0
+
+
+@dataclass(frozen=True)
+class Rule:
+    name: str
+    help: str
+    default_iou: float  # the threshold `--iou` sets, when not given
+    fn: Callable[[Pair, MapParams, float], tuple[bool, float]]  # (hit, rank)
+    overlap_3d: bool = False  # needs the 3D boxes of both sides (computed only then)
+    gated: bool = False  # uses the 3D gate
+
+
+def _reproj_iou(p: Pair, params: MapParams, thr: float) -> tuple[bool, float]:
+    return p.iou_2d > thr, p.iou_2d
+
+
+def _iou3d(p: Pair, params: MapParams, thr: float) -> tuple[bool, float]:
+    return p.iou_3d > thr, p.iou_3d
+
+
+def _centroid(p: Pair, params: MapParams, thr: float) -> tuple[bool, float]:
+    return p.distance <= p.gate, p.iou_2d - p.distance / p.gate
+
+
+def _hybrid(p: Pair, params: MapParams, thr: float) -> tuple[bool, float]:
+    return p.iou_2d >= thr or p.distance <= p.gate, p.iou_2d - p.distance / p.gate
+
+
+def _geometric(p: Pair, params: MapParams, thr: float) -> tuple[bool, float]:
+    """Overlap first: the re-projected box, or the 3D boxes (IoU, or one inside the other, as
+    a partial view lies inside the whole object). The centre gate that absorbs odometry drift
+    only joins observations of the same class: a cup 40 cm from a chair is not the chair."""
+    overlap = max(p.iou_2d, p.iou_3d, p.containment)
+    hit = (
+        p.iou_2d >= thr
+        or p.iou_3d >= params.iou_3d
+        or p.containment >= params.containment
+        or (p.same_class and p.distance <= p.gate)
+    )
+    return hit, overlap - p.distance / p.gate
+
+
+ASSOCIATIONS: dict[str, Rule] = {
+    r.name: r
+    for r in (
+        Rule("reproj-iou", "the paper: re-projected 2D IoU above --iou (0.9)", 0.9, _reproj_iou),
+        Rule(
+            "iou3d", "3D IoU of the world boxes above --iou (0.25)", 0.25, _iou3d, overlap_3d=True
+        ),
+        Rule("centroid", "centre distance within the 3D gate", 0.0, _centroid, gated=True),
+        Rule(
+            "hybrid",
+            "re-projected 2D IoU >= --iou (0.3) or centre within the 3D gate",
+            0.3,
+            _hybrid,
+            gated=True,
+        ),
+        Rule(
+            "geometric",
+            "re-projected 2D IoU >= --iou (0.3), 3D IoU or containment of the boxes, or the "
+            "3D gate for the same class",
+            0.3,
+            _geometric,
+            overlap_3d=True,
+            gated=True,
+        ),
+    )
+}
+
+
+def rule(name: str) -> Rule:
+    return ASSOCIATIONS[name]
+
+
+def size_ratio(a: tuple[float, float], b: tuple[float, float]) -> float:
+    """Ratio of two metric sizes (w, h), by the square root of their areas."""
+    ea, eb = max(math.sqrt(a[0] * a[1]), 1e-6), max(math.sqrt(b[0] * b[1]), 1e-6)
+    return max(ea, eb) / min(ea, eb)

@@ -1,0 +1,152 @@
+"""`objtrack eval`'s figures on hand-built maps whose answers are worked out by hand."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import SHARED, fails, need
+
+from objtrack_cli.core.evaluate import GtEntry, MapEntry, evaluate, omq
+from objtrack_cli.evaluation import load_gt, load_map
+
+UNIT = np.array([[0.0, 0, 0], [1.0, 1, 1]])
+
+
+def _entry(lo, hi, probs, oid=None):
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    label = max(probs, key=probs.get)
+    return MapEntry((lo + hi) / 2, label, np.stack([lo, hi]), probs, object_id=oid)
+
+
+def test_omq_pairs_by_quality_as_benchbot_does():
+    """A chair; object 1 sits at its centre but is tiny (3D IoU 0.008), object 2 is half
+    shifted (IoU 1/3) with p(chair) 0.75. Centre distance pairs the chair with object 1;
+    BenchBot's Hungarian on 1 - sqrt(IoU * p) pairs it with object 2:
+    q = sqrt(1/3 * 0.75) = 0.5, object 1 is a false positive costing 1.0, so
+    OMQ = 0.5 / (1 TP + 0 FN + 1.0) = 0.25 (pairing by distance would give 0.051)."""
+    gt = [GtEntry("chair_1", "chair", UNIT.copy())]
+    m1 = _entry([0.4] * 3, [0.6] * 3, {"chair": 1.0}, 1)
+    m2 = _entry([0.5, 0, 0], [1.5, 1, 1], {"chair": 0.75, "couch": 0.2}, 2)
+    res = omq([m1, m2], gt)
+    assert res["omq"] == pytest.approx(0.25, abs=1e-6)
+    assert (res["tp"], res["fp"], res["fn"]) == (1, 1, 0)
+    assert res["fp_cost"] == pytest.approx(1.0)
+    m = evaluate([m1, m2], gt)
+    assert m["omq"] == pytest.approx(0.25, abs=1e-4)
+    row = m["per_object"][0]
+    assert row["object_id"] == 1 and row["omq_object_id"] == 2 and row["quality"] == 0.5
+    # detection metrics pair by centre distance: object 2 is a duplicate of the chair
+    assert m["matched"] == 1 and m["duplicates"] == 1 and m["precision"] == 0.5
+    assert m["false_positives"] == [
+        {
+            "object_id": 2,
+            "class": "chair",
+            "nearest_gt": "chair_1",
+            "distance": 0.5,
+            "duplicate_of": "chair_1",
+        }
+    ]
+
+
+def test_omq_background_is_not_a_false_positive_cost():
+    """BenchBot ignores the trailing background class when costing a false positive."""
+    gt = [GtEntry(1, "tv", UNIT + 5)]
+    fp = _entry([0, 0, 0], [1, 1, 1], {"cup": 0.3, "background": 0.7})
+    res = omq([fp], gt)
+    assert res["fp_cost"] == pytest.approx(0.3) and res["omq"] == 0.0 and res["fn"] == 1
+
+
+def test_difficult_objects_are_dont_care():
+    """A map object on a difficult object is neither a hit nor a false positive; a difficult
+    object left unmatched is not a miss. With count_difficult they count like the others."""
+    gt = [
+        GtEntry("a", "chair", UNIT.copy()),
+        GtEntry("b", "tv", UNIT + 3, difficult=True),
+        GtEntry("c", "cup", UNIT + 6, difficult=True),
+    ]
+    objs = [_entry(*UNIT, {"chair": 1.0}, 1), _entry(*(UNIT + 3), {"tv": 1.0}, 2)]
+    m = evaluate(objs, gt)
+    assert (m["objects"], m["ground_truth"], m["matched"], m["matched_difficult"]) == (1, 1, 1, 1)
+    assert m["precision"] == 1 and m["recall"] == 1 and m["omq"] == pytest.approx(1)
+    assert m["false_positives"] == []
+    m = evaluate(objs, gt, count_difficult=True)
+    assert (m["objects"], m["ground_truth"], m["matched"]) == (2, 3, 2)
+    assert m["recall"] == pytest.approx(2 / 3, abs=1e-4)
+    assert m["omq"] == pytest.approx(2 / 3, abs=1e-4)
+
+
+def test_gt_spellings_and_string_ids(tmp_path):
+    """BenchBot-style ground truth: `center` or `centroid`, string ids, class_id into class_list."""
+    p = tmp_path / "gt.json"
+    p.write_text(
+        json.dumps(
+            {
+                "class_list": ["chair", "tv"],
+                "objects": [
+                    {"id": "chair_1", "class": "chair", "center": [0.5] * 3, "extent": [1, 1, 1]},
+                    {"id": "tv_1", "class_id": 1, "centroid": [3.5] * 3, "extent": [1, 1, 1]},
+                    {"class": "cup", "aabb": [[6, 6, 6], [7, 7, 7]], "difficult": True},
+                ],
+            }
+        )
+    )
+    gt = load_gt(p)
+    assert [(g.id, g.class_name, g.difficult) for g in gt] == [
+        ("chair_1", "chair", False),
+        ("tv_1", "tv", False),
+        (3, "cup", True),
+    ]
+    assert np.allclose(gt[1].aabb, [[3, 3, 3], [4, 4, 4]])
+
+
+@pytest.mark.parametrize(
+    "content, words",
+    [
+        ("[1, 2]", "'objects'"),
+        ('{"objects": [{"id": 1, "class": "chair"}]}', "centroid"),
+        ('{"objects": [{"id": 1, "center": [0, 0, 0], "extent": [1, 1, 1]}]}', "no class"),
+        ('{"objects": [{"class": "x", "center": [0, 0], "extent": [1, 1, 1]}]}', "3 finite"),
+        ('{"objects": [{"class": "x", "center": [0, 0, "a"], "extent": [1, 1, 1]}]}', "numbers"),
+        ('{"objects": [{"class": "x", "center": [0, 0, 0], "extent": [1, -1, 1]}]}', "negative"),
+        ('{"objects": []}', "no objects"),
+        ("{", "invalid JSON"),
+    ],
+)
+def test_bad_gt_is_one_line(tmp_path, content, words):
+    gt = tmp_path / "gt.json"
+    gt.write_text(content)
+    objects = tmp_path / "objects.json"
+    objects.write_text('{"objects": []}')
+    fails(["eval", objects, "--gt", gt], 2, words)
+
+
+def test_legacy_objects_json_still_loads(tmp_path):
+    """objects.json of an objtrack before 3D boxes: a w x w x h box at the position."""
+    p = tmp_path / "objects.json"
+    p.write_text(
+        json.dumps(
+            {
+                "objects": [
+                    {
+                        "id": 4,
+                        "class": "cup",
+                        "position": [1, 2, 3],
+                        "size": [0.2, 0.4],
+                        "class_history": {"cup": 3, "bowl": 1},
+                        "s_poc": 0.9,
+                    }
+                ]
+            }
+        )
+    )
+    (e,) = load_map(p)
+    assert np.allclose(e.aabb, [[0.9, 1.9, 2.8], [1.1, 2.1, 3.2]])
+    assert e.label_probs == {"cup": 0.9, "bowl": 0.25} and e.object_id == 4
+
+
+def test_real_gt_file_loads():
+    gt = load_gt(need(SHARED / "data" / "tum_fr1_rpy" / "gt_objects.json"))
+    assert len(gt) == 16 and sum(g.difficult for g in gt) == 6
+    assert gt[0].id == "tv_1" and np.allclose(gt[0].center, [0.492, 0.891, 1.085])
