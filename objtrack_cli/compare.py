@@ -18,12 +18,12 @@ import numpy as np
 
 from objtrack_cli.config import RunSettings
 from objtrack_cli.core.evaluate import evaluate, self_duplicates
-from objtrack_cli.core.objmap import ObjectMap, lift_detections
+from objtrack_cli.core.objmap import ObjectMap, lift_detections, lift_key
 from objtrack_cli.core.params import MapParams
 from objtrack_cli.core.types import Camera, Observation
 from objtrack_cli.errors import ConfigError
 from objtrack_cli.evaluation import entry_from_object, find_gt, load_gt
-from objtrack_cli.pipeline import frames_with_detections, opened
+from objtrack_cli.pipeline import frames_with_detections, opened, settle_up
 
 
 def parse_sweep(text: str | None, cast=float) -> list | None:
@@ -42,56 +42,69 @@ def parse_sweep(text: str | None, cast=float) -> list | None:
         raise ConfigError(f"cannot read sweep {text!r}: use start:stop:step or a,b,c") from None
 
 
+DEPTH_THUMB = 4  # the cached depth is this many times smaller (visibility checks only)
+
+
 @dataclass
 class CachedFrame:
     index: int
     stamp_ns: int
     camera: Camera
-    observations: dict[str, list[Observation | None]]
-    reasons: dict[str, dict[int, str]]
+    observations: dict[tuple, list[Observation | None]]  # by core.objmap.lift_key
+    reasons: dict[tuple, dict[int, str]]
+    depth: np.ndarray | None = None  # float16 thumbnail, for the detection rate's visibility
 
 
 def collect(
-    bag_path: Path, settings: RunSettings, lifts: set[str]
+    bag_path: Path, settings: RunSettings, lifts: list[MapParams] | set[str]
 ) -> tuple[list[CachedFrame], list[str], dict]:
-    """Read, detect and lift once; keep only what the map needs."""
+    """Read, detect and lift once per distinct lift (`lifts`: the parameter sets to serve, or
+    lift method names on top of the settings); keep only what the map needs."""
+    if lifts and isinstance(next(iter(lifts)), str):
+        lifts = [replace(settings.params, lift=name) for name in sorted(lifts)]
+    todo = {lift_key(p): p for p in lifts}
     timing: Counter = Counter()
     frames = []
     with opened(bag_path, settings) as (_, source, dets):
         with closing(frames_with_detections(source, dets, timing)) as pairs:
-            for frame, detections in pairs:
+            up, stream = settle_up(settings.params, pairs)
+            for frame, detections in stream:
                 cam = frame.camera
                 obs, why = {}, {}
-                for lift in sorted(lifts):
-                    obs[lift], why[lift] = lift_detections(
-                        detections,
-                        frame.depth,
-                        cam,
-                        replace(settings.params, lift=lift),
-                        frame.index,
-                        frame.stamp_ns,
+                for key, params in todo.items():
+                    obs[key], why[key] = lift_detections(
+                        detections, frame.depth, cam, params, frame.index, frame.stamp_ns, up.vector
                     )
-                frames.append(CachedFrame(frame.index, frame.stamp_ns, cam, obs, why))
+                thumb = frame.depth[::DEPTH_THUMB, ::DEPTH_THUMB].astype(np.float16)
+                frames.append(CachedFrame(frame.index, frame.stamp_ns, cam, obs, why, thumb))
         info = {
             "frames": len(frames),
             "dropped": sum(source.drops.values()),
             "detections": dets.describe,
+            "up": up.vector,
         }
     return frames, dets.class_names, info
 
 
 def run_setting(
-    frames: list[CachedFrame], params: MapParams, class_names: list[str], gt, gate: float
+    frames: list[CachedFrame],
+    params: MapParams,
+    class_names: list[str],
+    gt,
+    gate: float,
+    up=None,
 ) -> dict:
-    omap = ObjectMap(params, class_names)
+    omap = ObjectMap(params, class_names, up=up)
     actions: Counter = Counter()
+    key = lift_key(params)
     for f in frames:
         decisions = omap.update(
-            f.observations[params.lift],
+            f.observations[key],
             f.camera,
             frame_index=f.index,
             stamp_ns=f.stamp_ns,
-            reasons=f.reasons[params.lift],
+            reasons=f.reasons[key],
+            depth=f.depth,
         )
         actions.update(d.action for d in decisions)
     entries = [entry_from_object(o) for o in omap.snapshot()]
@@ -122,8 +135,7 @@ def run_setting(
 
 
 def _job(args):
-    frames, params, names, gt, gate = args
-    return run_setting(frames, params, names, gt, gate)
+    return run_setting(*args)
 
 
 def compare(
@@ -153,12 +165,12 @@ def compare(
                 param_sets.append((name, base.with_(**combo)))
             except ConfigError as err:
                 raise ConfigError(f"sweep setting {combo}: {err}") from err
-    lifts = {p.lift for _, p in param_sets}
+    lifts = [p for _, p in param_sets]
     rows = []
     for bag, gt_path in zip(bags, gt_paths, strict=True):
         frames, names, info = collect(bag, settings, lifts)
         gt = load_gt(gt_path) if gt_path else None
-        tasks = [(frames, p, names, gt, gate) for _, p in param_sets]
+        tasks = [(frames, p, names, gt, gate, info["up"]) for _, p in param_sets]
         if jobs > 1 and len(tasks) > 1:
             from concurrent.futures import ProcessPoolExecutor
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import platform
 import queue
@@ -17,10 +18,14 @@ from importlib import metadata
 from pathlib import Path
 from typing import TypeVar
 
+import numpy as np
+
 from objtrack_cli import __version__
 from objtrack_cli.config import DetectionOptions, RunSettings
 from objtrack_cli.core.objmap import ObjectMap, lift_detections
+from objtrack_cli.core.params import MapParams, parse_up
 from objtrack_cli.core.types import Detection
+from objtrack_cli.core.up import Up, estimate_up, surface_normals
 from objtrack_cli.errors import DetectorError
 from objtrack_cli.io.bags import Bag
 from objtrack_cli.io.frames import Frame, FrameSource
@@ -292,6 +297,24 @@ def frames_with_detections(
             yield frame, got
 
 
+UP_FRAMES = 15  # frames whose depth surfaces say which way is up (see core/up.py)
+
+
+def settle_up(
+    params: MapParams, frames: Iterator[tuple[Frame, list[Detection]]]
+) -> tuple[Up, Iterator[tuple[Frame, list[Detection]]]]:
+    """The world's up for this bag, and the same frames: `--up` when given, else estimated from
+    the first UP_FRAMES frames (their camera orientation and depth surfaces), which are held
+    back meanwhile and handed on first."""
+    given = parse_up(params.up)
+    if given is not None:
+        return Up(given, "given", f"up = {params.up}"), frames
+    head = list(itertools.islice(frames, UP_FRAMES))
+    normals = [surface_normals(f.depth, f.K, f.T_world_cam) for f, _ in head]
+    up = estimate_up([f.T_world_cam for f, _ in head], np.concatenate(normals) if normals else None)
+    return up, itertools.chain(head, frames)
+
+
 @dataclass
 class OutputOptions:
     force: bool = False
@@ -318,7 +341,6 @@ def run_bag(
         atomic_output(out, outputs.force, inputs, marker=marker) as tmp,
         opened(bag_path, settings) as (bag, source, dets),
     ):
-        omap = ObjectMap(settings.params, dets.class_names)
         log = DecisionLog(tmp / "decisions.jsonl")
         s = source.streams
         about = {
@@ -342,11 +364,19 @@ def run_bag(
             progress(0, total, 0)
         frames = frames_with_detections(source, dets, timing, need_rgb=outputs.with_images)
         try:
-            for frame, detections in frames:
+            up, stream = settle_up(settings.params, frames)
+            omap = ObjectMap(settings.params, dets.class_names, up=up.vector)
+            for frame, detections in stream:
                 t0 = time.perf_counter()
                 camera = frame.camera
                 observations, reasons = lift_detections(
-                    detections, frame.depth, camera, settings.params, frame.index, frame.stamp_ns
+                    detections,
+                    frame.depth,
+                    camera,
+                    settings.params,
+                    frame.index,
+                    frame.stamp_ns,
+                    up.vector,
                 )
                 decisions = omap.update(
                     observations,
@@ -354,6 +384,7 @@ def run_bag(
                     frame_index=frame.index,
                     stamp_ns=frame.stamp_ns,
                     reasons=reasons,
+                    depth=frame.depth,
                 )
                 t1 = time.perf_counter()
                 distances = [o.distance if o is not None else None for o in observations]
@@ -429,6 +460,7 @@ def run_bag(
                 },
             },
             "sync": report,
+            "up": up.to_dict(),
             "detection_problems": dict(sorted(dets.problems.items())),
             "timings_s": {k: round(v, 4) for k, v in sorted(timing.items())},
         }

@@ -58,6 +58,7 @@ class Pair:
     same_class: bool
     iou_3d: float = 0.0  # observation box vs stored box (world, axis-aligned)
     containment: float = 0.0
+    gap: float = math.inf  # distance between the two boxes (0 where they touch), metres
 
 
 @dataclass(frozen=True)
@@ -87,17 +88,17 @@ def _hybrid(p: Pair, params: MapParams, thr: float) -> tuple[bool, float]:
 
 
 def _geometric(p: Pair, params: MapParams, thr: float) -> tuple[bool, float]:
-    """Overlap first: the re-projected box, or the 3D boxes (IoU, or one inside the other, as
-    a partial view lies inside the whole object). The centre gate that absorbs odometry drift
-    only joins observations of the same class: a cup 40 cm from a chair is not the chair."""
-    overlap = max(p.iou_2d, p.iou_3d, p.containment)
-    hit = (
-        p.iou_2d >= thr
-        or p.iou_3d >= params.iou_3d
-        or p.containment >= params.containment
-        or (p.same_class and p.distance <= p.gate)
-    )
-    return hit, overlap - p.distance / p.gate
+    """Overlap first. The same class joins on any overlap: the re-projected box, the 3D boxes'
+    IoU, or one box inside the other (a partial view lies inside the whole object), or boxes
+    within `gap` of each other (depth noise, pose error). Another class joins only where the
+    boxes agree (2D or 3D IoU): a monitor called tv, then laptop, is one object; a book lying
+    inside a table's box, a cup in front of a screen are not."""
+    agree = p.iou_2d >= thr or p.iou_3d >= params.iou_3d
+    if p.same_class:
+        hit = agree or p.containment >= params.containment or p.gap <= params.gap
+    else:
+        hit = agree
+    return hit, max(p.iou_2d, p.iou_3d, p.containment) - p.gap / max(params.gap, 1e-6)
 
 
 ASSOCIATIONS: dict[str, Rule] = {
@@ -117,12 +118,11 @@ ASSOCIATIONS: dict[str, Rule] = {
         ),
         Rule(
             "geometric",
-            "re-projected 2D IoU >= --iou (0.3), 3D IoU or containment of the boxes, or the "
-            "3D gate for the same class",
+            "3D boxes of the depth points: 2D or 3D IoU for any class; containment or --gate "
+            "between the boxes for the same class",
             0.3,
             _geometric,
             overlap_3d=True,
-            gated=True,
         ),
     )
 }

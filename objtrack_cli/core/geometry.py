@@ -253,31 +253,53 @@ def iou_3d(a, b) -> float:
     return vi / (va + vb - vi)
 
 
-def project_aabb(lo, hi, camera: Camera) -> tuple[float, float, float, float] | None:
-    """The image box that a world axis-aligned box covers: its 8 corners projected, clipped.
+def project_aabbs(boxes: Sequence[tuple[np.ndarray, np.ndarray]], camera: Camera) -> list:
+    """The image boxes that world axis-aligned boxes cover: their 8 corners projected, clipped.
 
     Corners behind the camera are dropped (the box is then cut by the near plane, which only
-    makes it smaller); None when no corner is in front or the box lies outside the image."""
-    proj = camera.projector
+    makes it smaller); None where no corner is in front or the box lies outside the image.
+    All corners of all boxes go through one numpy projection (the k candidates of a detection)."""
+    if not boxes:
+        return []
+    lo = np.array([b[0] for b in boxes], dtype=np.float64)
+    hi = np.array([b[1] for b in boxes], dtype=np.float64)
+    corners = np.where(_CORNER_PICK[None, :, :], hi[:, None, :], lo[:, None, :]).reshape(-1, 3)
+    T = camera.T_world_cam
+    pc = (corners - T[:3, 3]) @ T[:3, :3]
+    z = pc[:, 2]
+    front = z > NEAR_PLANE_M
+    zs = np.where(front, z, 1.0)
+    u = (camera.K[0, 0] * pc[:, 0] / zs + camera.K[0, 2]).reshape(-1, 8)
+    v = (camera.K[1, 1] * pc[:, 1] / zs + camera.K[1, 2]).reshape(-1, 8)
+    front = front.reshape(-1, 8)
+    big = np.inf
+    x1 = np.where(front, u, big).min(axis=1)
+    y1 = np.where(front, v, big).min(axis=1)
+    x2 = np.where(front, u, -big).max(axis=1)
+    y2 = np.where(front, v, -big).max(axis=1)
     w, h = float(camera.width), float(camera.height)
-    us, vs = [], []
-    for x in (float(lo[0]), float(hi[0])):
-        for y in (float(lo[1]), float(hi[1])):
-            for z in (float(lo[2]), float(hi[2])):
-                got = _project(proj, x, y, z)
-                if got is not None:
-                    us.append(got[0])
-                    vs.append(got[1])
-    if not us:
-        return None
-    x1, y1, x2, y2 = _clip(min(us), w), _clip(min(vs), h), _clip(max(us), w), _clip(max(vs), h)
-    return (x1, y1, x2, y2) if x2 > x1 and y2 > y1 else None
+    out = []
+    for i in range(len(boxes)):
+        if not front[i].any():
+            out.append(None)
+            continue
+        a, b = _clip(float(x1[i]), w), _clip(float(y1[i]), h)
+        c, d = _clip(float(x2[i]), w), _clip(float(y2[i]), h)
+        out.append((a, b, c, d) if c > a and d > b else None)
+    return out
 
 
-def box_overlap(alo, ahi, blo, bhi) -> tuple[float, float]:
-    """(3D IoU, intersection over the smaller volume) of two axis-aligned boxes; boxes of zero
-    thickness along an axis count as MIN_SIDE thick there so that a flat face still overlaps."""
+_CORNER_PICK = np.array(
+    [[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=bool
+)  # which corner takes hi (True) or lo along each axis
+
+
+def box_overlap(alo, ahi, blo, bhi) -> tuple[float, float, float]:
+    """(3D IoU, intersection over the smaller volume, gap) of two axis-aligned boxes; the gap
+    is the distance between them (0 where they touch or overlap). A box of zero thickness
+    along an axis counts as MIN_SIDE thick there, so that a flat face still overlaps."""
     inter = va = vb = 1.0
+    gap2 = 0.0
     for i in range(3):
         a0, a1, b0, b1 = float(alo[i]), float(ahi[i]), float(blo[i]), float(bhi[i])
         if a1 - a0 < MIN_SIDE:
@@ -288,21 +310,26 @@ def box_overlap(alo, ahi, blo, bhi) -> tuple[float, float]:
             b0, b1 = m - MIN_SIDE / 2, m + MIN_SIDE / 2
         e = min(a1, b1) - max(a0, b0)
         if e <= 0:
-            return 0.0, 0.0
-        inter *= e
+            gap2 += e * e
+            inter = 0.0
+        else:
+            inter *= e
         va *= a1 - a0
         vb *= b1 - b0
-    return inter / (va + vb - inter), inter / min(va, vb)
+    if inter == 0.0:
+        return 0.0, 0.0, gap2**0.5
+    return inter / (va + vb - inter), inter / min(va, vb), 0.0
 
 
-def volume(lo, hi) -> float:
-    """Volume of an axis-aligned box, each side at least MIN_SIDE (a face seen edge-on)."""
-    v = 1.0
-    for a, b in zip(lo, hi, strict=True):
-        v *= max(float(b) - float(a), MIN_SIDE)
-    return v
+def box_size(lo, hi) -> float:
+    """A box's size as the geometric mean of its two largest sides (a face seen edge-on, the
+    thin side of a single view's front surface, does not count): what class checks compare."""
+    a, b, _ = sorted(
+        (max(float(b) - float(a), MIN_SIDE) for a, b in zip(lo, hi, strict=True)), reverse=True
+    )
+    return (a * b) ** 0.5
 
 
-def volume_ratio(a_lo, a_hi, b_lo, b_hi) -> float:
-    va, vb = volume(a_lo, a_hi), volume(b_lo, b_hi)
-    return max(va, vb) / min(va, vb)
+def box_size_ratio(a_lo, a_hi, b_lo, b_hi) -> float:
+    sa, sb = box_size(a_lo, a_hi), box_size(b_lo, b_hi)
+    return max(sa, sb) / min(sa, sb)

@@ -28,10 +28,25 @@ from objtrack_cli.core.params import MapParams, parse_up, preset
 from objtrack_cli.core.spatial import SpatialIndex
 from objtrack_cli.core.surface import SurfaceParams, surface
 from objtrack_cli.core.types import Camera, Decision, Detection, MapObject, Observation
+from objtrack_cli.core.visibility import ViewCounter
 
 
 def _extent(size: tuple[float, float]) -> float:
     return max(size[0], size[1])
+
+
+def lift_key(params: MapParams) -> tuple:
+    """The parameters an observation depends on: settings with the same key share their lifts
+    (what `objtrack compare` computes once per bag)."""
+    return (
+        params.extent,
+        params.lift,
+        params.inner_fraction,
+        params.min_depth,
+        params.max_depth,
+        params.min_score,
+        params.support and params.extent == "points",
+    )
 
 
 def surface_params(params: MapParams) -> SurfaceParams:
@@ -161,6 +176,8 @@ class ObjectMap:
         self._rule = ASSOCIATIONS[self.params.association]
         self._policy = LABEL_POLICIES[self.params.label_policy]
         self._points = self.params.extent == "points"
+        # Frames in view, for the detection rate (kept only when a rate is asked for).
+        self._views = ViewCounter() if self.params.min_detection_rate > 0 else None
 
     def __len__(self) -> int:
         return len(self.objects)
@@ -180,7 +197,12 @@ class ObjectMap:
             detections, depth, camera, self.params, frame_index, stamp_ns, self.up
         )
         decisions = self.update(
-            observations, camera, frame_index=frame_index, stamp_ns=stamp_ns, reasons=reasons
+            observations,
+            camera,
+            frame_index=frame_index,
+            stamp_ns=stamp_ns,
+            reasons=reasons,
+            depth=depth,
         )
         return observations, decisions
 
@@ -192,11 +214,13 @@ class ObjectMap:
         frame_index: int = 0,
         stamp_ns: int = 0,
         reasons: dict[int, str] | None = None,
+        depth: np.ndarray | None = None,
     ) -> list[Decision]:
         """Algorithm 1 (or the configured rival) for each observation of one frame.
 
         None entries stand for detections that could not be lifted; they produce a
-        `skipped` decision so that decisions and detections stay one-to-one.
+        `skipped` decision so that decisions and detections stay one-to-one. `depth` (any
+        resolution) lets the detection rate skip objects hidden behind nearer surfaces.
         """
         order = list(range(len(observations)))
         if self.params.one_to_one:
@@ -221,13 +245,25 @@ class ObjectMap:
         decisions = [results[i] for i in range(len(observations))]
         if self.params.merge_duplicates and touched:
             decisions.extend(self._merge(touched, camera, frame_index, stamp_ns))
+        if self._views is not None:
+            seen = set(self._views.in_view(camera, depth, self.params.max_depth).tolist())
+            for oid in seen | (matched & self.objects.keys()):
+                self.objects[oid].n_view += 1
         return decisions
 
     def snapshot(self, tentative: bool = False) -> list[MapObject]:
         """The map as reported, by id: objects observed at least `min_observations` times
-        (a detector's one-frame flicker is not an object); `tentative=True` adds the rest."""
-        m = 1 if tentative else self.params.min_observations
-        return [self.objects[k] for k in sorted(self.objects) if self.objects[k].n_obs >= m]
+        (a detector's one-frame flicker is not an object) and, with `min_detection_rate`,
+        detected in at least that share of the frames they were in view; `tentative=True`
+        adds the rest."""
+        if tentative:
+            return [self.objects[k] for k in sorted(self.objects)]
+        m, rate = self.params.min_observations, self.params.min_detection_rate
+        return [
+            o
+            for o in (self.objects[k] for k in sorted(self.objects))
+            if o.n_obs >= m and (rate <= 0 or o.n_obs >= rate * max(o.n_view, o.n_obs))
+        ]
 
     # ------------------------------------------------------------------ internals
     def _scores(self, obs: Observation) -> tuple[float, float, float]:
@@ -237,7 +273,7 @@ class ObjectMap:
         return objectness(s_poc, s_depth, p.alpha), s_poc, s_depth
 
     def _gate(self, a: tuple[float, float], b: tuple[float, float]) -> float:
-        """The 3D gate of a pair: hybrid and geometric scale it with the larger extent."""
+        """The 3D gate of a pair: hybrid scales it with the larger extent."""
         if self._rule.gated and self._rule.name != "centroid":
             return self._gate_extent(max(_extent(a), _extent(b)))
         return self.params.gate
@@ -272,26 +308,25 @@ class ObjectMap:
         with_boxes = self._points and obs.has_box
         if rule.overlap_3d and not self._points:  # the size extent's boxes, as before
             aabb_new = geo.world_aabb(obs.position, obs.size, camera.T_world_cam)
-            overlap3 = [(geo.iou_3d(aabb_new, self._aabb[o.id]), 0.0) for o in near]
+            overlap3 = [(geo.iou_3d(aabb_new, self._aabb[o.id]), 0.0, math.inf) for o in near]
         elif rule.overlap_3d and with_boxes:
             overlap3 = [geo.box_overlap(obs.lo, obs.hi, *o.bounds()) for o in near]
         else:
-            overlap3 = [(0.0, 0.0)] * len(near)
+            overlap3 = [(0.0, 0.0, math.inf)] * len(near)
         ext_new = _extent(obs.size)
         shown_3d = rule.name == "iou3d"
         best: tuple[float, int, float, float] | None = None
         candidates = []
-        for (oid, dist), o, box, (iou3, cont) in zip(
+        for (oid, dist), o, box, (iou3, cont, gap3) in zip(
             neighbours, near, boxes, overlap3, strict=True
         ):
             iou2 = 0.0 if box is None else geo.iou_2d(box, obs.box)
-            # hybrid and geometric scale their gate with the pair's larger extent (see `_gate`)
+            # hybrid scales its gate with the pair's larger extent (see `_gate`)
             gate = p.gate
             if rule.gated and rule.name != "centroid":
                 gate = self._gate_extent(max(_extent(o.size), ext_new))
-            hit, rank = rule.fn(
-                Pair(iou2, dist, gate, o.class_name == det.class_name, iou3, cont), p, thr
-            )
+            same = o.class_name == det.class_name
+            hit, rank = rule.fn(Pair(iou2, dist, gate, same, iou3, cont, gap3), p, thr)
             ok = (
                 hit
                 and (not p.class_compatible or self._compatible(o, obs))
@@ -341,12 +376,7 @@ class ObjectMap:
         """The stored objects re-projected into this image: their 3D boxes' corners with the
         points extent, else (the paper) their metric width and height at the projected centre."""
         if self._points:
-            return [
-                geo.project_aabb(*o.bounds(), camera)
-                if o.geometry is not None and o.geometry.n
-                else geo.project_box(o.position, o.size, camera)
-                for o in near
-            ]
+            return geo.project_aabbs([o.bounds() for o in near], camera)
         xyz = self._index.positions
         return geo.project_boxes([xyz[o.id] for o in near], [o.size for o in near], camera)
 
@@ -357,7 +387,7 @@ class ObjectMap:
             return True
         if self._points and obs.has_box and o.geometry is not None and o.geometry.n:
             lo, hi = o.bounds()
-            return geo.volume_ratio(lo, hi, obs.lo, obs.hi) <= self.params.max_volume_ratio
+            return geo.box_size_ratio(lo, hi, obs.lo, obs.hi) <= self.params.max_size_ratio
         return size_ratio(o.size, obs.size) <= self.params.max_size_ratio
 
     def _insert(
@@ -401,7 +431,9 @@ class ObjectMap:
                 self._place(o, obs.position)
                 o.size = tuple(map(float, obs.size))
                 if o.geometry is not None:
-                    o.geometry = BoxFusion()  # replaced wholesale; _bookkeep adds this view
+                    o.geometry = BoxFusion(
+                        self.params.box_share
+                    )  # replaced wholesale; _bookkeep adds this view
         return replace
 
     def _bookkeep(self, o: MapObject, obs: Observation, camera: Camera) -> None:
@@ -422,7 +454,7 @@ class ObjectMap:
         o.log_other = add_log_probs(o.log_probs, o.log_other, add)
         if self._points and obs.has_box:
             if o.geometry is None:
-                o.geometry = BoxFusion()
+                o.geometry = BoxFusion(self.params.box_share)
             o.geometry.add(obs.lo, obs.hi)
         if self.params.fuse_position:
             # Depth noise of structured-light/ToF sensors grows roughly with d^2.
@@ -440,6 +472,7 @@ class ObjectMap:
             self._set_fused(o)
         if self.params.association == "iou3d":
             self._aabb[o.id] = geo.world_aabb(o.position, o.size, camera.T_world_cam)
+        self._track_view(o)
 
     def _set_fused(self, o: MapObject) -> None:
         """Position and size fused over the observations: the centre of the fused 3D box
@@ -455,6 +488,11 @@ class ObjectMap:
     def _place(self, o: MapObject, xyz) -> None:
         o.position = np.array(xyz, dtype=float)
         self._index.move(o.id, xyz)
+
+    def _track_view(self, o: MapObject) -> None:
+        if self._views is not None:
+            lo, hi = o.bounds()
+            self._views.set(o.id, o.position, float(np.max(hi - lo)))
 
     def _merge(
         self, touched: dict[int, set[int]], camera: Camera, frame_index: int, stamp_ns: int
@@ -479,9 +517,7 @@ class ObjectMap:
                 if other_id not in self.objects:
                     continue
                 q = self.objects[other_id]
-                if q.class_name != o.class_name or dist > 0.5 * self._gate(o.size, q.size):
-                    continue
-                if size_ratio(o.size, q.size) > self.params.max_size_ratio:
+                if not self._same_object(o, q, dist):
                     continue
                 keep, gone = (o, q) if o.id < q.id else (q, o)
                 self._absorb(keep, gone, camera)
@@ -500,6 +536,21 @@ class ObjectMap:
                 if gone is o:
                     break
         return out
+
+    def _same_object(self, o: MapObject, q: MapObject, dist: float) -> bool:
+        """Are two stored objects one? Only if of the same class (merging two classes lost more
+        than it gained on real data: a cup merged into the screen behind it). With 3D boxes:
+        boxes that overlap as an observation joining the object would (IoU, containment, or
+        within `gap`); else (the size extent): within half the gate, of a similar size."""
+        if self._points and o.geometry is not None and q.geometry is not None:
+            iou, cont, gap = geo.box_overlap(*o.bounds(), *q.bounds())
+            p = self.params
+            if o.class_name != q.class_name:
+                return False
+            return iou >= p.iou_3d or cont >= p.containment or gap <= p.gap
+        if q.class_name != o.class_name or dist > 0.5 * self._gate(o.size, q.size):
+            return False
+        return size_ratio(o.size, q.size) <= self.params.max_size_ratio
 
     def _absorb(self, keep: MapObject, gone: MapObject, camera: Camera) -> None:
         if gone.s_obj > keep.s_obj and self.params.label_policy in ("objectness", "maxprob"):
@@ -522,7 +573,7 @@ class ObjectMap:
         keep.log_other += gone.log_other
         if gone.geometry is not None:
             if keep.geometry is None:
-                keep.geometry = BoxFusion()
+                keep.geometry = BoxFusion(self.params.box_share)
             keep.geometry.absorb(gone.geometry)
         keep.n_obs += gone.n_obs
         keep.first_seen_ns = min(keep.first_seen_ns, gone.first_seen_ns)
@@ -534,6 +585,10 @@ class ObjectMap:
             self._set_fused(keep)
         del self.objects[gone.id]
         self._index.remove(gone.id)
+        if self._views is not None:
+            self._views.remove(gone.id)
+            keep.n_view = max(keep.n_view, gone.n_view)
+            self._track_view(keep)
         self._aabb.pop(gone.id, None)
         if self.params.association == "iou3d":
             self._aabb[keep.id] = geo.world_aabb(keep.position, keep.size, camera.T_world_cam)

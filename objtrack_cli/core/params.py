@@ -35,25 +35,27 @@ class MapParams:
     iou: float | None = None  # association threshold; None: the association's default
     k: int = 3  # nearest stored objects compared (paper: 3)
     gate: float = 0.5  # metres; 3D gate of centroid/hybrid, at least this large
+    gap: float = 0.1  # metres; geometric: same-class boxes this close are one object
     gate_scale: float = 0.75  # hybrid: gate grows to gate_scale * object extent
     label_policy: str = "objectness"  # objectness | maxprob | latest | vote | bayes
     class_compatible: bool = False  # different classes match only if similar in size
     max_size_ratio: float = 2.5  # size ratio beyond which two classes are different objects
+    # (extent points: of the two largest sides of the 3D boxes, else of the metric w x h)
     fuse_position: bool = False  # weighted mean of observations instead of replacement
     merge_duplicates: bool = False  # merge objects that converge onto each other
     one_to_one: bool = False  # at most one detection of a frame per stored object
     min_score: float = 0.0  # detections below this class probability are skipped
     min_observations: int = 1  # objects seen fewer times stay tentative: kept, not reported
-    extent: str = (
-        "size"  # size (paper: w x h at the box's depth) | points (box of the depth points)
-    )
+    # size (paper: w x h at the box's depth) | points (the 3D box of the object's depth pixels)
+    extent: str = "size"
     iou_3d: float = 0.2  # geometric association: 3D IoU of the boxes that joins them
     containment: float = 0.5  # geometric association: share of the smaller box inside the other
-    max_volume_ratio: float = 8.0  # extent points: different classes match within this volume ratio
     support: bool = True  # extent points: drop the table/floor an object stands on (needs up)
-    up: str = (
-        "auto"  # the world's up: auto (estimated per bag) | x | -x | y | -y | z | -z | ux,uy,uz
-    )
+    box_share: int = 4  # extent points: one face value in this many may be an outlier (fusion)
+    # report objects detected in at least this share of the frames they were in view (0: off)
+    min_detection_rate: float = 0.0
+    # the world's up: auto (estimated per bag) | x | -x | y | -y | z | -z | ux,uy,uz
+    up: str = "auto"
 
     @property
     def iou_threshold(self) -> float:
@@ -83,14 +85,18 @@ class MapParams:
             raise bad("k", f"must be >= 1, got {self.k}")
         if self.gate <= 0 or self.gate_scale < 0:
             raise bad("gate", "must be positive")
+        if self.gap < 0:
+            raise bad("gap", f"must be >= 0, got {self.gap}")
         if self.max_size_ratio < 1:
             raise bad("max_size_ratio", "must be >= 1")
-        if self.max_volume_ratio < 1:
-            raise bad("max_volume_ratio", "must be >= 1")
         for key in ("iou_3d", "containment"):
             if not 0.0 <= getattr(self, key) <= 1.0:
                 raise bad(key, f"must be in [0, 1], got {getattr(self, key)}")
         parse_up(self.up)
+        if self.box_share < 1:
+            raise bad("box_share", f"must be >= 1, got {self.box_share}")
+        if not 0.0 <= self.min_detection_rate <= 1.0:
+            raise bad("min_detection_rate", f"must be in [0, 1], got {self.min_detection_rate}")
         if self.min_observations < 1:
             raise bad("min_observations", f"must be >= 1, got {self.min_observations}")
         if not 0.0 <= self.min_score <= 1.0:

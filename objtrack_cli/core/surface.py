@@ -8,10 +8,11 @@ offset at every depth edge. What is kept as the object's surface:
    handful of boxes costs well under a millisecond), inside the mask when the detector gives one;
 2. the reference depth: the median of the inner part of the box (the object sits in the
    middle of its box), the whole box when the inner part has no depth (screens, glass);
-3. the depth layer holding that reference: the sorted depths are cut wherever two consecutive
-   values are further apart than the sensor could smear one surface (`gap + gap_rel * z`);
-   only the layer around the reference stays, which drops the background behind the object
-   and anything in front of it at a depth discontinuity;
+3. the connected surface holding the reference: neighbouring samples belong together unless
+   their depths step by more than a smooth surface allows (`gap + gap_rel * z` per pixel of
+   grid spacing); the region holding most of the box's inner samples is the object, which
+   drops the background behind it, a neighbour in front, and a second object behind it
+   that the same depths elsewhere in the box would not separate;
 4. the layer is cut to a depth span the box's own size allows (an object is about as deep as
    it is wide, `depth_span` times its larger side, at least `min_span`): a floor or table
    top running continuously away from the camera does not stretch the object along the ray;
@@ -27,16 +28,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 
 @dataclass(frozen=True)
 class SurfaceParams:
-    max_samples: int = 600  # depth pixels read per box (on a grid)
+    max_samples: int = 400  # depth pixels read per box (on a grid)
     inner_fraction: float = 0.5  # central part of the box that gives the reference depth
     min_depth: float = 0.1
     max_depth: float = 10.0
-    gap: float = 0.04  # metres between consecutive sorted depths that end a layer ...
-    gap_rel: float = 0.02  # ... plus this share of the depth
+    gap: float = 0.02  # metres of depth step between grid neighbours that ends a surface ...
+    gap_rel: float = 0.01  # ... plus this share of the depth, per pixel of grid spacing
     depth_span: float = 1.0  # the kept layer is at most this many times the box's larger side deep
     min_span: float = 0.15  # metres, at least
     quantile: float = 0.05  # box = [q, 1 - q] quantiles of the points per axis
@@ -50,13 +52,30 @@ class Surface:
     points: np.ndarray  # (n, 3) float64 world points of the object's surface
     lo: np.ndarray  # (3,) world box, min corner
     hi: np.ndarray  # (3,) max corner
-    z_ref: float  # reference depth along the optical axis, metres
+    z_ref: float  # the surface's median depth along the optical axis, metres
     coverage: float  # share of the box's valid depth samples kept as the object
     method: str  # which reference was used: median-inner or median-box
 
     @property
     def center(self) -> np.ndarray:
         return (self.lo + self.hi) / 2
+
+
+def _regions(z: np.ndarray, valid: np.ndarray, step: float) -> np.ndarray:
+    """Connected regions of a depth grid (labels 1..n, 0 where there is no depth): neighbours
+    join when both have depth and differ by at most `step`.
+
+    Labelled with scipy.ndimage on a grid of twice the resolution, whose odd cells are the
+    links between neighbours: measured 70 us for 600 samples, against 180 us for
+    scipy.sparse.csgraph on the same graph."""
+    rows, cols = z.shape
+    big = np.zeros((2 * rows - 1, 2 * cols - 1), dtype=bool)
+    big[::2, ::2] = valid
+    with np.errstate(invalid="ignore"):
+        big[::2, 1::2] = valid[:, :-1] & valid[:, 1:] & (np.abs(np.diff(z, axis=1)) <= step)
+        big[1::2, ::2] = valid[:-1, :] & valid[1:, :] & (np.abs(np.diff(z, axis=0)) <= step)
+    labels, _ = ndimage.label(big)
+    return labels[::2, ::2]
 
 
 def _grid(x1: int, y1: int, x2: int, y2: int, max_samples: int) -> int:
@@ -97,25 +116,26 @@ def surface(
     c0, c1 = int(cols * f), max(int(np.ceil(cols * (1 - f))), int(cols * f) + 1)
     inner = z[r0:r1, c0:c1][valid[r0:r1, c0:c1]]
     if inner.size >= params.min_points or inner.size * 4 >= n_valid:
-        z_ref, method = float(np.median(inner)), "median-inner"
+        z_ref, method = _median(inner), "median-inner"
     else:
-        z_ref, method = float(np.median(z[valid])), "median-box"
-    vi, ui = np.nonzero(valid)
+        z_ref, method = _median(z[valid]), "median-box"
+    # The surface around the reference (step 3): the connected region of the grid, split at
+    # depth steps a smooth surface cannot make, holding most of the inner samples.
+    step = s * (params.gap + params.gap_rel * z_ref)
+    labels = _regions(z, valid, step)
+    inner_labels = labels[r0:r1, c0:c1][valid[r0:r1, c0:c1]]
+    pool = inner_labels if inner_labels.size else labels[valid]
+    counts = np.bincount(pool)
+    counts[0] = 0  # label 0: no depth
+    region = labels == int(np.argmax(counts))
+    vi, ui = np.nonzero(region)
     zs = z[vi, ui]
-    # The depth layer around the reference (step 3), cut to the span the box allows (step 4).
-    order = np.argsort(zs, kind="stable")
-    sorted_z = zs[order]
-    cut = np.diff(sorted_z) > params.gap + params.gap_rel * sorted_z[:-1]
-    layer = np.concatenate(([0], np.cumsum(cut)))
-    at = min(int(np.searchsorted(sorted_z, z_ref)), len(sorted_z) - 1)
-    keep_sorted = layer == layer[at]
-    lo_z, hi_z = sorted_z[keep_sorted][[0, -1]]
+    # Cut to the depth span the box allows (step 4), around the region's own median.
     fx, fy = float(K[0, 0]), float(K[1, 1])
-    side = max((x2 - x1) / fx, (y2 - y1) / fy) * z_ref
+    z_mid = _median(zs)
+    side = max((x2 - x1) / fx, (y2 - y1) / fy) * z_mid
     span = max(params.min_span, params.depth_span * side)
-    lo_z = max(lo_z, z_ref - span / 2)
-    hi_z = min(hi_z, lo_z + span)
-    keep = (zs >= lo_z) & (zs <= hi_z)
+    keep = (zs >= z_mid - span / 2) & (zs <= z_mid + span / 2)
     inner_kept = ((vi >= r0) & (vi < r1) & (ui >= c0) & (ui < c1))[keep]
     if int(keep.sum()) < params.min_points:
         return "no valid depth in box"
@@ -129,8 +149,10 @@ def surface(
         if len(pts) < params.min_points:
             return "no valid depth in box"
     q = params.quantile if len(pts) >= 20 else 0.0
-    lo, hi = np.quantile(pts, [q, 1.0 - q], axis=0)
-    return Surface(pts, lo, hi, z_ref, len(pts) / n_valid, method)
+    ordered = np.sort(pts, axis=0)
+    n = len(pts) - 1
+    lo, hi = ordered[int(q * n)], ordered[int(np.ceil((1.0 - q) * n))]
+    return Surface(pts, lo, hi, z_mid, len(pts) / n_valid, method)
 
 
 def _without_support(
@@ -145,21 +167,19 @@ def _without_support(
     desk with monitors on it, whose box centre is desk, keeps its top.
     """
     height = pts @ up
-    base = float(np.quantile(height, 0.02))
+    base = float(np.partition(height, int(0.02 * (len(height) - 1)))[int(0.02 * (len(height) - 1))])
     top = base + params.support_thickness
     flat = height <= top
     n = len(pts)
     if flat.sum() < 0.15 * n or (height > base + 2 * params.support_thickness).sum() < n / 3:
         return pts
     centre = height[inner] if inner.any() else height
-    if float(np.median(centre)) <= base + 2 * params.support_thickness:
+    if _median(centre) <= base + 2 * params.support_thickness:
         return pts
     return pts[~flat]
 
 
-def box_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """The 8 corners of an axis-aligned box, (8, 3)."""
-    return np.array(
-        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])],
-        dtype=np.float64,
-    )
+def _median(a: np.ndarray) -> float:
+    """The upper median (np.median averages the two middle values; one partition is cheaper)."""
+    k = len(a) // 2
+    return float(np.partition(a, k)[k])

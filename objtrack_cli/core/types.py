@@ -112,6 +112,7 @@ class MapObject:
     first_seen_ns: int
     last_seen_ns: int
     n_obs: int = 1
+    n_view: int = 0  # frames it was in view since first seen (with min_detection_rate)
     class_counts: dict[str, int] = field(default_factory=dict)
     score_sums: dict[str, float] = field(default_factory=dict)
     log_probs: dict[str, float] = field(default_factory=dict)
@@ -166,6 +167,7 @@ class MapObject:
             "first_seen_ns": self.first_seen_ns,
             "last_seen_ns": self.last_seen_ns,
             "observations": self.n_obs,
+            **({"frames_in_view": self.n_view} if self.n_view else {}),
             "class_history": dict(sorted(self.class_counts.items())),
             "label_probs": {k: round(v, 6) for k, v in self.label_probs().items()},
             "label_changes": self.flips,

@@ -25,6 +25,7 @@ CONFUSIONS = {
     "couch": ("bed", "chair", "bench"),
     "potted plant": ("broccoli", "vase", "umbrella"),
     "book": ("cell phone", "laptop", "remote"),
+    "keyboard": ("laptop", "remote", "book"),
 }
 
 

@@ -235,6 +235,40 @@ class SceneBuilder:
             ],
         )
 
+    def _keyboard(self, x, y, yaw, z):
+        return self._parts(
+            "keyboard",
+            x,
+            y,
+            yaw,
+            z,
+            [
+                ("box", [0.22, 0.075, 0.012], [0, 0, 0.012], [0.12, 0.12, 0.13, 1]),
+                ("box", [0.2, 0.06, 0.004], [0, 0, 0.028], [0.35, 0.35, 0.37, 1]),
+            ],
+        )
+
+    def long_table(self, x, y, length: float, width: float, height: float = 0.75) -> SceneObject:
+        """A kitchen table along x: a top and four legs ("dining table")."""
+        wood = [0.62, 0.45, 0.3, 1]
+        hl, hw, top = length / 2, width / 2, 0.02
+        parts = [("box", [hl, hw, top], [0, 0, height - top], wood)]
+        for lx in (-hl + 0.05, hl - 0.05):
+            for ly in (-hw + 0.05, hw - 0.05):
+                parts.append(
+                    (
+                        "box",
+                        [0.03, 0.03, (height - 2 * top) / 2],
+                        [lx, ly, (height - 2 * top) / 2],
+                        wood,
+                    )
+                )
+        return self._parts("dining table", x, y, 0.0, 0.0, parts)
+
+    def counter(self, x, y, length: float, depth: float, height: float) -> None:
+        """A kitchen counter against a wall: furniture of no COCO class, so not ground truth."""
+        self._box([length / 2, depth / 2, height / 2], [x, y, height / 2], [0.78, 0.78, 0.74, 1])
+
 
 OBJECT_CLASSES = (
     "chair",

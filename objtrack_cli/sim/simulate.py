@@ -16,7 +16,11 @@ from objtrack_cli.io.labels import COCO80
 from objtrack_cli.sim.detector import SimDetectorParams, simulate_detections
 from objtrack_cli.sim.scene import OBJECT_CLASSES, SceneBuilder
 
-SCENARIOS = ("paper-approach", "room-loop")
+SCENARIOS = ("paper-approach", "room-loop", "kitchen")
+# Camera height (m) and downward pitch (deg) of each scenario, unless SimOptions says otherwise:
+# a ground robot's camera looks level; in the kitchen a person-height camera looks down at the
+# table, as a hand-held or mobile-manipulator camera would.
+SCENARIO_CAMERA = {"paper-approach": (0.4, 0.0), "room-loop": (0.4, 0.0), "kitchen": (1.2, 20.0)}
 # Ground robot base (x forward, y left, z up) -> optical frame (x right, y down, z forward).
 R_BASE_OPTICAL = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], dtype=float)
 
@@ -32,7 +36,8 @@ class SimOptions:
     rate: float = 30.0
     odom_rate: float = 50.0
     duration: float = 0.0  # 0: the scenario's own
-    camera_height: float = 0.4
+    camera_height: float | None = None  # metres; None: the scenario's own (SCENARIO_CAMERA)
+    camera_pitch: float | None = None  # degrees down; None: the scenario's own
     noise: bool = True
     odom_drift: float = 0.02  # m per sqrt(s) random walk on x, y
     yaw_drift: float = 0.01  # rad per sqrt(s)
@@ -85,6 +90,9 @@ def scenario_path(
                 ang = -math.pi / 2 + a
                 x, y = d * math.cos(ang), d * math.sin(ang)
                 poses.append((x, y, ang + math.pi))
+    elif opts.scenario == "kitchen":
+        objs, poses = _kitchen(opts, rng, dt)
+        extra = 0
     elif opts.scenario == "room-loop":
         n = opts.objects or int(rng.integers(8, 11))
         objs = []
@@ -130,11 +138,65 @@ def scenario_path(
     return objs, poses
 
 
-def _base_to_T(x, y, yaw, h) -> np.ndarray:
+def _kitchen(opts: SimOptions, rng, dt: float):
+    """A long table with books, cups and a keyboard on it and chairs tucked under it, two
+    screens on a counter by the wall; the camera goes twice round the table, once each way.
+
+    Objects are (class, x, y, yaw, z): the things on the table stand on its top (z 0.75). The
+    table and the counter are placed by `_place_kitchen`, which knows their shapes."""
+    top = 0.75
+    jitter = lambda: float(rng.uniform(-0.05, 0.05))  # noqa: E731
+    objs = [
+        ("book", -0.85 + jitter(), 0.18, float(rng.uniform(-0.5, 0.5)), top),
+        ("book", 0.25 + jitter(), -0.2, float(rng.uniform(-0.5, 0.5)), top),
+        ("book", 0.95 + jitter(), 0.2, float(rng.uniform(-0.5, 0.5)), top),
+        ("cup", -0.45 + jitter(), -0.18, 0.0, top),
+        ("cup", 0.6 + jitter(), 0.12, 0.0, top),
+        ("cup", 1.05 + jitter(), -0.22, 0.0, top),
+        ("keyboard", -0.1 + jitter(), 0.2, float(rng.uniform(-0.2, 0.2)), top),
+    ]
+    # Chairs tucked under both long sides, backs out (a chair's back is at its local -y).
+    for cx in (-0.8, 0.0, 0.8):
+        objs.append(("chair", cx + jitter(), 0.58, math.pi, 0.0))
+    for cx in (-0.4, 0.4):
+        objs.append(("chair", cx + jitter(), -0.58, 0.0, 0.0))
+    # Two screens on the counter against the north wall, facing the table (screen at local +y).
+    for sx in (-0.7, 0.7):
+        objs.append(("tv", sx, 2.75, math.pi, 0.6))
+    period = opts.duration / 2 if opts.duration else 20.0
+    steps = int(2 * period / dt)
+    poses = []
+    for k in range(steps):
+        t = k * dt
+        direction = 1 if t < period else -1
+        phase = 2 * math.pi * t / period * direction - math.pi / 2
+        x, y = 2.1 * math.cos(phase), 1.45 * math.sin(phase)
+        # Look at the table, sweeping a little to each side so things cross the image.
+        heading = math.atan2(-y, -x) + 0.35 * math.sin(3 * phase)
+        poses.append((x, y, heading))
+    return objs, poses
+
+
+def _camera(opts: SimOptions) -> tuple[float, float]:
+    h, pitch = SCENARIO_CAMERA.get(opts.scenario, (0.4, 0.0))
+    return (
+        h if opts.camera_height is None else opts.camera_height,
+        pitch if opts.camera_pitch is None else opts.camera_pitch,
+    )
+
+
+def _base_optical(pitch_deg: float) -> np.ndarray:
+    """Base -> optical rotation of a camera pitched down by `pitch_deg` about the base's y."""
+    a = math.radians(pitch_deg)
+    Ry = np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+    return Ry @ R_BASE_OPTICAL
+
+
+def _base_to_T(x, y, yaw, h, R_bc: np.ndarray = R_BASE_OPTICAL) -> np.ndarray:
     T = np.eye(4)
     c, s = math.cos(yaw), math.sin(yaw)
     R_wb = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    T[:3, :3] = R_wb @ R_BASE_OPTICAL
+    T[:3, :3] = R_wb @ R_bc
     T[:3, 3] = [x, y, h]
     return T
 
@@ -161,7 +223,10 @@ def simulate(
         scene = SceneBuilder(pc)
         half = 4.0 if len(objs) <= 40 else max(4.0, math.sqrt(len(objs)) * 0.6)
         scene.room(half, opts.seed)
-        placed = [scene.add(cls, x, y, yaw) for cls, x, y, yaw in objs]
+        if opts.scenario == "kitchen":
+            scene.long_table(0.0, 0.0, 2.6, 0.9)
+            scene.counter(0.0, 2.75, 2.6, 0.6, 0.6)
+        placed = [scene.add(cls, x, y, yaw, *z) for cls, x, y, yaw, *z in objs]
         # A cup and a book on the table when there is one: small things on big things.
         for o in list(placed):
             if o.class_name == "dining table" and opts.scenario == "room-loop":
@@ -255,7 +320,9 @@ def _render_and_write(
         drift = np.zeros((n_odom, 3))
     # The drift rotates with the path (dead-reckoning error accumulates in the world).
     odom = interp + drift
-    cam_t = (0.05, 0.0, opts.camera_height)
+    height, pitch = _camera(opts)
+    cam_t = (0.05, 0.0, height)
+    R_bc = _base_optical(pitch)
     gt_frames = []
     det_topic_model = f"/detections/{Path(model).stem}" if model else None
     with BagWriter(out, fmt, compress=opts.compress) as w:
@@ -275,7 +342,7 @@ def _render_and_write(
         w.add("/ground_truth", "std_msgs/msg/String")
         if det_topic_model:
             w.add(det_topic_model, "vision_msgs/msg/Detection2DArray")
-        q_opt = matrix_to_quat(R_BASE_OPTICAL)
+        q_opt = matrix_to_quat(R_bc)
         w.write(
             "/tf_static",
             t0,
@@ -307,7 +374,7 @@ def _render_and_write(
                 odom_i += 1
             # True camera pose for rendering.
             c, s = math.cos(yaw), math.sin(yaw)
-            T = _base_to_T(x + c * cam_t[0], y + s * cam_t[0], yaw, cam_t[2])
+            T = _base_to_T(x + c * cam_t[0], y + s * cam_t[0], yaw, cam_t[2], R_bc)
             R = T[:3, :3]
             eye = T[:3, 3]
             view = p.computeViewMatrix(
