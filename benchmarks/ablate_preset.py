@@ -1,22 +1,32 @@
-"""Why the default preset is what it is: each of its parts, measured.
+"""Why the default preset is what it is: each of its parts, measured on real and simulated data.
 
-python benchmarks/ablate_preset.py [--seeds 3] [--drifts 0.02,0.05,0.1] [--tum DIR]
+python benchmarks/ablate_preset.py [--cases fr1-yolox,fr1-picodet,cabinet,room,kitchen]
+                                   [--seeds 2] [--cache DIR] [--variants NAME,...]
 
-Renders room-loop bags at several odometry drifts (m per sqrt(s); yaw drift scales with it)
-into a temporary folder, with the simulated detector and (when ../shared/models/ is there)
-the real YOLOX-Nano run on the rendered frames, then maps each with the paper preset, the
-default (robust) preset, and the default with one part changed. Prints class-aware F1, F1,
-duplicates and OMQ (means over seeds) per drift and detector. With
-the TUM fr3 cabinet sequence beside the project (../shared/data/), also runs the real
-YOLOX-Nano detector on it and prints how many map objects each variant makes of its one
-cabinet (needs ../shared/models/).
+Cases (each skipped, with a line saying why, when what it needs is absent):
+- fr1-yolox, fr1-picodet: the real TUM fr1/rpy desk sequence (../shared/data/tum_fr1_rpy, 345
+  frames, hand-checked 3D ground truth, difficult objects don't care) turned into a ROS2 bag
+  with ../shared/tools/fr1_bags.py, and the real YOLOX-Nano / PicoDet-S run on it;
+- cabinet: the real TUM fr3 cabinet with real YOLOX-Nano: one physical cabinet, so 1 object is
+  right (no boxes; "objects" is the figure);
+- room: simulated room-loop bags (seeds x odometry drifts 0.02, 0.05 m/sqrt(s)), detections
+  from the simulated detector and from the real YOLOX-Nano run on the rendered frames;
+- kitchen: simulated kitchen bags (a long table with books, cups and a keyboard on it, chairs
+  tucked under it, screens on a counter), both detectors.
+Each variant is the default with one part changed (or the paper, or the previous default).
+Prints, per case, F1, class-aware F1, class accuracy, duplicates and BenchBot OMQ (means over
+the bags of a case), then one summary table. `--cache DIR` keeps the read, detected and
+lifted frames between runs (delete it after changing the lift).
 """
 
 from __future__ import annotations
 
 import argparse
+import pickle
+import subprocess
 import sys
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -29,133 +39,186 @@ from objtrack_cli.sim.simulate import SimOptions, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
+YOLOX = SHARED / "models" / "yolox_nano_416" / "yolox_nano_416_coco.onnx"
+PICODET = SHARED / "models" / "picodet_s_320" / "picodet_s_320_coco.onnx"
+FR1 = SHARED / "data" / "tum_fr1_rpy"
+CABINET = SHARED / "data" / "tum_fr3_cabinet"
 
-ROBUST = preset("robust")
-PAPER = preset("paper")
+D = preset("robust")
+PREVIOUS = preset("paper").with_(  # the robust preset before 3D boxes (size extent, hybrid)
+    lift="median-inner",
+    association="hybrid",
+    label_policy="vote",
+    class_compatible=True,
+    max_size_ratio=6.0,
+    fuse_position=True,
+    min_observations=2,
+)
 VARIANTS = {
-    "paper": PAPER,
-    "robust (default)": ROBUST,
-    "  lift mean": ROBUST.with_(lift="mean"),
-    "  reproj-iou 0.9": ROBUST.with_(association="reproj-iou", iou=None),
-    "  centroid gate": ROBUST.with_(association="centroid", iou=None),
-    "  iou3d": ROBUST.with_(association="iou3d", iou=None),
-    "  gate scale 0.5": ROBUST.with_(gate_scale=0.5),
-    "  k 5": ROBUST.with_(k=5),
-    "  any class": ROBUST.with_(class_compatible=False),
-    "  no fusion": ROBUST.with_(fuse_position=False),
-    "  merge dups": ROBUST.with_(merge_duplicates=True),
-    "  report seen once": ROBUST.with_(min_observations=1),
-    "  size ratio 2.5": ROBUST.with_(max_size_ratio=2.5),
-    "  size ratio 4": ROBUST.with_(max_size_ratio=4.0),
-    "  label objectness": ROBUST.with_(label_policy="objectness"),
-    "  label maxprob": ROBUST.with_(label_policy="maxprob"),
-    "  label latest": ROBUST.with_(label_policy="latest"),
-    "  label bayes": ROBUST.with_(label_policy="bayes"),
-    "  plateau S_depth": ROBUST.with_(depth_score="plateau", label_policy="objectness"),
+    "paper": preset("paper"),
+    "previous default": PREVIOUS,
+    "default": D,
+    "  size extent (no 3D boxes)": D.with_(extent="size", association="hybrid"),
+    "  hybrid association": D.with_(association="hybrid"),
+    "  no support removal": D.with_(support=False),
+    "  box share 10": D.with_(box_share=10),
+    "  box share 2": D.with_(box_share=2),
+    "  no detection rate": D.with_(min_detection_rate=0.0),
+    "  detection rate 0.25": D.with_(min_detection_rate=0.25),
+    "  gap 0": D.with_(gap=0.0),
+    "  gap 0.2": D.with_(gap=0.2),
+    "  containment off": D.with_(containment=1.0),
+    "  k 3": D.with_(k=3),
+    "  size ratio 3": D.with_(max_size_ratio=3.0),
+    "  any class": D.with_(class_compatible=False),
+    "  merge duplicates": D.with_(merge_duplicates=True),
+    "  reported once seen": D.with_(min_observations=1),
+    "  label bayes": D.with_(label_policy="bayes"),
+    "  label objectness": D.with_(label_policy="objectness"),
 }
+METRICS = ("f1", "class_f1", "class_accuracy", "duplicates", "omq")
 
 
-def sim_bags(
-    tmp: Path, seeds: int, drifts: list[float], model: Path | None, objects: int = 0
-) -> dict[float, list[Path]]:
-    out: dict[float, list[Path]] = {}
+def _cached(cache: Path | None, name: str, make):
+    if cache is None:
+        return make()
+    path = cache / f"{name}.pkl"
+    if path.exists():
+        return pickle.loads(path.read_bytes())
+    got = make()
+    path.write_bytes(pickle.dumps(got, protocol=4))
+    return got
+
+
+def _collect(bag: Path, settings, variants) -> tuple:
+    frames, names, info = collect(bag, settings, list(variants.values()))
+    return frames, names, info
+
+
+def fr1_bag(tmp: Path) -> Path | None:
+    out = tmp / "fr1"
+    if not (out / "fr1_rpy_ros2").exists():
+        subprocess.run(
+            [sys.executable, str(SHARED / "tools" / "fr1_bags.py"), str(FR1), str(out)],
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
+    return out / "fr1_rpy_ros2"
+
+
+def sim_bags(tmp: Path, scenario: str, seeds: int, drifts: list[float]) -> list[Path]:
+    model = str(YOLOX) if YOLOX.exists() else None
+    bags = []
     for drift in drifts:
         for seed in range(seeds):
-            bag = tmp / f"room_d{drift}_s{seed}"
-            opts = SimOptions(
-                scenario="room-loop",
-                seed=100 + seed,
-                objects=objects,
-                width=320,
-                height=240,
-                rate=5.0,
-                duration=24.0,
-                odom_drift=drift,
-                yaw_drift=drift / 2,
-            )
-            simulate(bag, "ros2-mcap", opts, str(model) if model else None)
-            out.setdefault(drift, []).append(bag)
-            print(f"rendered {bag.name}", file=sys.stderr)
+            bag = tmp / f"{scenario}_d{drift}_s{seed}"
+            if not bag.exists():
+                opts = SimOptions(
+                    scenario=scenario,
+                    seed=100 + seed,
+                    width=320,
+                    height=240,
+                    rate=5.0,
+                    duration=24.0,
+                    odom_drift=drift,
+                    yaw_drift=drift / 2,
+                )
+                simulate(bag, "ros2-mcap", opts, model)
+                print(f"rendered {bag.name}", file=sys.stderr)
+            bags.append(bag)
+    return bags
+
+
+def cases(args, tmp: Path) -> list[tuple[str, list[tuple[Path, object, object]]]]:
+    """(case name, [(bag, settings, gt or None)]) for the cases asked for and possible."""
+    out = []
+    wanted = args.cases.split(",")
+    for name, model in (("fr1-yolox", YOLOX), ("fr1-picodet", PICODET)):
+        if name not in wanted:
+            continue
+        if not (FR1.exists() and model.exists()):
+            print(f"{name}: skipped, needs {FR1} and {model}")
+            continue
+        gt = load_gt(FR1 / "gt_objects.json")
+        out.append((name, [(fr1_bag(tmp), build_settings(model=str(model)), gt)]))
+    if "cabinet" in wanted:
+        if CABINET.exists() and YOLOX.exists():
+            sys.path.insert(0, str(ROOT / "tests"))
+            from conftest import write_tum_bag  # the same TUM -> bag conversion the tests use
+
+            bag = tmp / "cabinet"
+            if not bag.exists():
+                write_tum_bag(bag, "ros2-mcap")
+            out.append(("cabinet", [(bag, build_settings(model=str(YOLOX)), None)]))
+        else:
+            print(f"cabinet: skipped, needs {CABINET} and {YOLOX}")
+    for scenario, drifts in (("room", [0.02, 0.05]), ("kitchen", [0.02])):
+        if scenario not in wanted:
+            continue
+        bags = sim_bags(tmp, "room-loop" if scenario == "room" else "kitchen", args.seeds, drifts)
+        for det, topic in (("sim", "/detections/sim"), ("yolox", f"/detections/{YOLOX.stem}")):
+            if det == "yolox" and not YOLOX.exists():
+                print(f"{scenario}-yolox: skipped, needs {YOLOX}")
+                continue
+            settings = build_settings(detections_topic=topic)
+            items = [(b, settings, load_gt(Path(f"{b}.gt.json"))) for b in bags]
+            out.append((f"{scenario}-{det}", items))
     return out
-
-
-def score_sim(bags: dict[float, list[Path]], gate: float, topic: str) -> None:
-    print(f"\nsimulated room-loop, detections from {topic}, means over seeds")
-    settings = build_settings(detections_topic=topic)
-    metrics = ("class_f1", "f1", "duplicates", "omq")
-    results: dict[tuple[str, float], list[dict]] = {}
-    for drift, paths in bags.items():
-        for bag in paths:
-            frames, names, _ = collect(bag, settings, {"mean", "median-inner"})
-            gt = load_gt(Path(f"{bag}.gt.json"))
-            for name, params in VARIANTS.items():
-                row = run_setting(frames, params, names, gt, gate)
-                results.setdefault((name, drift), []).append(row)
-    drifts = list(bags)
-    head = "".join(f"  drift {d:<22g}" for d in drifts)
-    print(f"{'variant':18s}{head}")
-    print(f"{'':18s}" + "  cF1   F1    dup   OMQ    " * len(drifts))
-    for name in VARIANTS:
-        cells = []
-        for d in drifts:
-            rows = results[(name, d)]
-            m = {k: float(np.mean([r[k] for r in rows])) for k in metrics}
-            cells.append(
-                f"  {m['class_f1']:.2f}  {m['f1']:.2f}  {m['duplicates']:5.1f} {m['omq']:.2f}  "
-            )
-        print(f"{name:18s}" + "".join(cells))
-
-
-def score_tum(tum: Path, tmp: Path) -> None:
-    model = SHARED / "models" / "yolox_nano_416" / "yolox_nano_416_coco.onnx"
-    if not model.exists():
-        print(f"TUM: skipped, no model at {model}")
-        return
-    sys.path.insert(0, str(ROOT / "tests"))
-    from conftest import write_tum_bag  # the same TUM -> bag conversion the tests use
-
-    bag = write_tum_bag(tmp / "tum_cabinet", "ros2-db3")  # reads ../shared/data itself
-    settings = build_settings(model=str(model))
-    frames, names, info = collect(bag, settings, {"mean", "median-inner"})
-    print(f"\nTUM fr3 cabinet, real YOLOX-Nano detections, {info['frames']} frames:")
-    print(f"{'variant':18s} objects  seen>=3  largest object's observations")
-    from objtrack_cli.core.objmap import ObjectMap
-
-    for name, params in VARIANTS.items():
-        omap = ObjectMap(params, names)
-        for f in frames:
-            omap.update(f.observations[params.lift], f.camera, frame_index=f.index)
-        objs = omap.snapshot()  # as reported (min_observations applied)
-        seen = sum(o.n_obs >= 3 for o in objs)
-        top = max((o.n_obs for o in objs), default=0)
-        print(f"{name:18s} {len(objs):7d}  {seen:7d}  {top}")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--drifts", default="0.02,0.05,0.1")
+    ap.add_argument("--cases", default="fr1-yolox,fr1-picodet,cabinet,room,kitchen")
+    ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--gate", type=float, default=0.5)
-    ap.add_argument(
-        "--objects", type=int, default=0, help="objects in the room (24: cluttered, 0.6 m apart)"
-    )
-    ap.add_argument("--tum", type=Path, default=SHARED / "data" / "tum_fr3_cabinet")
-    ap.add_argument(
-        "--no-model", action="store_true", help="skip the real detector on the simulated bags"
-    )
+    ap.add_argument("--cache", type=Path, default=None)
+    ap.add_argument("--variants", default="", help="comma list of variant names (default: all)")
     args = ap.parse_args()
-    drifts = [float(v) for v in args.drifts.split(",")]
-    model = SHARED / "models" / "yolox_nano_416" / "yolox_nano_416_coco.onnx"
-    model = model if model.exists() and not args.no_model else None
-    with tempfile.TemporaryDirectory(prefix="objtrack-ablate-") as tmp:
-        bags = sim_bags(Path(tmp), args.seeds, drifts, model, args.objects)
-        score_sim(bags, args.gate, "/detections/sim")
-        if model:
-            score_sim(bags, args.gate, f"/detections/{model.stem}")
-        if args.tum.exists():
-            score_tum(args.tum, Path(tmp))
-        else:
-            print(f"TUM: skipped, {args.tum} not found")
+    variants = VARIANTS
+    if args.variants:
+        keep = {v.strip() for v in args.variants.split(",")}
+        variants = {k: v for k, v in VARIANTS.items() if k.strip() in keep}
+    if args.cache:
+        args.cache.mkdir(parents=True, exist_ok=True)
+    tmp_root = args.cache or Path(tempfile.mkdtemp(prefix="objtrack-ablate-"))
+    summary: dict[str, dict[str, dict]] = {}
+    for case, items in cases(args, tmp_root):
+        rows: dict[str, list[dict]] = {k: [] for k in variants}
+        for bag, settings, gt in items:
+            key = f"{case}-{bag.name}"
+            frames, names, info = _cached(
+                args.cache, key, lambda b=bag, s=settings: _collect(b, s, VARIANTS)
+            )
+            for vname, params in variants.items():
+                res = run_setting(frames, params, names, gt, args.gate, info["up"])
+                rows[vname].append(res)
+        print(f"\n{case}: {len(items)} bag(s)")
+        head = "objects" if items[0][2] is None else "  F1   cF1  cacc  dup   OMQ  objects"
+        print(f"{'variant':30s}{head}")
+        summary[case] = {}
+        for vname, rs in rows.items():
+            if items[0][2] is None:
+                m = {"objects": float(np.mean([r["objects"] for r in rs]))}
+                print(f"{vname:30s}{m['objects']:7.1f}")
+            else:
+                m = {k: float(np.mean([r[k] for r in rs])) for k in (*METRICS, "objects")}
+                print(
+                    f"{vname:30s}{m['f1']:5.2f} {m['class_f1']:5.2f} {m['class_accuracy']:5.2f} "
+                    f"{m['duplicates']:4.1f} {m['omq']:5.3f} {m['objects']:6.1f}"
+                )
+            summary[case][vname] = m
+    print("\nsummary (cF1 / F1 / OMQ; cabinet: objects)")
+    names = list(summary)
+    print(f"{'variant':30s}" + "".join(f"{n:>20s}" for n in names))
+    for vname in variants:
+        cells = []
+        for n in names:
+            m = summary[n][vname]
+            if "f1" in m:
+                cells.append(f"{m['class_f1']:.2f}/{m['f1']:.2f}/{m['omq']:.2f}")
+            else:
+                cells.append(f"{m['objects']:.0f}")
+        print(f"{vname:30s}" + "".join(f"{c:>20s}" for c in cells))
 
 
 if __name__ == "__main__":

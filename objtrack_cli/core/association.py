@@ -59,6 +59,8 @@ class Pair:
     iou_3d: float = 0.0  # observation box vs stored box (world, axis-aligned)
     containment: float = 0.0
     gap: float = math.inf  # distance between the two boxes (0 where they touch), metres
+    size_ratio: float = 1.0  # of the two sizes (3D boxes, else metric w x h)
+    reach: float = 0.0  # geometric: how far apart same-class boxes may be, metres
 
 
 @dataclass(frozen=True)
@@ -88,17 +90,20 @@ def _hybrid(p: Pair, params: MapParams, thr: float) -> tuple[bool, float]:
 
 
 def _geometric(p: Pair, params: MapParams, thr: float) -> tuple[bool, float]:
-    """Overlap first. The same class joins on any overlap: the re-projected box, the 3D boxes'
-    IoU, or one box inside the other (a partial view lies inside the whole object), or boxes
-    within `gap` of each other (depth noise, pose error). Another class joins only where the
-    boxes agree (2D or 3D IoU): a monitor called tv, then laptop, is one object; a book lying
-    inside a table's box, a cup in front of a screen are not."""
+    """Overlap first. Boxes that agree (re-projected 2D IoU, or 3D IoU) join whatever the
+    class: a monitor called tv, then laptop, is one object. Boxes that touch join for the same
+    class (one inside the other, as a partial view lies inside the whole object, or apart by at
+    most `reach`: `gap` for depth noise and pose error, growing with the time since the object
+    was last seen as odometry drifts, up to the 3D gate), and for two classes only when of a
+    similar size (`near_size_ratio`) and within `gap`: a chair seen close up as "bench" joins the
+    chair, a book or a keyboard lying on a table, inside the table's box, stays its own object."""
     agree = p.iou_2d >= thr or p.iou_3d >= params.iou_3d
+    inside = p.containment >= params.containment
     if p.same_class:
-        hit = agree or p.containment >= params.containment or p.gap <= params.gap
+        hit = agree or inside or p.gap <= p.reach
     else:
-        hit = agree
-    return hit, max(p.iou_2d, p.iou_3d, p.containment) - p.gap / max(params.gap, 1e-6)
+        hit = agree or ((inside or p.gap <= params.gap) and p.size_ratio <= params.near_size_ratio)
+    return hit, max(p.iou_2d, p.iou_3d, p.containment) - p.gap / max(p.reach, 1e-6)
 
 
 ASSOCIATIONS: dict[str, Rule] = {

@@ -326,10 +326,14 @@ class ObjectMap:
             if rule.gated and rule.name != "centroid":
                 gate = self._gate_extent(max(_extent(o.size), ext_new))
             same = o.class_name == det.class_name
-            hit, rank = rule.fn(Pair(iou2, dist, gate, same, iou3, cont, gap3), p, thr)
+            ratio = 1.0 if same else self._size_ratio(o, obs)
+            since = max(obs.stamp_ns - o.last_seen_ns, 0) * 1e-9
+            reach = min(p.gate, p.gap + p.drift * math.sqrt(since))
+            pair = Pair(iou2, dist, gate, same, iou3, cont, gap3, ratio, reach)
+            hit, rank = rule.fn(pair, p, thr)
             ok = (
                 hit
-                and (not p.class_compatible or self._compatible(o, obs))
+                and (not p.class_compatible or same or ratio <= p.max_size_ratio)
                 and not (p.one_to_one and oid in matched)
             )
             shown = iou3 if shown_3d else iou2
@@ -380,15 +384,13 @@ class ObjectMap:
         xyz = self._index.positions
         return geo.project_boxes([xyz[o.id] for o in near], [o.size for o in near], camera)
 
-    def _compatible(self, o: MapObject, obs: Observation) -> bool:
-        """May a stored object of another class be what this observation sees? Only if they are
-        of a similar size: a cup or a book on a table is not the table."""
-        if o.class_name == obs.detection.class_name:
-            return True
+    def _size_ratio(self, o: MapObject, obs: Observation) -> float:
+        """How different in size a stored object and an observation are: of the two largest
+        sides of their 3D boxes with the points extent, else of their metric w x h. Classes
+        differing this much are not one object: a cup or a book on a table is not the table."""
         if self._points and obs.has_box and o.geometry is not None and o.geometry.n:
-            lo, hi = o.bounds()
-            return geo.box_size_ratio(lo, hi, obs.lo, obs.hi) <= self.params.max_size_ratio
-        return size_ratio(o.size, obs.size) <= self.params.max_size_ratio
+            return geo.box_size_ratio(*o.bounds(), obs.lo, obs.hi)
+        return size_ratio(o.size, obs.size)
 
     def _insert(
         self, obs: Observation, s_new: float, s_poc: float, s_depth: float, camera: Camera

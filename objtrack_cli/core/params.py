@@ -36,6 +36,8 @@ class MapParams:
     k: int = 3  # nearest stored objects compared (paper: 3)
     gate: float = 0.5  # metres; 3D gate of centroid/hybrid, at least this large
     gap: float = 0.1  # metres; geometric: same-class boxes this close are one object
+    near_size_ratio: float = 3.0  # geometric: touching boxes of two classes join within this
+    drift: float = 0.05  # m per sqrt(s); geometric: same-class reach grows as odometry drifts
     gate_scale: float = 0.75  # hybrid: gate grows to gate_scale * object extent
     label_policy: str = "objectness"  # objectness | maxprob | latest | vote | bayes
     class_compatible: bool = False  # different classes match only if similar in size
@@ -87,6 +89,10 @@ class MapParams:
             raise bad("gate", "must be positive")
         if self.gap < 0:
             raise bad("gap", f"must be >= 0, got {self.gap}")
+        if self.drift < 0:
+            raise bad("drift", f"must be >= 0, got {self.drift}")
+        if self.near_size_ratio < 1:
+            raise bad("near_size_ratio", "must be >= 1")
         if self.max_size_ratio < 1:
             raise bad("max_size_ratio", "must be >= 1")
         for key in ("iou_3d", "containment"):
@@ -154,12 +160,15 @@ PRESETS: dict[str, MapParams] = {
     # simulated and real detectors, and the real TUM cabinet).
     "robust": MapParams(
         lift="median-inner",
-        association="hybrid",
+        association="geometric",
         label_policy="vote",
         class_compatible=True,
         max_size_ratio=6.0,
         fuse_position=True,
         min_observations=2,
+        extent="points",
+        k=8,
+        min_detection_rate=0.15,
     ),
 }
 DEFAULT_PRESET = "robust"
