@@ -65,6 +65,10 @@ class BagWriter:
             data = self.store.serialize_cdr(msg, conn.msgtype)
         self._w.write(conn, int(stamp_ns), data)
 
+    def write_raw(self, topic: str, stamp_ns: int, data: bytes | memoryview) -> None:
+        """Already serialised bytes (copying a message from a bag of the same format)."""
+        self._w.write(self._conns[topic], int(stamp_ns), bytes(data))
+
     # ------------------------------------------------------------ message builders
     def header(self, stamp_ns: int, frame_id: str):
         T = self.T

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from objtrack_cli.core.geometry import DepthRegistration, RegisteredDepth, register_depth
 from objtrack_cli.core.poses import PoseSeries, TfTree, invert, make_transform
 from objtrack_cli.core.types import Camera
 from objtrack_cli.errors import DecodeError, StreamError
@@ -562,6 +563,7 @@ class FrameSource:
         """Note whether depth is registered to colour; keep what registration needs."""
         s, bag = self.streams, self.bag
         self.register = None
+        self._reg: tuple | None = None
         msg = bag.decode(first_depth.topic, first_depth.data)
         depth_frame = msg.header.frame_id.lstrip("/")
         if depth_frame and depth_frame != s.camera_frame:
@@ -675,8 +677,7 @@ class FrameSource:
         def load():
             d = decode_depth(depth_type, dmsg)
             if self.register is not None:
-                Kd, T = self.register
-                return register_depth(d, Kd, self.K, T, (h, w))
+                return RegisteredDepth(d, self._registration(d.shape, (h, w)))
             if d.shape != (h, w):
                 import cv2
 
@@ -684,6 +685,14 @@ class FrameSource:
             return d
 
         return load
+
+    def _registration(self, depth_shape, shape) -> DepthRegistration:
+        """The registration for these image sizes and the current K, built once."""
+        key = (tuple(depth_shape), tuple(shape), self.K.tobytes())
+        if self._reg is None or self._reg[0] != key:
+            Kd, T = self.register
+            self._reg = (key, DepthRegistration(Kd, self.K, T, depth_shape, shape))
+        return self._reg[1]
 
     # ------------------------------------------------------------ reporting
     def report(self) -> dict:
@@ -700,27 +709,6 @@ class FrameSource:
             },
             "image_size": list(self.size) if self.size else None,
         }
-
-
-def register_depth(
-    depth: np.ndarray, Kd: np.ndarray, Kc: np.ndarray, T_c_d: np.ndarray, shape
-) -> np.ndarray:
-    """Re-project a depth image into the colour camera (nearest surface wins)."""
-    h, w = shape
-    v, u = np.nonzero(np.isfinite(depth))
-    z = depth[v, u].astype(np.float64)
-    pts = np.stack([(u - Kd[0, 2]) * z / Kd[0, 0], (v - Kd[1, 2]) * z / Kd[1, 1], z])
-    pc = T_c_d[:3, :3] @ pts + T_c_d[:3, 3:4]
-    ok = pc[2] > 0.05
-    pc = pc[:, ok]
-    uc = np.round(Kc[0, 0] * pc[0] / pc[2] + Kc[0, 2]).astype(np.int64)
-    vc = np.round(Kc[1, 1] * pc[1] / pc[2] + Kc[1, 2]).astype(np.int64)
-    inside = (uc >= 0) & (uc < w) & (vc >= 0) & (vc < h)
-    uc, vc, zc = uc[inside], vc[inside], pc[2, inside]
-    out = np.full(h * w, np.inf, dtype=np.float64)
-    np.minimum.at(out, vc * w + uc, zc)
-    out[~np.isfinite(out)] = np.nan
-    return out.reshape(h, w).astype(np.float32)
 
 
 __all__ = ["Frame", "FrameSource", "StreamMap", "StreamOptions", "invert", "register_depth"]
