@@ -34,6 +34,7 @@ from objtrack_cli.io.writers import (
     decision_rows,
     write_json,
 )
+from objtrack_cli.plot_process import MapPlotter
 
 Progress = Callable[[int, int, int], None]  # frames done, frames planned, objects reported
 T = TypeVar("T")
@@ -311,6 +312,27 @@ def run_bag(
     started = time.perf_counter()
     timing: Counter = Counter()
     digest = in_background(file_digest, Path(bag_path))
+    plotter = MapPlotter() if outputs.plot else None  # imports matplotlib meanwhile
+    try:
+        return _run_bag(
+            bag_path, out, settings, outputs, progress, started, timing, digest, plotter
+        )
+    finally:
+        if plotter is not None:
+            plotter.close()
+
+
+def _run_bag(
+    bag_path: Path,
+    out: Path,
+    settings: RunSettings,
+    outputs: OutputOptions,
+    progress: Progress | None,
+    started: float,
+    timing: Counter,
+    digest: Future,
+    plotter: MapPlotter | None,
+) -> dict:
     d = settings.detection
     inputs = [Path(bag_path), *(Path(p) for p in (d.model, d.labels, d.detections) if p)]
     marker = {"written_by": "objtrack", "version": __version__, "command": "run"}
@@ -389,10 +411,8 @@ def run_bag(
             write_json(tmp / "benchbot.json", benchbot_map(objects, dets.class_names))
         timing["write_s"] += time.perf_counter() - t0
         t0 = time.perf_counter()
-        if outputs.plot:
-            from objtrack_cli.plots import save_map_png
-
-            save_map_png(
+        if plotter is not None:
+            plotter.save(
                 tmp / "map.png",
                 trajectory,
                 objects,

@@ -297,12 +297,6 @@ class DepthRegistration:
     it without the per-element Python overhead of older versions). It agrees with the
     float64 reference except where float32 rounding moves a point across a pixel boundary.
 
-    `region()` registers only a colour rectangle, from the block of depth pixels that can
-    land in it (the rectangle's corners taken back into the depth image at the frame's
-    nearest and farthest depth): the lift reads depth only inside the detection boxes, and
-    this makes a frame's registration cost follow their area. Its pixels are bit-identical to
-    the same pixels of `full()`.
-
     When the colour camera magnifies (larger focal length than the depth camera), depth
     pixels land further apart than one colour pixel and forward projection leaves 1-pixel
     holes; those are filled from their two neighbours (left/right, then up/down) where the
@@ -323,7 +317,6 @@ class DepthRegistration:
         self.shape = (int(shape[0]), int(shape[1]))
         self.Kd, self.Kc = np.asarray(Kd, float), np.asarray(Kc, float)
         self.T_c_d = np.asarray(T_c_d, float)
-        self.T_d_c = np.linalg.inv(self.T_c_d)
         if fill_holes is None:
             fill_holes = self.Kc[0, 0] > self.Kd[0, 0] or self.Kc[1, 1] > self.Kd[1, 1]
         self.fill_holes = bool(fill_holes)
@@ -347,128 +340,59 @@ class DepthRegistration:
         self.Cy = np.where(ahead, by - ay * t[2] / safe, 0.0).astype(np.float32)
         self.rz = np.where(ahead, rz, -1.0).astype(np.float32)
         self.tz = np.float32(t[2])
-        self.rz_range = (float(rz[ahead].min()), float(rz[ahead].max())) if ahead.any() else None
 
-    # ------------------------------------------------------------ whole image
-    def full(self, depth: np.ndarray) -> np.ndarray:
-        """The whole depth image in colour pixels: (h, w) float32 metres, NaN = no depth."""
-        h, w = self.shape
-        return self._register(depth, 0, self.depth_shape[0], 0, self.depth_shape[1], 0, h, 0, w)
-
-    # ------------------------------------------------------------ one rectangle
-    def depth_range(self, depth: np.ndarray) -> tuple[float, float] | None:
-        """Nearest and farthest colour-frame depth any pixel of `depth` can have (None: none)."""
-        d = depth.reshape(-1)
-        zmin, zmax = float(np.fmin.reduce(d)), float(np.fmax.reduce(d))
-        if not (np.isfinite(zmin) and np.isfinite(zmax)) or self.rz_range is None:
-            return None
-        lo, hi = self.rz_range
-        zc = sorted((lo * zmin, lo * zmax, hi * zmin, hi * zmax))
-        tz = float(self.tz)
-        return max(zc[0] + tz, NEAR_PLANE_M), zc[-1] + tz
-
-    def region(
-        self,
-        depth: np.ndarray,
-        y1: int,
-        y2: int,
-        x1: int,
-        x2: int,
-        zrange: tuple[float, float] | None = None,
-    ) -> np.ndarray:
-        """`full(depth)[y1:y2, x1:x2]`, computed from the depth pixels that can land there."""
-        h, w = self.shape
-        y1, y2, x1, x2 = max(y1, 0), min(y2, h), max(x1, 0), min(x2, w)
-        if y2 <= y1 or x2 <= x1:
-            return np.full((max(y2 - y1, 0), max(x2 - x1, 0)), np.nan, np.float32)
-        if zrange is None:
-            zrange = self.depth_range(depth)
-        if zrange is None or zrange[1] <= NEAR_PLANE_M:
-            return np.full((y2 - y1, x2 - x1), np.nan, np.float32)
-        block = self._source_block(y1, y2, x1, x2, zrange)
-        if block is None:
-            return np.full((y2 - y1, x2 - x1), np.nan, np.float32)
-        return self._register(depth, *block, y1, y2, x1, x2)
-
-    def _source_block(self, y1, y2, x1, x2, zrange) -> tuple[int, int, int, int] | None:
-        """Depth pixels whose projection can fall in colour rows y1:y2, columns x1:x2.
-
-        For a fixed colour-frame depth the rectangle maps into the depth image as a
-        quadrilateral (a plane-induced homography), and as the depth varies each of its
-        points moves along a straight epipolar segment: the bounding box of its corners at
-        the nearest and farthest depth holds every candidate. One pixel of margin for the
-        rounding, plus one for the hole filling's neighbours."""
-        pad = 1 if self.fill_holes else 0
-        xs = np.array([x1 - pad - 0.5, x2 + pad - 0.5])
-        ys = np.array([y1 - pad - 0.5, y2 + pad - 0.5])
-        Kc, Kd, T = self.Kc, self.Kd, self.T_d_c
-        px, py = np.meshgrid(xs, ys)
-        rays = np.stack(
-            [(px.ravel() - Kc[0, 2]) / Kc[0, 0], (py.ravel() - Kc[1, 2]) / Kc[1, 1], np.ones(4)]
-        )
-        pts = np.concatenate([rays * zrange[0], rays * zrange[1]], axis=1)
-        pd = T[:3, :3] @ pts + T[:3, 3:4]
-        if (pd[2] <= 1e-6).any():  # the rectangle reaches behind the depth camera: all of it
-            return 0, self.depth_shape[0], 0, self.depth_shape[1]
-        qu = Kd[0, 0] * pd[0] / pd[2] + Kd[0, 2]
-        qv = Kd[1, 1] * pd[1] / pd[2] + Kd[1, 2]
-        hd, wd = self.depth_shape
-        u1, u2 = max(int(np.floor(qu.min())) - 1, 0), min(int(np.ceil(qu.max())) + 2, wd)
-        v1, v2 = max(int(np.floor(qv.min())) - 1, 0), min(int(np.ceil(qv.max())) + 2, hd)
-        if u2 <= u1 or v2 <= v1:
-            return None
-        return v1, v2, u1, u2
+    def __call__(self, depth: np.ndarray) -> np.ndarray:
+        """`depth` (the depth camera's image, metres, NaN = no reading) in colour pixels:
+        (h, w) float32 metres, NaN = no depth."""
+        if depth.shape != self.depth_shape:
+            raise ValueError(
+                f"depth image is {depth.shape}, registration made for {self.depth_shape}"
+            )
+        return self._register(depth)
 
     # ------------------------------------------------------------ the arithmetic
-    def _register(self, depth, dv1, dv2, du1, du2, y1, y2, x1, x2) -> np.ndarray:
-        """Depth pixels [dv1:dv2, du1:du2] forward-projected into colour rows y1:y2 and
-        columns x1:x2 (grown by one pixel on each side when holes are filled)."""
+    def _register(self, depth: np.ndarray) -> np.ndarray:
         h, w = self.shape
-        pad = 1 if self.fill_holes else 0
-        gy1, gy2, gx1, gx2 = max(y1 - pad, 0), min(y2 + pad, h), max(x1 - pad, 0), min(x2 + pad, w)
-        oh, ow = gy2 - gy1, gx2 - gx1
-        W = ow + 2  # a one-pixel border on each side catches the points that fall outside
-        nr, nc = dv2 - dv1, du2 - du1
-        zc = np.empty((nr, nc), np.float32)
-        idx = np.empty((nr, nc), np.intp)
-        step = max(1, _BLOCK // max(nc, 1))  # rows per block: the passes stay in cache
-        for r1 in range(0, nr, step):
-            r2 = min(r1 + step, nr)
-            rows, cols = slice(dv1 + r1, dv1 + r2), slice(du1, du2)
-            self._indices(depth[rows, cols], rows, cols, zc[r1:r2], idx[r1:r2], gx1, gy1, ow, oh)
-        buf = np.full((oh + 2) * W, _INF, np.float32)
+        hd, wd = self.depth_shape
+        zc = np.empty((hd, wd), np.float32)
+        idx = np.empty((hd, wd), np.intp)
+        step = max(1, _BLOCK // wd)  # rows per block: a block's passes stay in cache
+        for r1 in range(0, hd, step):
+            rows = slice(r1, min(r1 + step, hd))
+            self._indices(depth[rows], rows, zc[rows], idx[rows])
+        buf = np.full((h + 2) * (w + 2), _INF, np.float32)
         np.minimum.at(buf, idx.reshape(-1), zc.reshape(-1))
-        out = buf.reshape(oh + 2, W)[1 : oh + 1, 1 : ow + 1].copy()
+        inner = buf.reshape(h + 2, w + 2)[1 : h + 1, 1 : w + 1]
         if self.fill_holes:
-            _fill_one_pixel_holes(out)
-            if (gy1, gy2, gx1, gx2) != (y1, y2, x1, x2):
-                out = out[y1 - gy1 : y2 - gy1, x1 - gx1 : x2 - gx1].copy()
-        out[np.isinf(out)] = np.nan
+            inner = inner.copy()
+            _fill_one_pixel_holes(inner)
+        # inf (no depth) -> NaN in the copy out of the bordered buffer: x + x * 0 is x for a
+        # reading and NaN for inf, two passes where a boolean mask costs several times more
+        with np.errstate(invalid="ignore"):
+            out = np.multiply(inner, np.float32(0))
+            out += inner
         return out
 
-    def _indices(self, depth, rows, cols, zc, idx, x0: int, y0: int, ow: int, oh: int) -> None:
-        """Colour-frame depth `zc` and flat index `idx` into the bordered (oh + 2) x (ow + 2)
-        buffer of one block of depth pixels, every pass in place."""
+    def _indices(self, depth, rows: slice, zc: np.ndarray, idx: np.ndarray) -> None:
+        """Colour-frame depth `zc` and flat index `idx` into the bordered (h + 2) x (w + 2)
+        buffer of a block of depth rows, every pass in place."""
+        h, w = self.shape
         np.fmin(depth, _INF, out=zc)  # NaN (no reading) -> inf, which is never the nearest
-        zc *= self.rz[rows, cols]
+        zc *= self.rz[rows]
         zc += self.tz
         if zc.min() <= NEAR_PLANE_M:  # at or behind the colour camera: dropped
             zc[zc <= NEAR_PLANE_M] = _INF
         s = np.empty(zc.shape, np.float32)
         np.divide(np.float32(1.0), zc, out=s)
         v = np.empty(zc.shape, np.float32)
-        np.multiply(s, self.Cy[rows, cols], out=v)
-        v += self.V0[rows, cols]
-        if y0:
-            v -= np.float32(y0)
-        np.clip(v, np.float32(0), np.float32(oh + 1), out=v)
+        np.multiply(s, self.Cy[rows], out=v)
+        v += self.V0[rows]
+        np.clip(v, np.float32(0), np.float32(h + 1), out=v)
         np.floor(v, out=v)
-        v *= np.float32(ow + 2)
-        s *= self.Cx[rows, cols]
-        s += self.U0[rows, cols]
-        if x0:
-            s -= np.float32(x0)
-        np.clip(s, np.float32(0), np.float32(ow + 1), out=s)
+        v *= np.float32(w + 2)
+        s *= self.Cx[rows]
+        s += self.U0[rows]
+        np.clip(s, np.float32(0), np.float32(w + 1), out=s)
         np.floor(s, out=s)
         v += s
         np.copyto(idx, v, casting="unsafe")
@@ -477,85 +401,17 @@ class DepthRegistration:
 def _fill_one_pixel_holes(img: np.ndarray, tol: float = HOLE_TOLERANCE) -> None:
     """In place: an empty (inf) pixel between two readings that agree within `tol` takes their
     mean, first along rows, then along columns (which also closes the corner where a missing
-    row meets a missing column)."""
-    w = img.shape[1]
+    row meets a missing column). The empty pixels are listed once; both passes work on that
+    list, not on the whole image."""
+    h, w = img.shape
     flat = img.reshape(-1)
-    for step, edge in ((1, "cols"), (w, "rows")):
-        empty = np.isinf(img)
-        if edge == "cols":
-            empty[:, 0] = empty[:, -1] = False
-        else:
-            empty[0, :] = empty[-1, :] = False
-        i = np.flatnonzero(empty)
+    empty = np.flatnonzero(np.isinf(flat))
+    col = empty % w
+    for step, keep in ((1, (col != 0) & (col != w - 1)), (w, (empty >= w) & (empty < (h - 1) * w))):
+        i = empty[keep & np.isinf(flat[empty])]
         if not i.size:
             continue
         a, b = flat[i - step], flat[i + step]
         with np.errstate(invalid="ignore"):
             ok = np.abs(a - b) <= np.float32(tol) * np.minimum(a, b)
         flat[i[ok]] = (a[ok] + b[ok]) * np.float32(0.5)
-
-
-class RegisteredDepth:
-    """A depth image in colour pixels, registered lazily where it is read.
-
-    Supports exactly what the lift uses: `.shape`, `.dtype`, and 2D slicing
-    `d[y1:y2, x1:x2]` (step 1), which returns float32 metres (NaN = no depth) registered for
-    that rectangle only. Anything else (`np.asarray(d)`, other indexing) registers the whole
-    image once and answers from it; so does slicing once the rectangles asked for add up to
-    half the image, where the whole image is cheaper than more rectangles."""
-
-    dtype = np.dtype(np.float32)
-
-    def __init__(self, depth: np.ndarray, registration: DepthRegistration) -> None:
-        self.raw = depth
-        self.registration = registration
-        self.shape = registration.shape
-        self.ndim = 2
-        self._full: np.ndarray | None = None
-        self._zrange: tuple[float, float] | bool | None = False
-        self._area = 0
-        self._cache: dict[tuple[int, int, int, int], np.ndarray] = {}
-
-    def full(self) -> np.ndarray:
-        if self._full is None:
-            self._full = self.registration.full(self.raw)
-            self._cache.clear()
-        return self._full
-
-    def __array__(self, dtype=None, copy=None):
-        arr = self.full()
-        return arr if dtype is None else arr.astype(dtype, copy=False)
-
-    def __getitem__(self, key):
-        if self._full is not None:
-            return self._full[key]
-        rect = _rectangle(key, self.shape)
-        if rect is None:
-            return self.full()[key]
-        got = self._cache.get(rect)
-        if got is not None:
-            return got.copy()
-        y1, y2, x1, x2 = rect
-        self._area += (y2 - y1) * (x2 - x1)
-        if 2 * self._area >= self.shape[0] * self.shape[1]:
-            return self.full()[key]
-        if self._zrange is False:
-            self._zrange = self.registration.depth_range(self.raw)
-        got = self.registration.region(self.raw, y1, y2, x1, x2, self._zrange or None)
-        self._cache[rect] = got
-        return got.copy()
-
-
-def _rectangle(key, shape: tuple[int, int]) -> tuple[int, int, int, int] | None:
-    """(y1, y2, x1, x2) of a `[y1:y2, x1:x2]` key with step 1, or None for any other key."""
-    if not (isinstance(key, tuple) and len(key) == 2):
-        return None
-    out = []
-    for k, n in zip(key, shape, strict=True):
-        if not isinstance(k, slice):
-            return None
-        a, b, step = k.indices(n)
-        if step != 1:
-            return None
-        out += [a, max(a, b)]
-    return out[0], out[1], out[2], out[3]

@@ -1,0 +1,285 @@
+"""`objtrack run` as a whole process against the least any replay must do, on real-sized bags.
+
+python benchmarks/bench_replay.py [--frames 300] [--long 3000] [--repeats 3] [--no-model]
+
+Builds, in a temporary folder, a 640x480 room-loop bag (`objtrack simulate`: JPEG colour,
+16UC1 depth registered to colour, odometry, tf, simulated detections recorded as a topic) and
+the same bag as a separate depth camera records it (`sim/depthcam.py`: the depth camera's own
+K, 2.5 cm beside the colour camera in /tf_static), then prints, all measured interleaved in
+one sitting, best of --repeats:
+- `objtrack run BAG --detections-topic /detections/sim` (defaults: decisions, objects,
+  objtrack.mcap, map.png) as a process, against a bare process that reads the same bag with
+  rosbags and decodes every depth image: the ratio (target <= 2.0 on both bags);
+- depth registration per frame: the whole image, and what the run spends (only the boxes);
+- `objtrack --help` and `objtrack info` on the registered bag against `python -c "import
+  rosbags"` (targets: --help <= 0.3 s, info <= 2x);
+- peak RSS of `run` on --frames and on --long frames (the short bag repeated in time; target
+  RSS(long) <= 1.3x RSS(short));
+- object positions on the unregistered bag with the fast registration against the exact one
+  (target < 1 cm);
+- with YOLOX-Nano (../shared/models) live on the unregistered bag, against the detector alone
+  on the same images (target +15 %).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+MODEL = SHARED / "models" / "yolox_nano_416" / "yolox_nano_416_coco.onnx"
+BARE = """
+import sys
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+from objtrack_cli.io.images import decode_depth
+with AnyReader([__import__("pathlib").Path(sys.argv[1])],
+               default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as r:
+    conns = [c for c in r.connections if c.topic == "/camera/depth/image_raw"]
+    for c, _, raw in r.messages(connections=conns):
+        decode_depth(c.msgtype, r.deserialize(raw, c.msgtype))
+"""
+
+
+def process(args: list[str]) -> tuple[float, int]:
+    """Wall seconds and peak RSS (MiB) of one process."""
+    t = time.perf_counter()
+    p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t
+    err = p.stderr.read().decode() if p.stderr else ""
+    p.returncode = os.waitstatus_to_exitcode(status)
+    if p.returncode:
+        raise SystemExit(f"{' '.join(args)} failed ({p.returncode}): {err}")
+    return wall, usage.ru_maxrss // 1024
+
+
+def objtrack(*args) -> list[str]:
+    return [sys.executable, "-m", "objtrack_cli", *map(str, args)]
+
+
+def run_args(bag: Path, out: Path, *extra) -> list[str]:
+    return objtrack(
+        "run", bag, "--detections-topic", "/detections/sim", "-o", out, "--force", "-q", *extra
+    )
+
+
+def longer(src: Path, out: Path, times: int) -> Path:
+    """`src` played `times` times in a row: every stamp (log time and header) shifted by the
+    bag's duration per repeat. The map stays the same size; only the bag gets longer."""
+    from objtrack_cli.io.bags import Bag
+    from objtrack_cli.io.bagwriter import BagWriter
+
+    def shifted(stamp, dt: int):
+        ns = stamp.sec * 1_000_000_000 + stamp.nanosec + dt
+        return dataclasses.replace(stamp, sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    with Bag(src) as bag, BagWriter(out, "ros2-mcap") as w:
+        span = bag.end_ns - bag.start_ns + 100_000_000
+        for t, info in sorted(bag.topics.items()):
+            w.add(t, info.msgtype)
+        for k in range(times):
+            dt = k * span
+            for raw in bag.messages(list(bag.topics)):
+                if raw.topic == "/tf_static" or raw.topic == "/ground_truth":
+                    if k == 0:
+                        w.write_raw(raw.topic, raw.log_ns, raw.data)
+                    continue
+                msg = bag.decode(raw.topic, raw.data)
+                if hasattr(msg, "transforms"):
+                    for tr in msg.transforms:
+                        tr.header.stamp = shifted(tr.header.stamp, dt)
+                else:
+                    msg.header.stamp = shifted(msg.header.stamp, dt)
+                w.write(raw.topic, raw.log_ns + dt, msg)
+    return out
+
+
+def build(tmp: Path, frames: int, long: int) -> dict[str, Path]:
+    from objtrack_cli.sim.depthcam import with_depth_camera
+    from objtrack_cli.sim.simulate import SimOptions, simulate
+
+    reg = tmp / "registered"
+    simulate(reg, "ros2-mcap", SimOptions(seed=3, rate=10.0, duration=frames / 10, drop_rate=0))
+    bags = {"registered": reg, "unregistered": with_depth_camera(reg, tmp / "unregistered")}
+    bags["long"] = longer(reg, tmp / "long", max(long // frames, 1))
+    return bags
+
+
+def registration_ms(bag: Path) -> tuple[float, float, float]:
+    """Per frame: the whole image, the exact reference, and what the run's lift spends on it."""
+    from objtrack_cli.config import build_settings
+    from objtrack_cli.core.geometry import RegisteredDepth, register_depth
+    from objtrack_cli.core.objmap import lift_detections
+    from objtrack_cli.io.bags import Bag
+    from objtrack_cli.io.frames import FrameSource
+    from objtrack_cli.pipeline import open_detections
+
+    settings = build_settings(detections_topic="/detections/sim")
+    with Bag(bag) as b:
+        src = FrameSource(b, settings.streams)
+        dets = open_detections(b, settings.detection)
+        frames = [(f, dets.fn(f, None) or []) for f in src]
+    regs = [f.depth for f, _ in frames]
+    assert all(isinstance(d, RegisteredDepth) for d in regs)
+    reg = regs[0].registration
+    full = lazy = np.inf
+    for _ in range(3):
+        t = time.perf_counter()
+        for d in regs:
+            reg.full(d.raw)
+        full = min(full, (time.perf_counter() - t) / len(regs))
+        # the lift on fresh lazy images, less the same lift on images registered beforehand
+        fresh = [RegisteredDepth(d.raw, reg) for d in regs]
+        t = time.perf_counter()
+        for (f, found), d in zip(frames, fresh, strict=True):
+            lift_detections(found, d, f.camera, settings.params, f.index, f.stamp_ns)
+        t_lazy = time.perf_counter() - t
+        done = [reg.full(d.raw) for d in regs]
+        t = time.perf_counter()
+        for (f, found), d in zip(frames, done, strict=True):
+            lift_detections(found, d, f.camera, settings.params, f.index, f.stamp_ns)
+        lazy = min(lazy, (t_lazy - (time.perf_counter() - t)) / len(regs))
+    d = regs[0]
+    t = time.perf_counter()
+    for _ in range(3):
+        register_depth(d.raw, reg.Kd, reg.Kc, reg.T_c_d, reg.shape)
+    exact = (time.perf_counter() - t) / 3
+    return 1000 * full, 1000 * exact, 1000 * lazy
+
+
+def position_error(bag: Path, tmp: Path) -> tuple[int, float]:
+    """Objects matched by id between a run with the fast registration and one with the exact
+    reference put in its place: how many, and the largest position difference in metres."""
+    from objtrack_cli.config import build_settings
+    from objtrack_cli.core import geometry
+    from objtrack_cli.io import frames
+    from objtrack_cli.pipeline import OutputOptions, run_bag
+
+    class Exact(geometry.DepthRegistration):
+        def full(self, depth):
+            return geometry.register_depth(depth, self.Kd, self.Kc, self.T_c_d, self.shape)
+
+        def region(self, depth, y1, y2, x1, x2, zrange=None):
+            return self.full(depth)[max(y1, 0) : y2, max(x1, 0) : x2]
+
+    settings = build_settings(detections_topic="/detections/sim")
+    got = {}
+    for name, cls in (("fast", geometry.DepthRegistration), ("exact", Exact)):
+        frames.DepthRegistration = cls
+        try:
+            run_bag(bag, tmp / f"pos_{name}", settings, OutputOptions(force=True, plot=False))
+        finally:
+            frames.DepthRegistration = geometry.DepthRegistration
+        objs = json.loads((tmp / f"pos_{name}" / "objects.json").read_text())["objects"]
+        got[name] = {(o["id"], o["class"]): np.array(o["position"]) for o in objs}
+    common = sorted(set(got["fast"]) & set(got["exact"]))
+    worst = max(
+        (float(np.linalg.norm(got["fast"][k] - got["exact"][k])) for k in common), default=0.0
+    )
+    return len(common), worst
+
+
+def with_model(bag: Path, tmp: Path, repeats: int) -> None:
+    from objtrack_cli.config import build_settings
+    from objtrack_cli.io.bags import Bag
+    from objtrack_cli.io.detectors import load_detector
+    from objtrack_cli.io.frames import FrameSource
+    from objtrack_cli.pipeline import OutputOptions, run_bag
+
+    if not MODEL.exists():
+        print(f"YOLOX-Nano: skipped, no model at {MODEL}")
+        return
+    det = load_detector(MODEL)
+    with Bag(bag) as b:
+        images = [f.bgr for f in FrameSource(b)]
+    det(images[0])
+    settings = build_settings(model=str(MODEL))
+    alone = run = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for img in images:
+            det(img)
+        alone = min(alone, (time.perf_counter() - t) / len(images))
+        t = time.perf_counter()
+        s = run_bag(bag, tmp / "out_model", settings, OutputOptions(force=True))
+        run = min(run, (time.perf_counter() - t) / s["frames"])
+    print(
+        f"YOLOX-Nano live on the unregistered bag: run {1000 * run:.1f} ms/frame, the detector "
+        f"alone {1000 * alone:.1f} ms/frame: {100 * (run / alone - 1):+.0f}% (target +15%; "
+        "in one process, start-up and map.png included)"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--long", type=int, default=3000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-model", action="store_true")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="objtrack-bench-replay-") as name:
+        tmp = Path(name)
+        bags = build(tmp, args.frames, args.long)
+        best: dict[str, float] = {}
+        rss: dict[str, int] = {}
+        jobs = {
+            "import rosbags": [sys.executable, "-c", "import rosbags.highlevel"],
+            "--help": objtrack("--help"),
+            "info": objtrack("info", bags["registered"]),
+        }
+        for kind in ("registered", "unregistered"):
+            jobs[f"bare {kind}"] = [sys.executable, "-c", BARE, str(bags[kind])]
+            jobs[f"run {kind}"] = run_args(bags[kind], tmp / f"out_{kind}")
+        jobs["run long"] = run_args(bags["long"], tmp / "out_long")
+        for _ in range(args.repeats):
+            for key, cmd in jobs.items():
+                wall, mib = process(cmd)
+                best[key] = min(best.get(key, np.inf), wall)
+                rss[key] = max(rss.get(key, 0), mib)
+        n = json.loads((tmp / "out_registered" / "run.json").read_text())["summary"]["frames"]
+        n_long = json.loads((tmp / "out_long" / "run.json").read_text())["summary"]["frames"]
+        print(
+            f"best of {args.repeats}, interleaved, whole processes (python {sys.version.split()[0]}):"
+        )
+        for kind in ("registered", "unregistered"):
+            run, bare = best[f"run {kind}"], best[f"bare {kind}"]
+            print(
+                f"  {kind:12s} {n} frames 640x480: run {run:.2f} s, bare read + depth decode "
+                f"{bare:.2f} s: run/bare {run / bare:.2f} (target 2.0)"
+            )
+        imp = best["import rosbags"]
+        print(
+            f"  start-up: objtrack --help {best['--help']:.2f} s (target 0.3), info "
+            f"{best['info']:.2f} s, python -c 'import rosbags' {imp:.2f} s: info/import "
+            f"{best['info'] / imp:.2f} (target 2.0)"
+        )
+        print(
+            f"  peak RSS of run: {rss['run registered']} MiB at {n} frames, {rss['run long']} MiB "
+            f"at {n_long} frames: {rss['run long'] / rss['run registered']:.2f}x (target 1.3)"
+        )
+        full, exact, lazy = registration_ms(bags["unregistered"])
+        print(
+            f"  registration per 640x480 frame: whole image {full:.2f} ms (exact reference "
+            f"{exact:.1f} ms); in the run, only the detection boxes: {lazy:.2f} ms (target 1.5)"
+        )
+        count, worst = position_error(bags["unregistered"], tmp)
+        print(
+            f"  unregistered bag, fast vs exact registration: {count} objects, largest position "
+            f"difference {100 * worst:.3f} cm (target 1 cm)"
+        )
+        if not args.no_model:
+            with_model(bags["unregistered"], tmp, args.repeats)
+
+
+if __name__ == "__main__":
+    main()

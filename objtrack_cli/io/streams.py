@@ -1,0 +1,357 @@
+"""Which topics of a bag to use, and why: the colour, depth, CameraInfo and pose streams.
+
+Chosen once, from the first message of each image topic, the tf tree and the topic names and
+types, before any frame is read; every choice has a flag and a reason that `info` prints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from objtrack_cli.core.poses import TfTree
+from objtrack_cli.errors import DecodeError, StreamError
+from objtrack_cli.io.bags import Bag
+from objtrack_cli.io.images import image_kind
+
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+POSE_TYPES = (
+    "nav_msgs/msg/Odometry",
+    "geometry_msgs/msg/PoseStamped",
+    "geometry_msgs/msg/PoseWithCovarianceStamped",
+    "geometry_msgs/msg/TransformStamped",
+)
+TF_TYPE = "tf2_msgs/msg/TFMessage"
+WORLD_FRAME_PREFERENCE = ("map", "odom", "world")
+
+
+@dataclass(frozen=True)
+class StreamOptions:
+    """User overrides and tolerances. Times in milliseconds."""
+
+    rgb_topic: str | None = None
+    depth_topic: str | None = None
+    camera_info_topic: str | None = None
+    pose_topic: str | None = None  # a pose topic, or "tf"
+    world_frame: str | None = None
+    base_frame: str | None = None  # frame the pose topic describes, when the message does not say
+    extrinsic: tuple[float, ...] | None = None  # body -> camera x y z qx qy qz qw
+    intrinsics: tuple[float, float, float, float] | None = None  # fx fy cx cy
+    sync_tolerance_ms: float = 30.0
+    max_pose_gap_ms: float = 250.0
+    pose_slack_ms: float = 25.0
+
+
+@dataclass
+class StreamMap:
+    rgb: str
+    depth: str
+    camera_info: str | None
+    pose: str  # topic name or "tf"
+    world_frame: str
+    camera_frame: str
+    body_frame: str | None
+    why: dict[str, str] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {
+            "rgb": self.rgb,
+            "depth": self.depth,
+            "camera_info": self.camera_info,
+            "pose": self.pose,
+            "world_frame": self.world_frame,
+            "camera_frame": self.camera_frame,
+            "body_frame": self.body_frame,
+            "why": self.why,
+            "notes": self.notes,
+        }
+
+
+def _ambiguous(what: str, flag: str, candidates: list[str]) -> StreamError:
+    return StreamError(f"several {what} topics: {', '.join(candidates)}; pick one with {flag}")
+
+
+def _rank_image_topics(topics: list[str], prefer: tuple[str, ...]) -> list[str]:
+    """Drop a '/compressed' twin of a raw topic, then keep those naming a preferred word."""
+    names = set(topics)
+    topics = [t for t in topics if not any(t != o and t.startswith(o + "/") for o in names)]
+    for word in prefer:
+        hits = [t for t in topics if word in t.lower()]
+        if hits:
+            return hits
+    return topics
+
+
+def topic_namespace(topic: str) -> str:
+    parts = topic.strip("/").split("/")
+    while parts and parts[-1] in (
+        "compressed",
+        "compressedDepth",
+        "image_raw",
+        "image_rect_color",
+        "image_rect",
+        "image_color",
+        "image",
+        "qoi",
+    ):
+        parts.pop()
+    return "/".join(parts)
+
+
+def msg_stamp(msg, fallback: int) -> int:
+    h = getattr(msg, "header", None)
+    if h is None:
+        return fallback
+    ns = int(h.stamp.sec) * 1_000_000_000 + int(
+        getattr(h.stamp, "nanosec", getattr(h.stamp, "nsec", 0))
+    )
+    return ns if ns > 0 else fallback
+
+
+def _vec(v) -> tuple[float, float, float]:
+    return (float(v.x), float(v.y), float(v.z))
+
+
+def _quat(q) -> tuple[float, float, float, float]:
+    return (float(q.x), float(q.y), float(q.z), float(q.w))
+
+
+def pose_of(msgtype: str, msg) -> tuple[str, str | None, tuple, tuple]:
+    """(parent frame, child frame or None, translation, quaternion) of one pose message."""
+    parent = msg.header.frame_id.lstrip("/")
+    if msgtype.endswith("/Odometry"):
+        p = msg.pose.pose
+        return (
+            parent,
+            msg.child_frame_id.lstrip("/") or None,
+            _vec(p.position),
+            _quat(p.orientation),
+        )
+    if msgtype.endswith("/PoseWithCovarianceStamped"):
+        p = msg.pose.pose
+        return parent, None, _vec(p.position), _quat(p.orientation)
+    if msgtype.endswith("/PoseStamped"):
+        return parent, None, _vec(msg.pose.position), _quat(msg.pose.orientation)
+    tr = msg.transform
+    return parent, msg.child_frame_id.lstrip("/") or None, _vec(tr.translation), _quat(tr.rotation)
+
+
+def add_tf(tree: TfTree, bag: Bag, raw) -> None:
+    try:
+        msg = bag.decode(raw.topic, raw.data)
+    except DecodeError:
+        return
+    is_static = raw.topic.rstrip("/").endswith("tf_static")
+    for tr in msg.transforms:
+        tree.add(
+            tr.header.frame_id,
+            tr.child_frame_id,
+            msg_stamp(tr, raw.log_ns),
+            _vec(tr.transform.translation),
+            _quat(tr.transform.rotation),
+            is_static,
+        )
+
+
+def read_tf(bag: Bag) -> TfTree:
+    tree = TfTree()
+    for raw in bag.messages(bag.topics_of(TF_TYPE)):
+        add_tf(tree, bag, raw)
+    return tree
+
+
+def intrinsics_of(msg) -> tuple[np.ndarray, np.ndarray, int, int, str]:
+    K = np.asarray(getattr(msg, "k", getattr(msg, "K", None)), dtype=float).reshape(3, 3)
+    D = np.asarray(getattr(msg, "d", getattr(msg, "D", [])), dtype=float)
+    return K, D, int(msg.width), int(msg.height), msg.header.frame_id.lstrip("/")
+
+
+class StreamChooser:
+    """The image topics' kinds (from their first messages, kept for the camera setup) and,
+    given the tf tree, the StreamMap."""
+
+    def __init__(self, bag: Bag, options: StreamOptions) -> None:
+        self.bag = bag
+        self.options = options
+        self.kinds: dict[str, str] = {}
+        self.first: dict[str, object] = {}
+        self._classify_images()
+
+    def choose(self, tf: TfTree) -> StreamMap:
+        self.tf = tf
+        return self._choose()
+
+    def _classify_images(self) -> None:
+        """Each image topic's kind, from its first message (kept: depth setup reads it again)."""
+        self.first: dict[str, object] = {}
+        for topic in self.bag.topics_of(*IMAGE_TYPES):
+            info = self.bag.topics[topic]
+            try:
+                raw = self.first[topic] = next(iter(self.bag.messages([topic])))
+                self.kinds[topic] = image_kind(info.msgtype, self.bag.decode(topic, raw.data))
+            except StopIteration:
+                self.kinds[topic] = "empty"
+            except DecodeError as err:
+                self.kinds[topic] = f"unsupported:{err}"
+
+    def _pick(
+        self, what: str, flag: str, given: str | None, kind: str, prefer: tuple[str, ...]
+    ) -> tuple[str, str]:
+        if given:
+            topic = self.bag.resolve(given)
+            k = self.kinds.get(topic)
+            if k is None:
+                raise StreamError(f"{flag} {given}: not an Image/CompressedImage topic")
+            if k.startswith("unsupported"):
+                raise StreamError(f"{topic}: {k.split(':', 1)[1]} is not a supported encoding")
+            if k == "empty":
+                raise StreamError(f"{flag} {topic}: the topic has no messages")
+            return topic, f"given by {flag}"
+        cands = sorted(t for t, k in self.kinds.items() if k == kind)
+        if not cands:
+            unsupported = [
+                f"{t} ({k.split(':', 1)[1]})"
+                for t, k in self.kinds.items()
+                if k.startswith("unsupported")
+            ]
+            extra = f"; unsupported image topics: {', '.join(unsupported)}" if unsupported else ""
+            raise StreamError(
+                f"{self.bag.path}: no {what} image topic found{extra}; pass {flag} if one exists"
+            )
+        ranked = _rank_image_topics(cands, prefer)
+        if len(ranked) > 1:
+            raise _ambiguous(what, flag, ranked)
+        return ranked[0], f"the only {what} image topic" if len(
+            cands
+        ) == 1 else f"preferred among {', '.join(cands)}"
+
+    def _choose(self) -> StreamMap:
+        o, bag = self.options, self.bag
+        why: dict[str, str] = {}
+        notes: list[str] = []
+        rgb, why["rgb"] = self._pick(
+            "colour", "--rgb-topic", o.rgb_topic, "color", ("color", "rgb")
+        )
+        depth, why["depth"] = self._pick(
+            "depth", "--depth-topic", o.depth_topic, "depth", ("aligned", "registered", "depth")
+        )
+
+        first_rgb = bag.decode(rgb, self.first[rgb].data)
+        camera_frame = first_rgb.header.frame_id.lstrip("/")
+
+        infos = bag.topics_of(INFO_TYPE)
+        info_topic = None
+        if o.camera_info_topic:
+            info_topic, why["camera_info"] = (
+                bag.resolve(o.camera_info_topic),
+                "given by --camera-info-topic",
+            )
+        elif o.intrinsics is None:
+            ns = topic_namespace(rgb)
+            same_ns = [t for t in infos if topic_namespace(t.rsplit("/", 1)[0] + "/image") == ns]
+            if same_ns:
+                info_topic, why["camera_info"] = same_ns[0], f"beside {rgb}"
+            elif len(infos) == 1:
+                info_topic, why["camera_info"] = infos[0], "the only CameraInfo topic"
+            elif infos:
+                by_frame = [t for t in infos if self._info_frame(t) == camera_frame]
+                if len(by_frame) == 1:
+                    info_topic, why["camera_info"] = (
+                        by_frame[0],
+                        f"frame_id {camera_frame} matches the image",
+                    )
+                else:
+                    raise _ambiguous("CameraInfo", "--camera-info-topic", infos)
+            else:
+                raise StreamError(f"{bag.path}: no CameraInfo topic; pass --intrinsics fx,fy,cx,cy")
+        else:
+            why["camera_info"] = "--intrinsics given"
+
+        pose, world, body = self._choose_pose(camera_frame, why, notes)
+        return StreamMap(rgb, depth, info_topic, pose, world, camera_frame, body, why, notes)
+
+    def _tf_split(self, camera_frame: str) -> str:
+        """Where the tf tree breaks, for the error message ('' when tf says nothing useful)."""
+        if not self.tf.dynamic:
+            return ""
+        moving = sorted({(self.tf.parents(p) or [p])[-1] for p, _ in self.tf.dynamic})
+        if camera_frame not in self.tf.frames:
+            return f" (tf moves {', '.join(moving)} but never mentions {camera_frame!r})"
+        root = (self.tf.parents(camera_frame) or [camera_frame])[-1]
+        return (
+            f" (tf is split: {camera_frame!r} hangs under {root!r}, which no transform joins to "
+            f"the moving tree of {', '.join(moving)}: the transform to {root!r} was not recorded)"
+        )
+
+    def _info_frame(self, topic: str) -> str:
+        raw = next(iter(self.bag.messages([topic])), None)
+        return self.bag.decode(topic, raw.data).header.frame_id.lstrip("/") if raw else ""
+
+    def _choose_pose(
+        self, camera_frame: str, why: dict, notes: list
+    ) -> tuple[str, str, str | None]:
+        o, bag = self.options, self.bag
+        pose_topics = bag.topics_of(*POSE_TYPES)
+        tf_frames = self.tf.frames
+        if o.pose_topic and o.pose_topic != "tf":
+            topic = bag.resolve(o.pose_topic)
+            if bag.topics[topic].msgtype not in POSE_TYPES:
+                raise StreamError(
+                    f"--pose-topic {topic}: {bag.topics[topic].msgtype} is not a pose type ({', '.join(POSE_TYPES)})"
+                )
+            why["pose"] = "given by --pose-topic"
+            return self._pose_topic_frames(topic, camera_frame, notes)
+        if camera_frame in tf_frames and self.tf.dynamic:
+            ancestors = self.tf.parents(camera_frame)
+            if o.world_frame:
+                world = o.world_frame.lstrip("/")
+                if self.tf.path(world, camera_frame) is None:
+                    raise StreamError(
+                        f"tf has no chain from --world-frame {world} to camera frame {camera_frame}"
+                    )
+            else:
+                world = next(
+                    (f for f in WORLD_FRAME_PREFERENCE if f in ancestors),
+                    ancestors[-1] if ancestors else None,
+                )
+            dyn = world is not None and any(
+                e in self.tf.dynamic for e, _ in self.tf.path(world, camera_frame) or []
+            )
+            if world is not None and dyn:
+                why["pose"] = f"tf chain {world} -> {camera_frame}"
+                return "tf", world, None
+        if o.pose_topic == "tf":
+            raise StreamError(
+                f"--pose-topic tf: tf has no moving chain to camera frame {camera_frame!r}"
+            )
+        if not pose_topics:
+            split = self._tf_split(camera_frame)
+            raise StreamError(
+                f"{bag.path}: no pose source: no Odometry/PoseStamped/TransformStamped topic and no "
+                f"moving tf chain to camera frame {camera_frame!r}{split}; pass --pose-topic"
+            )
+        if len(pose_topics) > 1:
+            odom = [t for t in pose_topics if bag.topics[t].msgtype.endswith("/Odometry")]
+            if len(odom) != 1:
+                raise _ambiguous("pose", "--pose-topic", pose_topics)
+            pose_topics = odom
+        why["pose"] = (
+            f"the only {'odometry' if bag.topics[pose_topics[0]].msgtype.endswith('Odometry') else 'pose'} topic"
+        )
+        return self._pose_topic_frames(pose_topics[0], camera_frame, notes)
+
+    def _pose_topic_frames(
+        self, topic: str, camera_frame: str, notes: list
+    ) -> tuple[str, str, str | None]:
+        raw = next(iter(self.bag.messages([topic])), None)
+        if raw is None:
+            raise StreamError(f"{topic}: pose topic has no messages")
+        parent, child, _, _ = pose_of(
+            self.bag.topics[topic].msgtype, self.bag.decode(topic, raw.data)
+        )
+        world = (self.options.world_frame or parent or "world").lstrip("/")
+        body = (self.options.base_frame or child or "").lstrip("/") or None
+        return topic, world, body
