@@ -10,8 +10,8 @@ one sitting, best of --repeats:
 - `objtrack run BAG --detections-topic /detections/sim` (defaults: decisions, objects,
   objtrack.mcap, map.png) as a process, against a bare process that reads the same bag with
   rosbags and decodes every depth image: the ratio (target <= 2.0 on both bags);
-- depth registration per frame: the whole image, and what the run spends (only the boxes);
-- `objtrack --help` and `objtrack info` on the registered bag against `python -c "import
+- depth registration per frame, against the exact reference;
+- `objtrack --help` and `objtrack info` on the small sample bag against `python -c "import
   rosbags"` (targets: --help <= 0.3 s, info <= 2x);
 - peak RSS of `run` on --frames and on --long frames (the short bag repeated in time; target
   RSS(long) <= 1.3x RSS(short));
@@ -37,6 +37,7 @@ import numpy as np
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 MODEL = SHARED / "models" / "yolox_nano_416" / "yolox_nano_416_coco.onnx"
+SAMPLE = Path(__file__).resolve().parents[1] / "sample_data" / "room_loop"  # the small bag
 BARE = """
 import sys
 from rosbags.highlevel import AnyReader
@@ -115,46 +116,31 @@ def build(tmp: Path, frames: int, long: int) -> dict[str, Path]:
     return bags
 
 
-def registration_ms(bag: Path) -> tuple[float, float, float]:
-    """Per frame: the whole image, the exact reference, and what the run's lift spends on it."""
-    from objtrack_cli.config import build_settings
-    from objtrack_cli.core.geometry import RegisteredDepth, register_depth
-    from objtrack_cli.core.objmap import lift_detections
+def registration_ms(bag: Path) -> tuple[float, float, bool]:
+    """Per 640x480 frame, best of 3 over the bag's depth images: the registration objtrack
+    uses, the exact reference; and whether holes are filled (the colour camera magnifies)."""
+    from objtrack_cli.core.geometry import register_depth
     from objtrack_cli.io.bags import Bag
     from objtrack_cli.io.frames import FrameSource
-    from objtrack_cli.pipeline import open_detections
+    from objtrack_cli.io.images import decode_depth
 
-    settings = build_settings(detections_topic="/detections/sim")
     with Bag(bag) as b:
-        src = FrameSource(b, settings.streams)
-        dets = open_detections(b, settings.detection)
-        frames = [(f, dets.fn(f, None) or []) for f in src]
-    regs = [f.depth for f, _ in frames]
-    assert all(isinstance(d, RegisteredDepth) for d in regs)
-    reg = regs[0].registration
-    full = lazy = np.inf
+        src = FrameSource(b)
+        next(iter(src)).depth  # noqa: B018 - builds the registration
+        reg = src.registration
+        t = src.streams.depth
+        raws = [decode_depth(b.topics[t].msgtype, b.decode(t, m.data)) for m in b.messages([t])]
+    fast = np.inf
     for _ in range(3):
-        t = time.perf_counter()
-        for d in regs:
-            reg.full(d.raw)
-        full = min(full, (time.perf_counter() - t) / len(regs))
-        # the lift on fresh lazy images, less the same lift on images registered beforehand
-        fresh = [RegisteredDepth(d.raw, reg) for d in regs]
-        t = time.perf_counter()
-        for (f, found), d in zip(frames, fresh, strict=True):
-            lift_detections(found, d, f.camera, settings.params, f.index, f.stamp_ns)
-        t_lazy = time.perf_counter() - t
-        done = [reg.full(d.raw) for d in regs]
-        t = time.perf_counter()
-        for (f, found), d in zip(frames, done, strict=True):
-            lift_detections(found, d, f.camera, settings.params, f.index, f.stamp_ns)
-        lazy = min(lazy, (t_lazy - (time.perf_counter() - t)) / len(regs))
-    d = regs[0]
-    t = time.perf_counter()
-    for _ in range(3):
-        register_depth(d.raw, reg.Kd, reg.Kc, reg.T_c_d, reg.shape)
-    exact = (time.perf_counter() - t) / 3
-    return 1000 * full, 1000 * exact, 1000 * lazy
+        t0 = time.perf_counter()
+        for d in raws:
+            reg(d)
+        fast = min(fast, (time.perf_counter() - t0) / len(raws))
+    t0 = time.perf_counter()
+    for d in raws[:5]:
+        register_depth(d, reg.Kd, reg.Kc, reg.T_c_d, reg.shape)
+    exact = (time.perf_counter() - t0) / 5
+    return 1000 * fast, 1000 * exact, reg.fill_holes
 
 
 def position_error(bag: Path, tmp: Path) -> tuple[int, float]:
@@ -166,11 +152,8 @@ def position_error(bag: Path, tmp: Path) -> tuple[int, float]:
     from objtrack_cli.pipeline import OutputOptions, run_bag
 
     class Exact(geometry.DepthRegistration):
-        def full(self, depth):
+        def __call__(self, depth):
             return geometry.register_depth(depth, self.Kd, self.Kc, self.T_c_d, self.shape)
-
-        def region(self, depth, y1, y2, x1, x2, zrange=None):
-            return self.full(depth)[max(y1, 0) : y2, max(x1, 0) : x2]
 
     settings = build_settings(detections_topic="/detections/sim")
     got = {}
@@ -235,7 +218,7 @@ def main() -> None:
         jobs = {
             "import rosbags": [sys.executable, "-c", "import rosbags.highlevel"],
             "--help": objtrack("--help"),
-            "info": objtrack("info", bags["registered"]),
+            "info": objtrack("info", SAMPLE),
         }
         for kind in ("registered", "unregistered"):
             jobs[f"bare {kind}"] = [sys.executable, "-c", BARE, str(bags[kind])]
@@ -267,10 +250,10 @@ def main() -> None:
             f"  peak RSS of run: {rss['run registered']} MiB at {n} frames, {rss['run long']} MiB "
             f"at {n_long} frames: {rss['run long'] / rss['run registered']:.2f}x (target 1.3)"
         )
-        full, exact, lazy = registration_ms(bags["unregistered"])
+        fast, exact, fill = registration_ms(bags["unregistered"])
         print(
-            f"  registration per 640x480 frame: whole image {full:.2f} ms (exact reference "
-            f"{exact:.1f} ms); in the run, only the detection boxes: {lazy:.2f} ms (target 1.5)"
+            f"  registration per 640x480 frame: {fast:.2f} ms{' with hole filling' if fill else ''}"
+            f" (target 1.5), exact reference {exact:.1f} ms"
         )
         count, worst = position_error(bags["unregistered"], tmp)
         print(

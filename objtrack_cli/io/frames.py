@@ -367,6 +367,11 @@ class FrameSource:
 
         return load
 
+    @property
+    def registration(self) -> DepthRegistration | None:
+        """The registration of the last depth image decoded (None: depth is registered)."""
+        return self._reg[1] if self._reg else None
+
     def _registration(self, depth_shape, shape) -> DepthRegistration:
         """The registration for these image sizes and the current K, built once."""
         key = (tuple(depth_shape), tuple(shape), self.K.tobytes())
