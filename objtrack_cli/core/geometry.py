@@ -333,3 +333,168 @@ def box_size(lo, hi) -> float:
 def box_size_ratio(a_lo, a_hi, b_lo, b_hi) -> float:
     sa, sb = box_size(a_lo, a_hi), box_size(b_lo, b_hi)
     return max(sa, sb) / min(sa, sb)
+
+
+# ---------------------------------------------------------------- depth registration
+# A depth camera beside the colour camera (its own K, a few cm of extrinsic, as Kinect and
+# RealSense drivers publish by default) sees the scene from elsewhere: its image is re-projected
+# into the colour camera before anything reads depth at colour pixels.
+
+
+def register_depth(
+    depth: np.ndarray, Kd: np.ndarray, Kc: np.ndarray, T_c_d: np.ndarray, shape
+) -> np.ndarray:
+    """Re-project a depth image into the colour camera, nearest surface wins (exact, slow).
+
+    The reference `DepthRegistration` is tested against: every valid depth pixel in float64,
+    rounded to the nearest colour pixel, collisions resolved with `np.minimum.at`."""
+    h, w = shape
+    v, u = np.nonzero(np.isfinite(depth))
+    z = depth[v, u].astype(np.float64)
+    pts = np.stack([(u - Kd[0, 2]) * z / Kd[0, 0], (v - Kd[1, 2]) * z / Kd[1, 1], z])
+    pc = T_c_d[:3, :3] @ pts + T_c_d[:3, 3:4]
+    ok = pc[2] > NEAR_PLANE_M
+    pc = pc[:, ok]
+    uc = np.round(Kc[0, 0] * pc[0] / pc[2] + Kc[0, 2]).astype(np.int64)
+    vc = np.round(Kc[1, 1] * pc[1] / pc[2] + Kc[1, 2]).astype(np.int64)
+    inside = (uc >= 0) & (uc < w) & (vc >= 0) & (vc < h)
+    uc, vc, zc = uc[inside], vc[inside], pc[2, inside]
+    out = np.full(h * w, np.inf, dtype=np.float64)
+    np.minimum.at(out, vc * w + uc, zc)
+    out[~np.isfinite(out)] = np.nan
+    return out.reshape(h, w).astype(np.float32)
+
+
+_INF = np.float32(np.inf)
+_BLOCK = 65536  # depth pixels per block of in-place passes
+HOLE_TOLERANCE = 0.05  # a 1-pixel hole is filled only when its two neighbours agree this well
+
+
+class DepthRegistration:
+    """`register_depth` for one fixed pair of cameras, fast: float32, the per-pixel rays
+    precomputed, every pass in place.
+
+    A depth pixel (u, v) at depth z lands at colour pixel U0 + Cx s, V0 + Cy s, with
+    s = 1 / (rz z + tz) the inverse colour-frame depth and U0, Cx, V0, Cy, rz fixed per depth
+    pixel, so a frame costs a dozen array passes and one `np.minimum.at` (numpy >= 1.25 runs
+    it without the per-element Python overhead of older versions). It agrees with the
+    float64 reference except where float32 rounding moves a point across a pixel boundary.
+
+    When the colour camera magnifies (larger focal length than the depth camera), depth
+    pixels land further apart than one colour pixel and forward projection leaves 1-pixel
+    holes; those are filled from their two neighbours (left/right, then up/down) where the
+    two agree within HOLE_TOLERANCE. Larger holes (no reading, occlusion shadows) stay NaN.
+    """
+
+    def __init__(
+        self,
+        Kd: np.ndarray,
+        Kc: np.ndarray,
+        T_c_d: np.ndarray,
+        depth_shape: tuple[int, int],
+        shape: tuple[int, int],
+        fill_holes: bool | None = None,
+    ) -> None:
+        hd, wd = depth_shape
+        self.depth_shape = (int(hd), int(wd))
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.Kd, self.Kc = np.asarray(Kd, float), np.asarray(Kc, float)
+        self.T_c_d = np.asarray(T_c_d, float)
+        if fill_holes is None:
+            fill_holes = self.Kc[0, 0] > self.Kd[0, 0] or self.Kc[1, 1] > self.Kd[1, 1]
+        self.fill_holes = bool(fill_holes)
+        v, u = np.mgrid[0:hd, 0:wd].astype(np.float64)
+        a = (u - self.Kd[0, 2]) / self.Kd[0, 0]
+        b = (v - self.Kd[1, 2]) / self.Kd[1, 1]
+        R, t = self.T_c_d[:3, :3], self.T_c_d[:3, 3]
+        rx = R[0, 0] * a + R[0, 1] * b + R[0, 2]
+        ry = R[1, 0] * a + R[1, 1] * b + R[1, 2]
+        rz = R[2, 0] * a + R[2, 1] * b + R[2, 2]
+        fx, fy, cx, cy = self.Kc[0, 0], self.Kc[1, 1], self.Kc[0, 2], self.Kc[1, 2]
+        ax, bx = fx * rx + cx * rz, fx * t[0] + cx * t[2]
+        ay, by = fy * ry + cy * rz, fy * t[1] + cy * t[2]
+        ahead = rz > 1e-6  # rays that can reach the colour camera's front
+        safe = np.where(ahead, rz, 1.0)
+        # u = (ax z + bx) / (rz z + tz) = ax / rz + (bx - ax tz / rz) s; +1.5: rounding and
+        # the one-pixel border that catches points outside the image.
+        self.U0 = np.where(ahead, ax / safe + 1.5, -1.0).astype(np.float32)
+        self.Cx = np.where(ahead, bx - ax * t[2] / safe, 0.0).astype(np.float32)
+        self.V0 = np.where(ahead, ay / safe + 1.5, -1.0).astype(np.float32)
+        self.Cy = np.where(ahead, by - ay * t[2] / safe, 0.0).astype(np.float32)
+        self.rz = np.where(ahead, rz, -1.0).astype(np.float32)
+        self.tz = np.float32(t[2])
+
+    def __call__(self, depth: np.ndarray) -> np.ndarray:
+        """`depth` (the depth camera's image, metres, NaN = no reading) in colour pixels:
+        (h, w) float32 metres, NaN = no depth."""
+        if depth.shape != self.depth_shape:
+            raise ValueError(
+                f"depth image is {depth.shape}, registration made for {self.depth_shape}"
+            )
+        return self._register(depth)
+
+    # ------------------------------------------------------------ the arithmetic
+    def _register(self, depth: np.ndarray) -> np.ndarray:
+        h, w = self.shape
+        hd, wd = self.depth_shape
+        zc = np.empty((hd, wd), np.float32)
+        idx = np.empty((hd, wd), np.intp)
+        step = max(1, _BLOCK // wd)  # rows per block: a block's passes stay in cache
+        for r1 in range(0, hd, step):
+            rows = slice(r1, min(r1 + step, hd))
+            self._indices(depth[rows], rows, zc[rows], idx[rows])
+        buf = np.full((h + 2) * (w + 2), _INF, np.float32)
+        np.minimum.at(buf, idx.reshape(-1), zc.reshape(-1))
+        inner = buf.reshape(h + 2, w + 2)[1 : h + 1, 1 : w + 1]
+        if self.fill_holes:
+            inner = inner.copy()
+            _fill_one_pixel_holes(inner)
+        # inf (no depth) -> NaN in the copy out of the bordered buffer: x + x * 0 is x for a
+        # reading and NaN for inf, two passes where a boolean mask costs several times more
+        with np.errstate(invalid="ignore"):
+            out = np.multiply(inner, np.float32(0))
+            out += inner
+        return out
+
+    def _indices(self, depth, rows: slice, zc: np.ndarray, idx: np.ndarray) -> None:
+        """Colour-frame depth `zc` and flat index `idx` into the bordered (h + 2) x (w + 2)
+        buffer of a block of depth rows, every pass in place."""
+        h, w = self.shape
+        np.fmin(depth, _INF, out=zc)  # NaN (no reading) -> inf, which is never the nearest
+        zc *= self.rz[rows]
+        zc += self.tz
+        if zc.min() <= NEAR_PLANE_M:  # at or behind the colour camera: dropped
+            zc[zc <= NEAR_PLANE_M] = _INF
+        s = np.empty(zc.shape, np.float32)
+        np.divide(np.float32(1.0), zc, out=s)
+        v = np.empty(zc.shape, np.float32)
+        np.multiply(s, self.Cy[rows], out=v)
+        v += self.V0[rows]
+        np.clip(v, np.float32(0), np.float32(h + 1), out=v)
+        np.floor(v, out=v)
+        v *= np.float32(w + 2)
+        s *= self.Cx[rows]
+        s += self.U0[rows]
+        np.clip(s, np.float32(0), np.float32(w + 1), out=s)
+        np.floor(s, out=s)
+        v += s
+        np.copyto(idx, v, casting="unsafe")
+
+
+def _fill_one_pixel_holes(img: np.ndarray, tol: float = HOLE_TOLERANCE) -> None:
+    """In place: an empty (inf) pixel between two readings that agree within `tol` takes their
+    mean, first along rows, then along columns (which also closes the corner where a missing
+    row meets a missing column). The empty pixels are listed once; both passes work on that
+    list, not on the whole image."""
+    h, w = img.shape
+    flat = img.reshape(-1)
+    empty = np.flatnonzero(np.isinf(flat))
+    col = empty % w
+    for step, keep in ((1, (col != 0) & (col != w - 1)), (w, (empty >= w) & (empty < (h - 1) * w))):
+        i = empty[keep & np.isinf(flat[empty])]
+        if not i.size:
+            continue
+        a, b = flat[i - step], flat[i + step]
+        with np.errstate(invalid="ignore"):
+            ok = np.abs(a - b) <= np.float32(tol) * np.minimum(a, b)
+        flat[i[ok]] = (a[ok] + b[ok]) * np.float32(0.5)
