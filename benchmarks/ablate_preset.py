@@ -26,7 +26,6 @@ import pickle
 import subprocess
 import sys
 import tempfile
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -62,9 +61,13 @@ VARIANTS = {
     "  hybrid association": D.with_(association="hybrid"),
     "  no support removal": D.with_(support=False),
     "  box share 10": D.with_(box_share=10),
-    "  box share 2": D.with_(box_share=2),
+    "  box share 6": D.with_(box_share=6),
+    "  box share 3": D.with_(box_share=3),
     "  no detection rate": D.with_(min_detection_rate=0.0),
     "  detection rate 0.25": D.with_(min_detection_rate=0.25),
+    "  near size ratio 1 (off)": D.with_(near_size_ratio=1.0),
+    "  near size ratio 1.5": D.with_(near_size_ratio=1.5),
+    "  near size ratio 2": D.with_(near_size_ratio=2.0),
     "  gap 0": D.with_(gap=0.0),
     "  gap 0.2": D.with_(gap=0.2),
     "  containment off": D.with_(containment=1.0),
@@ -207,9 +210,9 @@ def main() -> None:
                     f"{m['duplicates']:4.1f} {m['omq']:5.3f} {m['objects']:6.1f}"
                 )
             summary[case][vname] = m
-    print("\nsummary (cF1 / F1 / OMQ; cabinet: objects)")
+    print("\nsummary (cF1 / F1 / OMQ; cabinet: objects; mean: of (cF1 + F1 + OMQ) / 3)")
     names = list(summary)
-    print(f"{'variant':30s}" + "".join(f"{n:>20s}" for n in names))
+    print(f"{'variant':30s}" + "".join(f"{n:>20s}" for n in names) + "    mean")
     for vname in variants:
         cells = []
         for n in names:
@@ -218,7 +221,9 @@ def main() -> None:
                 cells.append(f"{m['class_f1']:.2f}/{m['f1']:.2f}/{m['omq']:.2f}")
             else:
                 cells.append(f"{m['objects']:.0f}")
-        print(f"{vname:30s}" + "".join(f"{c:>20s}" for c in cells))
+        scored = [summary[n][vname] for n in names if "f1" in summary[n][vname]]
+        mean = np.mean([(m["class_f1"] + m["f1"] + m["omq"]) / 3 for m in scored]) if scored else 0
+        print(f"{vname:30s}" + "".join(f"{c:>20s}" for c in cells) + f"  {mean:6.3f}")
 
 
 if __name__ == "__main__":

@@ -449,6 +449,8 @@ def _run_bag(
                 objects,
                 title=f"{bag_path.name}: {plural(len(objects), 'object')}, preset {settings.preset}",
                 frame=s.world_frame,
+                up=up.vector,
+                gt=ground_truth_boxes(bag_path),
             )
         timing["plot_s"] += time.perf_counter() - t0
         elapsed = time.perf_counter() - started
@@ -491,6 +493,21 @@ def _run_bag(
             }
         write_json(tmp / "run.json", run)
     return summary
+
+
+def ground_truth_boxes(bag_path: Path) -> list[dict] | None:
+    """The boxes of a `<bag>.gt.json` sidecar beside the bag, for map.png; None when there is
+    none or it cannot be read (the map is drawn without)."""
+    from objtrack_cli.errors import ConfigError
+    from objtrack_cli.evaluation import find_gt, load_gt
+
+    path = find_gt(Path(bag_path))
+    if path is None:
+        return None
+    try:
+        return [{"aabb": g.aabb.tolist(), "class": g.class_name} for g in load_gt(path)]
+    except ConfigError:
+        return None
 
 
 def _jpeg(frame: Frame) -> bytes:

@@ -321,6 +321,61 @@ def box_overlap(alo, ahi, blo, bhi) -> tuple[float, float, float]:
     return inter / (va + vb - inter), inter / min(va, vb), 0.0
 
 
+@dataclass(frozen=True)
+class UprightBox:
+    """A box standing on the floor: `size` along (its yaw axis, across it, up), turned by `yaw`
+    (radians) about the world's up from the horizontal axis `axis0`."""
+
+    center: np.ndarray
+    size: np.ndarray
+    yaw: float
+    up: np.ndarray
+    axis0: np.ndarray
+
+    def axes(self) -> np.ndarray:
+        """Columns: the box's own axes in the world (length, width, up)."""
+        e2 = np.cross(self.up, self.axis0)
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        a = c * self.axis0 + s * e2
+        return np.stack((a, np.cross(self.up, a), self.up), axis=1)
+
+
+def horizontal_axes(up) -> tuple[np.ndarray, np.ndarray]:
+    """Two horizontal unit axes (e1, e2) with e1 x e2 = up: e1 is the world axis most
+    perpendicular to up, made horizontal (x for a z-up world, so yaw is the usual one)."""
+    u = np.asarray(up, dtype=float)
+    u = u / np.linalg.norm(u)
+    axis = np.eye(3)[int(np.argmin(np.abs(u)))]
+    e1 = axis - (axis @ u) * u
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(u, e1)
+
+
+def upright_box(points: np.ndarray, up, quantile: float = 0.02) -> UprightBox | None:
+    """The upright box of surface points: its yaw from the principal axis of their footprint
+    (a 2D PCA across up), its extent from the [q, 1 - q] quantiles along its own axes."""
+    pts = np.asarray(points, dtype=float)
+    if len(pts) < 3:
+        return None
+    u = np.asarray(up, dtype=float)
+    u = u / np.linalg.norm(u)
+    e1, e2 = horizontal_axes(u)
+    a, b, hgt = pts @ e1, pts @ e2, pts @ u
+    cov = np.cov(np.stack((a - a.mean(), b - b.mean())))
+    vals, vecs = np.linalg.eigh(cov)
+    major = vecs[:, int(np.argmax(vals))]
+    yaw = float(np.arctan2(major[1], major[0]))
+    yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2  # a box's axis has no direction: (-90, 90]
+    c, s = np.cos(yaw), np.sin(yaw)
+    along, across = c * a + s * b, -s * a + c * b
+    lo = np.quantile(np.stack((along, across, hgt)), quantile, axis=1)
+    hi = np.quantile(np.stack((along, across, hgt)), 1.0 - quantile, axis=1)
+    mid = (lo + hi) / 2
+    a0, b0 = c * mid[0] - s * mid[1], s * mid[0] + c * mid[1]
+    center = a0 * e1 + b0 * e2 + mid[2] * u
+    return UprightBox(center, hi - lo, yaw, u, e1)
+
+
 def box_size(lo, hi) -> float:
     """A box's size as the geometric mean of its two largest sides (a face seen edge-on, the
     thin side of a single view's front surface, does not count): what class checks compare."""

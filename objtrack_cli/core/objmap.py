@@ -21,7 +21,7 @@ import numpy as np
 
 from objtrack_cli.core import geometry as geo
 from objtrack_cli.core.association import ASSOCIATIONS, Candidate, Pair, size_ratio
-from objtrack_cli.core.fusion import BoxFusion
+from objtrack_cli.core.fusion import BoxFusion, merge_sample
 from objtrack_cli.core.labels import LABEL_POLICIES, Vote, add_log_probs, detection_log_probs
 from objtrack_cli.core.objectness import depth_score, objectness
 from objtrack_cli.core.params import MapParams, parse_up, preset
@@ -51,7 +51,6 @@ def lift_key(params: MapParams) -> tuple:
 
 def surface_params(params: MapParams) -> SurfaceParams:
     return SurfaceParams(
-        inner_fraction=params.inner_fraction,
         min_depth=params.min_depth,
         max_depth=params.max_depth,
         support=params.support,
@@ -144,6 +143,7 @@ def _lift_surfaces(detections, depth, camera, params, frame_index, stamp_ns, up)
                 stamp_ns,
                 frame_index,
                 box,
+                points=got.points,
                 lo=got.lo,
                 hi=got.hi,
                 coverage=got.coverage,
@@ -433,9 +433,8 @@ class ObjectMap:
                 self._place(o, obs.position)
                 o.size = tuple(map(float, obs.size))
                 if o.geometry is not None:
-                    o.geometry = BoxFusion(
-                        self.params.box_share
-                    )  # replaced wholesale; _bookkeep adds this view
+                    o.geometry = self._fusion()  # replaced wholesale; _bookkeep adds this view
+                    o.sample = None
         return replace
 
     def _bookkeep(self, o: MapObject, obs: Observation, camera: Camera) -> None:
@@ -448,7 +447,6 @@ class ObjectMap:
             o.first_seen_ns = obs.stamp_ns
         name, score = det.class_name, float(det.score)
         o.class_counts[name] = o.class_counts.get(name, 0) + 1
-        o.score_sums[name] = o.score_sums.get(name, 0.0) + min(max(score, 0.0), 1.0)
         if score > o.best_prob.get(name, 0.0):
             o.best_prob[name] = score
         # Tracked for every policy: bayes decides with it, the BenchBot export reports it.
@@ -456,8 +454,10 @@ class ObjectMap:
         o.log_other = add_log_probs(o.log_probs, o.log_other, add)
         if self._points and obs.has_box:
             if o.geometry is None:
-                o.geometry = BoxFusion(self.params.box_share)
+                o.geometry = self._fusion()
             o.geometry.add(obs.lo, obs.hi)
+            if obs.points is not None:
+                o.sample = merge_sample(o.sample, obs.points)
         if self.params.fuse_position:
             # Depth noise of structured-light/ToF sensors grows roughly with d^2.
             w = 1.0 / max(obs.distance, 0.5) ** 2
@@ -490,6 +490,9 @@ class ObjectMap:
     def _place(self, o: MapObject, xyz) -> None:
         o.position = np.array(xyz, dtype=float)
         self._index.move(o.id, xyz)
+
+    def _fusion(self) -> BoxFusion:
+        return BoxFusion(self.params.box_share)
 
     def _track_view(self, o: MapObject) -> None:
         if self._views is not None:
@@ -566,8 +569,6 @@ class ObjectMap:
             keep.class_counts[name] = keep.class_counts.get(name, 0) + c
         for name, v in gone.best_prob.items():
             keep.best_prob[name] = max(keep.best_prob.get(name, 0.0), v)
-        for name, v in gone.score_sums.items():
-            keep.score_sums[name] = keep.score_sums.get(name, 0.0) + v
         for name in set(keep.log_probs) | set(gone.log_probs):
             keep.log_probs[name] = keep.log_probs.get(name, keep.log_other) + gone.log_probs.get(
                 name, gone.log_other
@@ -575,8 +576,10 @@ class ObjectMap:
         keep.log_other += gone.log_other
         if gone.geometry is not None:
             if keep.geometry is None:
-                keep.geometry = BoxFusion(self.params.box_share)
+                keep.geometry = self._fusion()
             keep.geometry.absorb(gone.geometry)
+        if gone.sample is not None:
+            keep.sample = merge_sample(keep.sample, gone.sample)
         keep.n_obs += gone.n_obs
         keep.first_seen_ns = min(keep.first_seen_ns, gone.first_seen_ns)
         keep.last_seen_ns = max(keep.last_seen_ns, gone.last_seen_ns)

@@ -53,7 +53,7 @@ class MapParams:
     iou_3d: float = 0.2  # geometric association: 3D IoU of the boxes that joins them
     containment: float = 0.5  # geometric association: share of the smaller box inside the other
     support: bool = True  # extent points: drop the table/floor an object stands on (needs up)
-    box_share: int = 4  # extent points: one face value in this many may be an outlier (fusion)
+    box_share: int = 4  # extent points: one box face in this many may be an outlier (fusion)
     # report objects detected in at least this share of the frames they were in view (0: off)
     min_detection_rate: float = 0.0
     # the world's up: auto (estimated per bag) | x | -x | y | -y | z | -z | ux,uy,uz

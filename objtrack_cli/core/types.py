@@ -8,6 +8,8 @@ import numpy as np
 
 from objtrack_cli.core.fusion import BoxFusion
 
+EXISTENCE_PRIOR = 5.0  # observations: an object seen 5 times exists with odds 1:1
+
 
 @dataclass(frozen=True)
 class Camera:
@@ -86,6 +88,7 @@ class Observation:
     stamp_ns: int
     frame_index: int
     box: tuple[float, float, float, float]  # detection box clipped to the image
+    points: np.ndarray | None = None  # (n, 3) world points of the object's surface
     lo: np.ndarray | None = None  # (3,) world box of the surface points, min corner
     hi: np.ndarray | None = None
     coverage: float | None = None
@@ -114,7 +117,6 @@ class MapObject:
     n_obs: int = 1
     n_view: int = 0  # frames it was in view since first seen (with min_detection_rate)
     class_counts: dict[str, int] = field(default_factory=dict)
-    score_sums: dict[str, float] = field(default_factory=dict)
     log_probs: dict[str, float] = field(default_factory=dict)
     log_other: float = 0.0  # what every class not in log_probs has accumulated
     best_prob: dict[str, float] = field(default_factory=dict)
@@ -122,6 +124,7 @@ class MapObject:
     fused_weight: float = 0.0
     flips: int = 0
     geometry: BoxFusion | None = None  # the fused 3D box (extent "points")
+    sample: np.ndarray | None = None  # a bounded sample of its surface points (world)
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)  # the world's up, for boxes without points
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -135,15 +138,46 @@ class MapObject:
         c = np.asarray(self.position, dtype=float)
         return c - half, c + half
 
+    def upright(self):
+        """The upright box (core.geometry.UprightBox) of its surface sample within its fused
+        box (points outside it are the outliers the fusion left out), or None."""
+        from objtrack_cli.core.geometry import upright_box  # geometry imports this module
+
+        if self.sample is None:
+            return None
+        lo, hi = self.bounds()
+        inside = np.all((self.sample >= lo - 0.01) & (self.sample <= hi + 0.01), axis=1)
+        return upright_box(self.sample[inside], self.up)
+
+    def _bbox_dict(self, lo, hi) -> dict:
+        out = {
+            "min": [round(float(v), 6) for v in lo],
+            "max": [round(float(v), 6) for v in hi],
+            "extent": [round(float(b - a), 6) for a, b in zip(lo, hi, strict=True)],
+            "from": "depth points" if self.geometry is not None and self.geometry.n else "size",
+        }
+        box = self.upright()
+        if box is not None:
+            out["upright"] = {
+                "center": [round(float(v), 6) for v in box.center],
+                "size": [round(float(v), 6) for v in box.size],
+                "yaw": round(float(box.yaw), 6),
+                "yaw_from": [round(float(v), 6) for v in box.axis0],
+                "up": [round(float(v), 6) for v in box.up],
+            }
+        return out
+
     def label_probs(self) -> dict[str, float]:
         """The object's class distribution: the share of its observations that gave each class,
-        scaled by their mean detector score; what is missing up to 1 is background."""
+        times the odds that it exists at all, n / (n + EXISTENCE_PRIOR) after n observations;
+        what is missing up to 1 is background. (Measured on the TUM desk and the simulated
+        rooms: better OMQ than the mean detector score, which says how sure one detection was,
+        not which class a persistent object has.)"""
         total = sum(self.class_counts.values())
         if not total:
             return {self.class_name: min(max(self.s_poc, 0.0), 1.0)}
-        return {
-            k: self.score_sums.get(k, 0.0) / total for k, n in sorted(self.class_counts.items())
-        }
+        exists = total / (total + EXISTENCE_PRIOR)
+        return {k: exists * n / total for k, n in sorted(self.class_counts.items())}
 
     def to_dict(self, world_frame: str) -> dict:
         lo, hi = self.bounds()
@@ -157,12 +191,7 @@ class MapObject:
             "position": [round(float(v), 6) for v in self.position],
             "frame_id": world_frame,
             "size": [round(float(v), 6) for v in self.size],
-            "bbox": {
-                "min": [round(float(v), 6) for v in lo],
-                "max": [round(float(v), 6) for v in hi],
-                "extent": [round(float(b - a), 6) for a, b in zip(lo, hi, strict=True)],
-                "from": "depth points" if self.geometry is not None and self.geometry.n else "size",
-            },
+            "bbox": self._bbox_dict(lo, hi),
             "distance_at_label": round(self.distance, 6),
             "first_seen_ns": self.first_seen_ns,
             "last_seen_ns": self.last_seen_ns,

@@ -110,13 +110,13 @@ def benchbot_map(objects: list[MapObject], class_names: list[str]) -> dict:
             p = np.array([1.0 if c == o.class_name else 0.0 for c in class_list])
         # The maintained label is the decision; its probability is the detector's for it.
         probs = {c: float(v) for c, v in zip(class_list, p, strict=True)}
-        w, h = o.size
+        lo, hi = o.bounds()  # BenchBot's cuboids are axis-aligned: the fitted world box
         out.append(
             {
                 "label_probs": [round(probs[c], 6) for c in class_list],
                 "label": o.class_name,
-                "centroid": [round(float(v), 6) for v in o.position],
-                "extent": [round(w, 6), round(w, 6), round(h, 6)],
+                "centroid": [round(float(v), 6) for v in (lo + hi) / 2],
+                "extent": [round(float(v), 6) for v in hi - lo],
             }
         )
     return {"objects": out, "class_list": class_list}
@@ -299,9 +299,7 @@ class McapSink:
         for o in objects:
             ids.add(o.id)
             r, g, b = class_colour(o.class_name)
-            w, h = o.size
-            x, y, z = (float(v) for v in o.position)
-            pose, top = self._at(x, y, z), self._at(x, y, z + h / 2 + 0.1)
+            pose, (sx, sy, sz), top = self._cube(o)
             entities.append(
                 m.SceneEntity(
                     timestamp=ts,
@@ -310,7 +308,7 @@ class McapSink:
                     cubes=[
                         m.CubePrimitive(
                             pose=pose,
-                            size=m.Vector3(x=w, y=w, z=h),
+                            size=m.Vector3(x=sx, y=sy, z=sz),
                             color=m.Color(r=r, g=g, b=b, a=0.5),
                         )
                     ],
@@ -335,6 +333,32 @@ class McapSink:
         ]
         self._known = ids
         self.scene.log(m.SceneUpdate(deletions=deletions, entities=entities), log_time=stamp_ns)
+
+    def _cube(self, o: MapObject):
+        """(pose, size, label pose) of an object's cube: its upright box (turned by its yaw
+        about up) when it has surface points, else its world-aligned box; the label above."""
+        m = self.m
+        box = o.upright()
+        if box is not None:
+            R = box.axes()
+            q = matrix_to_quat(R)
+            c = [float(v) for v in box.center]
+            pose = m.Pose(
+                position=m.Vector3(x=c[0], y=c[1], z=c[2]),
+                orientation=m.Quaternion(
+                    x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+                ),
+            )
+            size = tuple(max(float(v), 0.01) for v in box.size)
+            above = box.center + box.up * (box.size[2] / 2 + 0.1)
+        else:
+            lo, hi = o.bounds()
+            c = (lo + hi) / 2
+            pose = self._at(*(float(v) for v in c))
+            size = tuple(max(float(v), 0.01) for v in hi - lo)
+            up = np.asarray(o.up, dtype=float)
+            above = c + up * (float(np.abs(up) @ (hi - lo)) / 2 + 0.1)
+        return pose, size, self._at(*(float(v) for v in above))
 
     def write_camera_path(self, first_ns: int, positions: list[list[float]]) -> None:
         """The whole camera path as one line, stamped at the first frame and kept for good, so
