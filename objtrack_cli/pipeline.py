@@ -452,17 +452,27 @@ def plural(n: int, word: str) -> str:
     return f"{n} {word}" if n == 1 else f"{n} {word}s"
 
 
-def summary_line(summary: dict) -> str:
+def summary_line(summary: dict, prefix: str = "", width: int = 80) -> str:
+    """What a run did, wrapped between words to `width` columns (continuation lines indented)."""
+    import textwrap
+
     d = summary["decisions"]
-    return (
-        f"{Path(summary['bag']).name}: {plural(summary['frames'], 'frame')} ({summary['frames_dropped']} dropped), "
-        f"{plural(summary['detections'], 'detection')} -> {plural(summary['objects'], 'object')} "
-        f"(+{summary['tentative_objects']} tentative) "
-        f"[inserted {d.get('inserted', 0)}, replaced {d.get('replaced', 0)}, kept {d.get('kept', 0)}, "
-        f"skipped {d.get('skipped', 0)}, merged {d.get('merged', 0)}] in {summary['seconds']:.1f} s "
-        f"({summary['frames_per_second']} frames/s) -> {summary['out']}"
+    dropped = f" ({summary['frames_dropped']} dropped)" if summary["frames_dropped"] else ""
+    tentative = (
+        f" (+{summary['tentative_objects']} tentative)" if summary["tentative_objects"] else ""
     )
-
-
-def dumps(summary: dict) -> str:
-    return json.dumps(summary, sort_keys=True)
+    actions = ", ".join(
+        f"{d[a]} {a}" for a in ("inserted", "replaced", "kept", "skipped", "merged") if d.get(a)
+    )
+    rate = summary["frames_per_second"]
+    text = (
+        f"{prefix}{Path(summary['bag']).name}: {plural(summary['frames'], 'frame')}{dropped}, "
+        f"{plural(summary['detections'], 'detection')} -> "
+        f"{plural(summary['objects'], 'object')}{tentative}; {actions or 'no decisions'}; "
+        f"{summary['seconds']:.1f} s"
+        + (f", {rate:.1f} frames/s" if rate else "")
+        + f" -> {summary['out']}"
+    )
+    return textwrap.fill(
+        text, width, subsequent_indent="  ", break_long_words=False, break_on_hyphens=False
+    )

@@ -211,7 +211,8 @@ def test_truncated_ros1_bag_and_bz2_chunks(tmp_path):
     with w:
         w.add("/cam/depth", "sensor_msgs/msg/Image")
         w.write("/cam/depth", 10**9, w.image(10**9, "cam", np.zeros((8, 8), np.uint16), "16UC1"))
-    fails(["info", slow], 0, "bz2", "lz4")
+    # The report (with its warning) is printed, and the exit says objtrack cannot use it.
+    fails(["info", slow], 4, "bz2", "lz4", "cannot use this bag")
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX permissions")

@@ -268,14 +268,16 @@ def test_model_in_the_run_decides_as_its_recorded_detections(tmp_path):
 def test_progress_bar_shows_frames_of_the_planned_total(monkeypatch):
     """On a terminal: frames done of those the sync planned (known once pass 1 is over), and
     the objects reported so far."""
-    from objtrack_cli import cli
+    import sys
 
-    monkeypatch.setattr(cli.sys.stderr, "isatty", lambda: True, raising=False)
-    bar = cli._progress(False, "run room_loop", "objects")
+    from objtrack_cli.cli.progress import ProgressBar
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
+    bar = ProgressBar(False, "run room_loop", "objects")
     with bar as tick:
         tick(0, 119, 0)
         tick(40, 119, 3)
         task = bar.bar.tasks[0]
         assert (task.completed, task.total, task.fields["extra"]) == (40, 119, "3 objects")
-    with cli._progress(True, "run", "objects") as tick:  # --quiet: nothing drawn
+    with ProgressBar(True, "run", "objects") as tick:  # --quiet: nothing drawn
         tick(1, 2, 0)

@@ -5,6 +5,7 @@ Used by `objtrack simulate` and by the tests that build bags from real data.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
@@ -12,6 +13,7 @@ import numpy as np
 
 from objtrack_cli.errors import OutputError
 from objtrack_cli.io.bags import default_typestore
+from objtrack_cli.io.labels import COCO80
 
 FORMATS = ("ros2-mcap", "ros2-db3", "ros1")
 
@@ -176,8 +178,13 @@ class BagWriter:
     def tf(self, transforms: list):
         return self.T["tf2_msgs/msg/TFMessage"](transforms=transforms)
 
-    def detections(self, stamp_ns: int, frame_id: str, dets: list[tuple]):
-        """vision_msgs/Detection2DArray from (x1, y1, x2, y2, class_id_or_name, score) tuples."""
+    def detections(
+        self, stamp_ns: int, frame_id: str, dets: list[tuple], names: Sequence[str] = COCO80
+    ):
+        """vision_msgs/Detection2DArray from (x1, y1, x2, y2, class_id_or_name, score) tuples.
+
+        ROS 2 carries the class as a string; ROS1's hypothesis id is an integer, so a class
+        name is written as its index in `names` (COCO-80 by default, as readers assume)."""
         T = self.T
         out = []
         cov = np.zeros(36)
@@ -188,7 +195,7 @@ class BagWriter:
             cx, cy, sx, sy = (x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1
             if self.ros1:
                 hyp = T["vision_msgs/msg/ObjectHypothesisWithPose"](
-                    id=int(cls), score=float(score), pose=pose
+                    id=_class_id(cls, names), score=float(score), pose=pose
                 )
                 center = T["geometry_msgs/msg/Pose2D"](x=float(cx), y=float(cy), theta=0.0)
                 img = T["sensor_msgs/msg/Image"](
@@ -233,3 +240,15 @@ class BagWriter:
 
     def string(self, text: str):
         return self.T["std_msgs/msg/String"](data=text)
+
+
+def _class_id(cls: int | str, names: Sequence[str]) -> int:
+    if isinstance(cls, (int, np.integer)) or str(cls).lstrip("-").isdigit():
+        return int(cls)
+    try:
+        return list(names).index(cls)
+    except ValueError:
+        raise OutputError(
+            f"class {cls!r} has no id among the {len(names)} class names; a ROS1 detection "
+            "needs an integer id"
+        ) from None

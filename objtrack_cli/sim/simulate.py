@@ -45,17 +45,6 @@ class SimOptions:
     detector: SimDetectorParams = field(default_factory=SimDetectorParams)
 
 
-@dataclass
-class Shot:
-    stamp_ns: int
-    T_world_cam: np.ndarray  # true
-    base: tuple[float, float, float]  # true x, y, yaw
-
-
-def _look(x, y, yaw) -> tuple[float, float, float]:
-    return (x, y, yaw)
-
-
 def scenario_path(
     opts: SimOptions, rng
 ) -> tuple[list[tuple[str, float, float, float]], list[tuple[float, float, float]]]:
@@ -144,9 +133,15 @@ def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
 
 
 def simulate(
-    out: Path, fmt: str, opts: SimOptions, model: str | None = None, progress=None
+    out: Path,
+    fmt: str,
+    opts: SimOptions,
+    model: str | None = None,
+    progress=None,
+    gt_path: Path | None = None,
 ) -> dict:
-    """Render, detect, and write the bag plus its `<bag>.gt.json` ground-truth sidecar."""
+    """Render, detect, and write the bag plus its ground-truth sidecar (`gt_path`, by default
+    `<bag>.gt.json`)."""
     try:
         p = _quiet_import()
         import pybullet_data
@@ -168,7 +163,8 @@ def simulate(
                 cx, cy = (o.aabb[0][:2] + o.aabb[1][:2]) / 2
                 placed.append(scene.add("cup", cx + 0.3, cy, 0.0, z=0.626))
                 placed.append(scene.add("book", cx - 0.3, cy + 0.1, 0.3, z=0.626))
-        return _render_and_write(pc, scene, base_poses, out, fmt, opts, model, progress)
+        gt_path = Path(gt_path) if gt_path is not None else gt_path_for(out)
+        return _render_and_write(pc, scene, base_poses, out, gt_path, fmt, opts, model, progress)
     finally:
         p.disconnect(client)
 
@@ -217,7 +213,15 @@ class _Client:
 
 
 def _render_and_write(
-    p, scene: SceneBuilder, base_poses, out: Path, fmt: str, opts: SimOptions, model, progress
+    p,
+    scene: SceneBuilder,
+    base_poses,
+    out: Path,
+    gt_path: Path,
+    fmt: str,
+    opts: SimOptions,
+    model,
+    progress,
 ) -> dict:
     W, H = opts.width, opts.height
     f = (H / 2) / math.tan(math.radians(opts.fov_y) / 2)
@@ -386,6 +390,7 @@ def _render_and_write(
                         stamp,
                         "camera_color_optical_frame",
                         [(*d.box, d.class_name, d.score) for d in real],
+                        names=detector.class_names,
                     ),
                 )
             if progress:
@@ -399,7 +404,6 @@ def _render_and_write(
         "objects": gt_objects,
         "frames": gt_frames,
     }
-    gt_path = gt_path_for(out)
     gt_path.write_text(json.dumps(gt, indent=1) + "\n")
     return {
         "bag": str(out),

@@ -1,0 +1,195 @@
+"""The Typer app, and the one edge where an error becomes a message and an exit code.
+
+Every command is registered with `command()`: it expands the command's option groups
+(cli/options.py), adds `--debug`, and runs the body under `guarded`, the only place that
+turns an ObjtrackError into `objtrack: error: ...` and anything else into an internal error.
+"""
+
+from __future__ import annotations
+
+import functools
+import inspect
+import signal
+import traceback
+from collections.abc import Callable
+from typing import Annotated
+
+import typer
+from typer.core import TyperCommand, TyperGroup
+
+from objtrack_cli import __version__
+from objtrack_cli.cli.options import expand_groups
+from objtrack_cli.errors import ObjtrackError
+
+EXIT_INTERNAL = 1
+EXIT_DROPPED = 10
+EXIT_INTERRUPTED = 130
+
+
+class _PlainHelp:
+    """--help without type placeholders: flags (--help and --install-completion included)
+    and arguments show no `<bool>` or `<list[str]>`; an argument's metavar says it all."""
+
+    def get_params(self, ctx):
+        params = super().get_params(ctx)
+        for p in params:
+            if getattr(p, "is_flag", False) and p.metavar is None:
+                p.metavar = ""
+            if p.param_type_name == "argument":
+                p.display_type_rich = lambda ctx: None  # Typer >= 0.20 draws the type here
+        return params
+
+
+class ObjtrackGroup(_PlainHelp, TyperGroup):
+    pass
+
+
+app = typer.Typer(
+    cls=ObjtrackGroup,
+    help="Keep the objects an RGB-D robot saw - where they are and what they are - from "
+    "ROS1/ROS2 bags and MCAP.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+class ObjtrackCommand(_PlainHelp, TyperCommand):
+    """A command whose usage line names its arguments plainly (`BAG...`, not `{bags}...`)."""
+
+    def collect_usage_pieces(self, ctx) -> list[str]:
+        pieces = [self.options_metavar] if self.options_metavar else []
+        for param in self.get_params(ctx):
+            if param.param_type_name != "argument":
+                continue
+            name = param.metavar or param.name.upper()
+            if param.nargs != 1 and not name.endswith("..."):
+                name += "..."
+            pieces.append(name if param.required else f"[{name}]")
+        return pieces
+
+
+# ---------------------------------------------------------------- the error edge
+def error_message(err: BaseException) -> str:
+    """What went wrong, in one line: the user's to fix, the system's, or objtrack's bug."""
+    if isinstance(err, ObjtrackError):
+        return str(err)
+    if isinstance(err, OSError):  # an edge that should have named it did not: say what we know
+        where = f"{err.filename}: " if err.filename else ""
+        return f"{where}{err.strerror or err}"
+    return (
+        f"internal error ({type(err).__name__}: {err}), please report it; "
+        "rerun with --debug for the traceback"
+    )
+
+
+def is_bug(err: BaseException) -> bool:
+    return not isinstance(err, (ObjtrackError, OSError))
+
+
+def format_error(message: str, bug: bool, where: str = "") -> str:
+    """`objtrack: error: ...` (or `objtrack: internal error ...`), as printed on stderr."""
+    return ("objtrack: " if bug else "objtrack: error: ") + where + message
+
+
+def error_line(err: BaseException, where: str = "") -> str:
+    return format_error(error_message(err), is_bug(err), where)
+
+
+def exit_code_of(err: BaseException) -> int:
+    return err.exit_code if isinstance(err, ObjtrackError) else EXIT_INTERNAL
+
+
+def guarded(body: Callable[[], object], debug: bool) -> object:
+    """Run a command body: user errors as one line, bugs as one line (tracebacks with --debug)."""
+    try:
+        return body()
+    except (typer.Exit, typer.Abort):
+        raise
+    except KeyboardInterrupt:
+        typer.echo("objtrack: interrupted; no partial results were left", err=True)
+        raise typer.Exit(EXIT_INTERRUPTED) from None
+    except Exception as err:  # the edge: every error ends here as one line and an exit code
+        if debug:
+            traceback.print_exc()
+        typer.echo(error_line(err), err=True)
+        raise typer.Exit(exit_code_of(err)) from None
+
+
+def debug_of(ctx: typer.Context) -> bool:
+    obj = ctx.find_object(dict)
+    return bool(obj and obj.get("debug"))
+
+
+Debug = Annotated[bool, typer.Option("--debug", help="Show the traceback of an error.", metavar="")]
+
+
+def command(name: str | None = None) -> Callable[[Callable], Callable]:
+    """Register `fn` as a command: option groups expanded, `--debug`, the error edge."""
+
+    def register(fn: Callable) -> Callable:
+        body = expand_groups(fn)
+        sig = inspect.signature(body)
+        params = list(sig.parameters.values())
+        # The command's own Context parameter, if it takes one (Typer fills only one).
+        own = next((p.name for p in params if p.annotation is typer.Context), None)
+        extra = [
+            inspect.Parameter(
+                "objtrack_debug", inspect.Parameter.KEYWORD_ONLY, default=False, annotation=Debug
+            )
+        ]
+        if own is None:
+            extra.append(
+                inspect.Parameter(
+                    "objtrack_ctx", inspect.Parameter.KEYWORD_ONLY, annotation=typer.Context
+                )
+            )
+
+        @functools.wraps(fn)
+        def run(*, objtrack_debug: bool = False, **kwargs):
+            ctx = kwargs[own] if own else kwargs.pop("objtrack_ctx")
+            obj = ctx.ensure_object(dict)
+            obj["debug"] = bool(obj.get("debug")) or objtrack_debug
+            return guarded(lambda: body(**kwargs), obj["debug"])
+
+        run.__signature__ = sig.replace(parameters=[*params, *extra])
+        run.__annotations__ = {p.name: p.annotation for p in [*params, *extra]}
+        del run.__wrapped__  # Typer must read the signature above, not fn's
+        app.command(name or fn.__name__, cls=ObjtrackCommand)(run)
+        return fn
+
+    return register
+
+
+# ---------------------------------------------------------------- the root
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"objtrack {__version__}")
+        raise typer.Exit()
+
+
+def _sigterm(_signum, _frame):
+    raise KeyboardInterrupt
+
+
+@app.callback()
+def _root(
+    ctx: typer.Context,
+    debug: Debug = False,
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version",
+            help="Print the version and exit.",
+            callback=_version,
+            is_eager=True,
+            metavar="",
+        ),
+    ] = False,
+) -> None:
+    ctx.ensure_object(dict)["debug"] = debug
+    signal.signal(signal.SIGTERM, _sigterm)
+
+
+def main() -> None:
+    app(prog_name="objtrack")

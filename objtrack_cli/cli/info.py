@@ -1,0 +1,120 @@
+"""`objtrack info`: what is in a bag, and whether (and how) objtrack can use it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from objtrack_cli.cli.app import command
+from objtrack_cli.cli.options import StreamFlags, option, settings_from
+from objtrack_cli.errors import ObjtrackError
+
+
+@command()
+def info(
+    bag: Annotated[
+        Path,
+        typer.Argument(metavar="BAG", help="ROS1 .bag, ROS2 bag folder, .db3 or .mcap file."),
+    ],
+    json_out: Annotated[bool, option("--json", help="Print one JSON object for scripts.")] = False,
+    *,
+    streams: StreamFlags,
+) -> None:
+    """What is in a bag, which streams objtrack would use and why, and how frames synchronise.
+
+    Exits 0 when objtrack can use the bag as it is, else with the code `run` would give (the report is printed either way).
+    """
+    from objtrack_cli.io.bags import Bag
+    from objtrack_cli.io.frames import FrameSource
+    from objtrack_cli.io.recorded import detection_topics
+
+    settings = settings_from(None, None, streams)
+    code = 0
+    with Bag(bag) as b:
+        dur = (b.end_ns - b.start_ns) / 1e9
+        topics = []
+        for t, i in sorted(b.topics.items()):
+            topics.append(
+                {
+                    "topic": t,
+                    "type": i.msgtype,
+                    "count": i.count,
+                    "rate_hz": round(i.count / dur, 2) if dur > 0 and i.count > 1 else None,
+                    "encoding": i.encoding,
+                    "decodable": i.decodable,
+                    "note": i.note,
+                }
+            )
+        out = {
+            "path": str(bag),
+            "kind": b.kind,
+            "start_ns": b.start_ns,
+            "end_ns": b.end_ns,
+            "duration_s": round(dur, 3),
+            "topics": topics,
+            "warnings": b.warnings,
+        }
+        try:
+            src = FrameSource(b, settings.streams)
+            out["objtrack"] = src.report()
+            out["objtrack"]["image_topics"] = src.kinds
+            out["objtrack"]["detection_topics"] = detection_topics(b)
+        except ObjtrackError as err:
+            out["objtrack"] = {"error": str(err), "exit_code": err.exit_code}
+            code = err.exit_code
+        out["warnings"] = b.warnings
+    if json_out:
+        typer.echo(json.dumps(out, indent=2, default=str))
+    else:
+        _print_info(out)
+    if code:
+        raise typer.Exit(code)
+
+
+def _print_info(out: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    con.print(f"[bold]{out['path']}[/] ({out['kind']}), {out['duration_s']} s")
+    # Topic names are what the flags take: they keep their width, the other columns give way.
+    table = Table(show_edge=False)
+    longest = max((len(t["topic"]) for t in out["topics"]), default=5)
+    table.add_column("topic", no_wrap=True, min_width=min(longest, max(con.width - 30, 20)))
+    table.add_column("type", overflow="fold")
+    table.add_column("count", justify="right")
+    table.add_column("Hz", justify="right")
+    notes = [t["note"] or ("" if t["decodable"] else "not decoded") for t in out["topics"]]
+    if any(notes):
+        table.add_column("note", overflow="fold")
+    for t, note in zip(out["topics"], notes, strict=True):
+        kind = t["type"].replace("/msg/", "/", 1)  # sensor_msgs/Image, as ROS tools print it
+        row = [t["topic"], kind, str(t["count"]), str(t["rate_hz"] or "")]
+        table.add_row(*row, *([note] if any(notes) else []))
+    con.print(table)
+    ot = out["objtrack"]
+    if "error" in ot:
+        con.print(f"[yellow]objtrack cannot use this bag as is:[/] {ot['error']}")
+    else:
+        s = ot["streams"]
+        con.print("[bold]Streams objtrack would use[/]")
+        for key in ("rgb", "depth", "camera_info", "pose"):
+            con.print(f"  {key:12s} {s[key]}  [dim]({s['why'].get(key, '')})[/]")
+        con.print(f"  world frame  {s['world_frame']}, camera frame {s['camera_frame']}")
+        for note in s["notes"]:
+            con.print(f"  [dim]note: {note}[/]")
+        unsupported = {t: k for t, k in ot["image_topics"].items() if k.startswith("unsupported")}
+        for t, k in unsupported.items():
+            con.print(f"  [yellow]warning:[/] {t}: unsupported encoding {k.split(':', 1)[1]!r}")
+        con.print(
+            f"[bold]Synchronisation[/] {ot['messages']['rgb']} colour, "
+            f"{ot['messages']['depth']} depth -> {ot['frames']} frames"
+        )
+        for why, n in ot["dropped"].items():
+            con.print(f"  dropped {n}: {why}")
+        con.print(f"  detections recorded: {', '.join(ot['detection_topics']) or 'none'}")
+    for w in out["warnings"]:
+        con.print(f"[yellow]warning:[/] {w}")

@@ -1,0 +1,56 @@
+"""The progress bar of the commands that read frames: on a terminal only."""
+
+from __future__ import annotations
+
+import sys
+
+
+class ProgressBar:
+    """A rich progress bar on a terminal, nothing otherwise: frames done of the total, frames/s
+    since the frames started (opening the bag and pass 1 of the sync come before), and a
+    running count named by `unit` (objects, detections)."""
+
+    def __init__(self, quiet: bool, what: str, unit: str | None = None) -> None:
+        self.enabled = not quiet and sys.stderr.isatty()
+        self.what, self.unit = what, unit
+
+    def __enter__(self):
+        if not self.enabled:
+            return lambda *_: None
+        import time
+
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeRemainingColumn,
+        )
+
+        self.bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]} frames/s"),
+            TextColumn("{task.fields[extra]}"),
+            TimeRemainingColumn(),
+            transient=True,
+        )
+        self.bar.start()
+        self.task = self.bar.add_task(self.what, total=None, rate="-", extra="")
+        t0 = None
+
+        def tick(done: int, total: int | None, count: int | None = None) -> None:
+            nonlocal t0
+            now = time.perf_counter()
+            if t0 is None or done == 0:
+                t0 = now
+            rate = f"{done / (now - t0):.1f}" if done and now > t0 else "-"
+            extra = f"{count} {self.unit}" if self.unit and count is not None else ""
+            self.bar.update(self.task, completed=done, total=total, rate=rate, extra=extra)
+
+        return tick
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self.bar.stop()
