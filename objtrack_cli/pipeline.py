@@ -415,6 +415,7 @@ def run_bag(
             "seconds": round(elapsed, 3),
             "frames_per_second": round(done / elapsed, 2) if elapsed > 0 else None,
             "detections_source": dets.describe,
+            "detection_problems": dict(sorted(dets.problems.items())),
         }
         run = {
             "summary": summary,
@@ -473,6 +474,9 @@ def summary_line(summary: dict, prefix: str = "", width: int = 80) -> str:
         + (f", {rate:.1f} frames/s" if rate else "")
         + f" -> {summary['out']}"
     )
+    problems = summary.get("detection_problems") or {}
+    if problems:
+        text += "; warning: " + ", ".join(f"{n} x {why}" for why, n in problems.items())
     return textwrap.fill(
         text, width, subsequent_indent="  ", break_long_words=False, break_on_hyphens=False
     )

@@ -20,6 +20,7 @@ ROS1_MAGIC = b"#ROSBAG V2.0"
 MCAP_MAGIC = b"\x89MCAP"
 SQLITE_MAGIC = b"SQLite format 3\x00"
 MSGDEF_DIR = Path(__file__).with_name("msgdefs")
+BUNDLED_NOTE = "objtrack's definition (none in the bag)"
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,76 @@ class RawMessage:
     topic: str
     log_ns: int
     data: bytes | memoryview
+
+
+def read_errors() -> tuple[type[BaseException], ...]:
+    """What the bag libraries raise for bytes they cannot read (damaged, truncated, cut short,
+    a format they do not support). Anything else from them is a bug, objtrack's or theirs."""
+    from mcap.exceptions import McapError
+    from rosbags.highlevel import AnyReaderError
+    from rosbags.rosbag1 import ReaderError as Ros1ReaderError
+    from rosbags.rosbag2 import ReaderError as Ros2ReaderError
+    from rosbags.serde import SerdeError
+    from rosbags.typesys import TypesysError
+
+    return (
+        McapError,
+        AnyReaderError,
+        Ros1ReaderError,
+        Ros2ReaderError,
+        SerdeError,
+        TypesysError,
+        sqlite3.DatabaseError,
+        *_optional_errors(),
+        # What the readers raise from plain Python on bytes that break the format (measured
+        # by corrupting bags of each kind): a record shorter than its header says, a name
+        # that is not text, a length the damage made absurd (allocated, or too big an index).
+        struct.error,
+        EOFError,
+        UnicodeDecodeError,
+        OverflowError,
+        MemoryError,
+    )
+
+
+# Found by corrupting bags of each kind: rosbags' ROS1 reader checks records with assert,
+# lets lz4's RuntimeError through and seeks to offsets it read (ValueError when absurd);
+# rosbags indexes metadata.yaml as it expects it to be (TypeError); it and mcap's seeking
+# reader look the connection (channel) id of a message up unguarded (KeyError). Caught only
+# around the readers' own calls, as a damaged bag.
+READER_QUIRKS = (AssertionError, KeyError, RuntimeError, TypeError, ValueError)
+
+
+def _optional_errors() -> tuple[type[BaseException], ...]:
+    """The errors of the libraries below rosbags and mcap, where installed: apsw (rosbags'
+    sqlite3 storage) and the zstd decompressors."""
+    import importlib
+
+    out = []
+    for module, name in (
+        ("apsw", "Error"),
+        ("backports.zstd", "ZstdError"),
+        ("compression.zstd", "ZstdError"),
+        ("zstandard", "ZstdError"),
+    ):
+        with contextlib.suppress(ImportError):
+            out.append(getattr(importlib.import_module(module), name))
+    return tuple(out)
+
+
+def definition_errors() -> tuple[type[BaseException], ...]:
+    """A message definition that does not parse, or a type the store does not know."""
+    from rosbags.typesys import TypesysError
+
+    return (TypesysError, KeyError)
+
+
+def _unreadable(path: Path, err: OSError) -> BagError:
+    """An OSError while reading the bag, as the user can act on it."""
+    where = err.filename or path
+    if isinstance(err, PermissionError):
+        return BagError(f"{where}: permission denied; check who may read it (ls -l)")
+    return BagError(f"{where}: cannot read ({err.strerror or err})")
 
 
 def normalize_msgtype(name: str) -> str:
@@ -59,8 +130,8 @@ def sniff(path: Path) -> str:
     try:
         with path.open("rb") as f:
             head = f.read(16)
-    except PermissionError as err:
-        raise BagError(f"{path}: permission denied") from err
+    except OSError as err:
+        raise _unreadable(path, err) from err
     if not head:
         raise BagError(f"{path}: file is empty (0 bytes)")
     if head.startswith(ROS1_MAGIC):
@@ -87,7 +158,7 @@ def _vision_msgs_types(store, ros1: bool) -> None:
         pkg = "tf2_msgs" if f.stem == "TFMessage" else "vision_msgs"
         types.update(get_types_from_msg(f.read_text(), f"{pkg}/msg/{f.stem}"))
     # A bag's own definitions may already have registered a different layout: keep those.
-    with contextlib.suppress(Exception):
+    with contextlib.suppress(*definition_errors()):
         store.register(types)
 
 
@@ -97,6 +168,14 @@ def default_typestore(ros1: bool = False):
     store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     _vision_msgs_types(store, ros1)
     return store
+
+
+def _knows(store, msgtype: str) -> bool:
+    try:
+        store.get_msgdef(msgtype)
+    except definition_errors():
+        return False
+    return True
 
 
 class Bag:
@@ -120,7 +199,10 @@ class Bag:
         except BagError:
             self.close()
             raise
-        except Exception as err:  # rosbags/mcap errors: name the file, keep the cause
+        except OSError as err:
+            self.close()
+            raise _unreadable(self.path, err) from err
+        except read_errors() as err:  # rosbags/mcap errors: name the file, keep the cause
             self.close()
             raise BagError(f"{self.path}: cannot read bag: {err}") from err
 
@@ -133,7 +215,8 @@ class Bag:
 
     def close(self) -> None:
         for closer in self._closers:
-            with contextlib.suppress(Exception):
+            # Closing what failed to open may fail again; the first error is the one to tell.
+            with contextlib.suppress(OSError, *read_errors()):
                 closer()
         self._closers = []
 
@@ -164,12 +247,14 @@ class Bag:
         return self._messages(wanted)
 
     def decode(self, topic: str, data: bytes | memoryview):
+        from rosbags.serde import SerdeError
+
         info = self.topics[topic]
         try:
             if info.encoding == "ros1":
                 return self._store_for(topic).deserialize_ros1(data, info.msgtype)
             return self._store_for(topic).deserialize_cdr(data, info.msgtype)
-        except Exception as err:
+        except (SerdeError, *definition_errors()) as err:
             raise DecodeError(f"{topic}: cannot decode {info.msgtype} message: {err}") from err
 
     def header_stamp(self, topic: str, data: bytes | memoryview) -> int:
@@ -206,6 +291,10 @@ class Bag:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 reader.open()
+        except READER_QUIRKS as err:
+            raise BagError(
+                f"{self.path}: cannot open bag: it is damaged ({type(err).__name__}: {err})"
+            ) from err
         except AnyReaderError as err:
             if ros1 and "index" in str(err).lower():
                 raise BagError(
@@ -228,12 +317,18 @@ class Bag:
         for conn in reader.connections:
             counts[conn.topic] = counts.get(conn.topic, 0) + conn.msgcount
             types[conn.topic] = conn.msgtype
+        bundled = None
         for topic, msgtype in types.items():
             decodable, note = True, ""
-            try:
-                self._store.get_msgdef(msgtype)
-            except Exception:
-                decodable, note = False, "no message definition"
+            if not _knows(self._store, msgtype):
+                # A ROS 2 bag recorded before Iron may store no definition for a type (often
+                # vision_msgs): decode it with the definitions objtrack ships, if it has one.
+                bundled = bundled or default_typestore(ros1)
+                if _knows(bundled, msgtype):
+                    self._stores[topic] = bundled
+                    note = BUNDLED_NOTE
+                else:
+                    decodable, note = False, "no message definition"
             self.topics[topic] = TopicInfo(
                 topic, msgtype, counts[topic], "ros1" if ros1 else "cdr", decodable, note
             )
@@ -280,20 +375,22 @@ class Bag:
                 if enc == "ros2msg" and text:
                     defs[typ] = text
         for typ, text in defs.items():
-            with contextlib.suppress(Exception):
+            with contextlib.suppress(*definition_errors()):
                 self._store.register(get_types_from_msg(text, normalize_msgtype(typ)))
         self._topic_ids = {}
         for tid, name, typ, fmt in db.execute(
             "select id, name, type, serialization_format from topics"
         ):
+            if not isinstance(name, str) or not isinstance(typ, str):
+                self.warnings.append(f"topic row {tid} has no name or type: skipped")
+                continue
             count = db.execute("select count(*) from messages where topic_id=?", (tid,)).fetchone()[
                 0
             ]
             msgtype = normalize_msgtype(typ)
-            try:
-                self._store.get_msgdef(msgtype)
+            if _knows(self._store, msgtype):
                 decodable, note = fmt == "cdr", "" if fmt == "cdr" else f"serialization {fmt}"
-            except Exception:
+            else:
                 decodable, note = False, "no message definition"
             self.topics[name] = TopicInfo(name, msgtype, count, fmt, decodable, note)
             self._topic_ids[tid] = name
@@ -312,9 +409,10 @@ class Bag:
         summary = None
         try:
             summary = make_reader(f).get_summary()
-        except Exception as err:
+        except read_errors() as err:
             self.warnings.append(
-                f"no usable summary ({err}); scanning the file, it may be truncated"
+                f"no usable summary ({type(err).__name__}: {err}); scanning the file, it may "
+                "be truncated"
             )
         if summary is None:
             schemas, channels, counts = self._scan_mcap()
@@ -345,12 +443,12 @@ class Bag:
                         store = self._store
                     try:
                         store.register(types)
-                    except Exception:
+                    except definition_errors():  # another layout of a type seen before
                         store = default_typestore(enc == "ros1")
                         store.register(types)
                     self._stores[ch.topic] = store
                     decodable = True
-                except Exception as err:
+                except (*definition_errors(), UnicodeDecodeError) as err:
                     note = f"cannot parse message definition: {err}"
             else:
                 note = f"{enc} encoding is not decoded by objtrack"
@@ -376,11 +474,10 @@ class Bag:
                 t = message.log_time
                 start = t if start is None else min(start, t)
                 end = t if end is None else max(end, t)
-        except Exception as err:
+        except read_errors() as err:
             self.warnings.append(
                 f"stopped reading at a damaged record ({type(err).__name__}): the rest is lost"
             )
-            self.truncated = True
         self.start_ns, self.end_ns = start or 0, end or 0
         return schemas, channels, counts
 
@@ -390,14 +487,17 @@ class Bag:
         elif self.kind == "db3":
             ids = [tid for tid, name in self._topic_ids.items() if name in wanted]
             q = f"select topic_id, timestamp, data from messages where topic_id in ({','.join('?' * len(ids))}) order by timestamp, id"
-            for tid, ts, data in self._db.execute(q, ids):
-                yield RawMessage(self._topic_ids[tid], ts, data)
+            try:
+                for tid, ts, data in self._db.execute(q, ids):
+                    yield RawMessage(self._topic_ids[tid], ts, data)
+            except read_errors() as err:
+                self.warnings.append(f"stopped reading at damaged data ({err}): the rest is lost")
         else:
             conns = [c for c in self._conns if c.topic in wanted]
             try:
                 for conn, ts, data in self._reader.messages(connections=conns):
                     yield RawMessage(conn.topic, ts, data)
-            except Exception as err:
+            except (*read_errors(), *READER_QUIRKS, OSError) as err:
                 self.warnings.append(f"stopped reading at damaged data ({err}): the rest is lost")
 
     def _mcap_messages(self, wanted: set[str]) -> Iterator[RawMessage]:
@@ -413,7 +513,7 @@ class Bag:
         try:
             for _schema, channel, message in it:
                 yield RawMessage(channel.topic, message.log_time, message.data)
-        except Exception as err:
+        except (*read_errors(), *READER_QUIRKS, OSError) as err:
             self.warnings.append(
                 f"stopped reading at a damaged record ({type(err).__name__}): the rest is lost"
             )

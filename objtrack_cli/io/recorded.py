@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from objtrack_cli.core.types import Detection
-from objtrack_cli.errors import DetectorError
-from objtrack_cli.io.bags import Bag
+from objtrack_cli.errors import DecodeError, DetectorError
+from objtrack_cli.io.bags import BUNDLED_NOTE, Bag
 from objtrack_cli.io.labels import COCO80, name_of
 
 DETECTION_TYPE = "vision_msgs/msg/Detection2DArray"
@@ -91,11 +91,14 @@ def from_topic(bag: Bag, topic: str, labels: list[str] | None = None) -> Recorde
     names = labels or list(COCO80)
     by_stamp: dict[int, list[Detection]] = {}
     problems: Counter = Counter()
+    seen, failed = 0, None
     for raw in bag.messages([topic]):
+        seen += 1
         try:
             msg = bag.decode(topic, raw.data)
-        except Exception:
+        except DecodeError as err:
             problems["undecodable detections message"] += 1
+            failed = failed or err
             continue
         stamp = (
             int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec) or raw.log_ns
@@ -119,7 +122,20 @@ def from_topic(bag: Bag, topic: str, labels: list[str] | None = None) -> Recorde
                 Detection((cx - sx / 2, cy - sy / 2, cx + sx / 2, cy + sy / 2), cid, name, score)
             )
         by_stamp.setdefault(stamp, []).extend(dets)
+    if seen and problems["undecodable detections message"] == seen:
+        raise DetectorError(_undecodable(bag, topic, seen, failed))
     return RecordedDetections(by_stamp, f"topic {topic}", problems)
+
+
+def _undecodable(bag: Bag, topic: str, n: int, err: DecodeError | None) -> str:
+    """Why no message of a detections topic decodes, and what to do instead."""
+    text = f"{topic}: none of its {n} messages decodes as {DETECTION_TYPE} ({err})"
+    if bag.topics[topic].note == BUNDLED_NOTE:
+        text += (
+            "; the bag stores no definition of it and objtrack's (vision_msgs of ROS 2 Humble "
+            "and later) does not fit: record with message definitions (ROS 2 Iron or later)"
+        )
+    return text + ", or pass --model MODEL.onnx or --detections FILE.jsonl"
 
 
 def detection_to_json(det: Detection, probs: bool = True) -> dict:

@@ -170,25 +170,28 @@ def simulate(
 
 
 def _quiet_import():
-    """pybullet prints its build time on stdout when imported; keep stdout clean for --json users."""
+    """pybullet prints its build time when imported; keep stdout and stderr clean (--json, -q)."""
     import os
     import sys
 
     if "pybullet" in sys.modules:
         return sys.modules["pybullet"]
     sys.stdout.flush()
-    saved = os.dup(1)
+    sys.stderr.flush()
+    saved = {fd: os.dup(fd) for fd in (1, 2)}  # it writes to either, depending on the build
     try:
         with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), 1)
+            for fd in saved:
+                os.dup2(devnull.fileno(), fd)
             import ctypes
 
             import pybullet
 
             ctypes.CDLL(None).fflush(None)  # the C library's buffer goes to /dev/null too
     finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+        for fd, copy in saved.items():
+            os.dup2(copy, fd)
+            os.close(copy)
     return pybullet
 
 
