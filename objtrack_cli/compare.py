@@ -242,10 +242,10 @@ def write_outputs(out: Path, rows: list[dict]) -> None:
         json.dumps({"metric": best_metric(rows), "rows": rows}, indent=1) + "\n"
     )
     pool = [r for r in rows if r["bag"] == "(all)"] or rows
-    metric = best_metric(rows)
-    save_compare_png(
-        out / "compare.png", pool, metric if metric != "self_duplicates" else "objects"
-    )
+    bags = sorted({r["bag"] for r in rows if r["bag"] != "(all)"})
+    which = Path(bags[0]).name if len(bags) == 1 else f"mean of {len(bags)} bags"
+    title = f"objtrack compare: {which}, {len(pool)} settings"
+    save_compare_png(out / "compare.png", pool, best_metric(rows), title)
 
 
 def gt_for(bags: list[Path], gt: Path | None) -> list[Path | None]:

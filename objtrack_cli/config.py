@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -62,20 +63,55 @@ def _section_of(key: str) -> str | None:
     return None
 
 
-def load_toml(path: str | Path) -> dict[str, dict]:
-    """Keys may sit at top level or in [map], [streams], [detection] tables."""
-    p = Path(path)
+# Written into run.json beside the settings (what a None setting resolved to), not a setting.
+DERIVED = {"map": {"iou_effective"}}
+SOURCES = ("model", "detections_topic", "detections")  # one detection source at a time
+
+
+def _read(p: Path) -> dict:
+    """A TOML file, or JSON: the run.json of an earlier run (its parameters) or the same
+    tables as JSON (null: not set)."""
     try:
-        data = tomllib.loads(p.read_text())
+        text = p.read_text()
     except OSError as err:
         raise ConfigError(f"--config {p}: cannot read ({err.strerror})") from err
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"--config {p}: not a text file ({err})") from err
+    if p.suffix == ".json" or text.lstrip().startswith("{"):
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"--config {p}: invalid JSON ({err})") from err
+        if not isinstance(data, dict):
+            raise ConfigError(f"--config {p}: expected a JSON object of settings")
+        if isinstance(data.get("parameters"), dict) and "summary" in data:  # a run.json
+            data = data["parameters"]
+        return _drop_nulls(data)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"--config {p}: invalid TOML ({err})") from err
+
+
+def _drop_nulls(data: dict) -> dict:
+    return {
+        k: _drop_nulls(v) if isinstance(v, dict) else v for k, v in data.items() if v is not None
+    }
+
+
+def load_toml(path: str | Path) -> dict[str, dict]:
+    """Keys may sit at top level or in [map], [streams], [detection] tables (TOML or JSON)."""
+    p = Path(path)
+    data = _read(p)
     out = _no_settings()
+    out["derived"] = {}
     for key, value in data.items():
         if key in _SECTIONS and isinstance(value, dict):
             valid = {f.name for f in fields(_SECTIONS[key])}
             for k, v in value.items():
+                if k in DERIVED.get(key, ()):
+                    out["derived"][f"{key}.{k}"] = v
+                    continue
                 if k not in valid:
                     raise ConfigError(f"--config {p}: unknown key '{key}.{k}'")
                 out[key][k] = v
@@ -129,6 +165,11 @@ def build_settings(
     detection = DetectionOptions()
     src = f"--config {config}" if config else "flags"
     merged = {s: dict(file[s]) for s in _SECTIONS}
+    if any(
+        flags.get(k) is not None for k in SOURCES
+    ):  # a source given as a flag replaces the file's
+        for k in SOURCES:
+            merged["detection"].pop(k, None)
     for key, value in flags.items():
         if value is None:
             continue
@@ -138,6 +179,15 @@ def build_settings(
         merged[section][key] = value
     changes = {k: _typed(MapParams, k, v, src) for k, v in merged["map"].items()}
     params = params.with_(**changes) if changes else params.validate()
+    derived = file["derived"].get("map.iou_effective") if "derived" in file else None
+    if derived is not None:  # it must agree with the file's own settings (flags may differ)
+        own = {k: _typed(MapParams, k, v, src) for k, v in file["map"].items()}
+        expected = preset(name).with_(**own).iou_threshold
+        if derived != expected:
+            raise ConfigError(
+                f"{src}: 'map.iou_effective' is {derived} but the file's settings give "
+                f"{expected}; it follows from 'iou' and 'association': set 'iou' instead"
+            )
     streams = replace(
         streams, **{k: _typed(StreamOptions, k, v, src) for k, v in merged["streams"].items()}
     )

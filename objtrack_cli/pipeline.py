@@ -386,7 +386,8 @@ def run_bag(
             {"world_frame": s.world_frame, "objects": [o.to_dict(s.world_frame) for o in objects]},
         )
         if outputs.benchbot:
-            write_json(tmp / "benchbot.json", benchbot_map(objects, dets.class_names))
+            bb = benchbot_map(objects, dets.class_names, environment=Path(bag_path).name)
+            write_json(tmp / "benchbot.json", bb)
         timing["write_s"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         if outputs.plot:

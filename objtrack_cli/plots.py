@@ -80,27 +80,82 @@ def save_map_png(
     plt.close(fig)
 
 
-def save_compare_png(path: Path, rows: list[dict], metric: str) -> None:
-    """Metric against alpha, one line per (label policy, association, ...) setting."""
+NUMERIC_SETTINGS = ("alpha", "iou", "dmin", "dmax")
+CATEGORICAL_SETTINGS = ("preset", "label_policy", "association", "lift")
+METRIC_NAMES = {
+    "class_f1": "class-aware F1",
+    "f1": "F1",
+    "omq": "OMQ",
+    "self_duplicates": "duplicate pairs",
+    "label_flips": "label flips",
+    "objects": "objects",
+}
+
+
+def save_compare_png(path: Path, rows: list[dict], metric: str, title: str = "compare") -> None:
+    """The swept settings against the metrics, one panel per metric and one line per setting
+    of the other swept keys: with ground truth class-aware F1, F1 and OMQ, without it what
+    can be counted (duplicate pairs, label flips, objects). The legend sits outside the data."""
+    from matplotlib.ticker import MaxNLocator
+
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 5), dpi=100)
-    groups: dict[str, list[tuple[float, float]]] = {}
-    settings = ("preset", "label_policy", "association", "iou", "dmin", "dmax")
-    varies = [k for k in settings if len({str(r.get(k)) for r in rows}) > 1]
-    for r in rows:
-        if r.get(metric) is None:
-            continue
-        key = " / ".join(f"{r[k]}" if k in ("preset", "label_policy", "association") else
-                         f"{k} {r[k]:g}" for k in varies) or f"{r['label_policy']}"  # fmt: skip
-        groups.setdefault(key, []).append((r["alpha"], r[metric]))
-    for key, pts in sorted(groups.items()):
-        pts.sort()
-        xs, ys = zip(*pts, strict=True)
-        ax.plot(xs, ys, "o-", ms=3, label=key)
-    ax.set_xlabel("alpha (weight of the class probability in S_obj)")
-    ax.set_ylabel(metric)
-    ax.grid(True, lw=0.3)
-    ax.legend(fontsize=7)
+    with_gt = metric not in ("self_duplicates", "objects")
+    metrics = (
+        ["class_f1", "f1", "omq"] if with_gt else ["self_duplicates", "label_flips", "objects"]
+    )
+    metrics = [m for m in metrics if any(r.get(m) is not None for r in rows)]
+    varies = [
+        k
+        for k in (*NUMERIC_SETTINGS, *CATEGORICAL_SETTINGS)
+        if len({str(r.get(k)) for r in rows}) > 1
+    ]
+    numeric = [k for k in varies if k in NUMERIC_SETTINGS]
+    # x: the numeric setting with the most values (else each setting a point on its own)
+    x_key = max(numeric, key=lambda k: len({r[k] for r in rows})) if numeric else None
+    others = [k for k in varies if k != x_key]
+
+    def label(r: dict) -> str:
+        parts = [f"{k} {r[k]:g}" if k in NUMERIC_SETTINGS else str(r[k]) for k in others]
+        return " / ".join(parts) or str(r.get("label_policy", "setting"))
+
+    fig, axes = plt.subplots(len(metrics), 1, figsize=(8, 2.2 * len(metrics) + 0.8), dpi=100,
+                             sharex=True, squeeze=False)  # fmt: skip
+    names = sorted({label(r) for r in rows}) if x_key else [label(r) for r in rows]
+    for ax, m in zip(axes[:, 0], metrics, strict=True):
+        values = [r[m] for r in rows if r.get(m) is not None]
+        if x_key:
+            for i, name in enumerate(names):
+                pts = sorted(
+                    (r[x_key], r[m]) for r in rows if label(r) == name and r.get(m) is not None
+                )
+                if pts:
+                    xs, ys = zip(*pts, strict=True)
+                    # Lines that coincide stay visible: each has its own marker and dash.
+                    style = {"marker": "osD^v<>"[i % 7], "ls": ("-", "--", ":", "-.")[i % 4]}
+                    ax.plot(xs, ys, ms=4, alpha=0.85, label=name, **style)
+        else:
+            ax.plot(range(len(rows)), [r.get(m) for r in rows], "o", ms=5)
+        same = " (the same for every setting)" if len(set(values)) == 1 else ""
+        ax.set_ylabel(METRIC_NAMES.get(m, m), fontsize=8)
+        ax.set_title(METRIC_NAMES.get(m, m) + same, fontsize=8, loc="left")
+        if m in ("self_duplicates", "label_flips", "objects"):  # counts: from 0, whole numbers
+            ax.set_ylim(0, max(values, default=0) * 1.15 + 1)
+            ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+        else:  # scores in [0, 1]
+            ax.set_ylim(0, 1.02)
+        ax.grid(True, lw=0.3)
+    bottom = axes[-1, 0]
+    if x_key:
+        bottom.set_xlabel(
+            "alpha (weight of the class probability in S_obj)" if x_key == "alpha" else x_key
+        )
+        if len(names) > 1:
+            handles, labels = axes[0, 0].get_legend_handles_labels()
+            fig.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.0, 0.95), fontsize=7)
+    else:
+        bottom.set_xticks(range(len(rows)), names, rotation=30, ha="right", fontsize=7)
+    note = "" if with_gt else " (no ground truth: counts only)"
+    fig.suptitle(f"{title}{note}", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, metadata={"Software": None})
+    fig.savefig(path, metadata={"Software": None}, bbox_inches="tight")
     plt.close(fig)

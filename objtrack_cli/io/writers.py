@@ -95,31 +95,55 @@ class DecisionLog:
         self.f.close()
 
 
-def benchbot_map(objects: list[MapObject], class_names: list[str]) -> dict:
-    """BenchBot semantic-SLAM results: label_probs over class_list, centroid, extent."""
+BENCHBOT_BACKGROUND = "background"  # BenchBot's last class; objtrack gives it no probability
+
+
+def benchbot_map(
+    objects: list[MapObject], class_names: list[str], environment: str = "objtrack"
+) -> dict:
+    """BenchBot semantic-SLAM results (the format of its eval_omq add-on): task and environment
+    details, and per object label_probs over class_list (ending with "background"),
+    centroid, extent.
+
+    label_probs is how often each class was observed, with the map's label (its label
+    policy's decision, also written as "label") the most probable, so the two agree."""
     used = sorted({o.class_name for o in objects} | {c for o in objects for c in o.class_counts})
-    class_list = [c for c in class_names if c in used] + [c for c in used if c not in class_names]
+    classes = [c for c in class_names if c in used] + [c for c in used if c not in class_names]
+    classes = [c for c in classes if c != BENCHBOT_BACKGROUND]
     out = []
     for o in objects:
-        logs = np.array([o.log_probs.get(c, -np.inf) for c in class_list], dtype=float)
-        if np.isfinite(logs).any():
-            p = np.exp(logs - np.nanmax(logs[np.isfinite(logs)]))
-            p[~np.isfinite(p)] = 0
-            p = p / p.sum()
-        else:
-            p = np.array([1.0 if c == o.class_name else 0.0 for c in class_list])
-        # The maintained label is the decision; its probability is the detector's for it.
-        probs = {c: float(v) for c, v in zip(class_list, p, strict=True)}
+        probs = _label_probs(o, classes)
         w, h = o.size
         out.append(
             {
-                "label_probs": [round(probs[c], 6) for c in class_list],
+                "label_probs": [round(probs[c], 6) for c in classes] + [0.0],
                 "label": o.class_name,
                 "centroid": [round(float(v), 6) for v in o.position],
                 "extent": [round(w, 6), round(w, 6), round(h, 6)],
             }
         )
-    return {"objects": out, "class_list": class_list}
+    return {
+        # A recorded bag: nothing steered the robot (passive), poses are its own odometry.
+        "task_details": {
+            "type": "semantic_slam",
+            "control_mode": "passive",
+            "localisation_mode": "dead_reckoning",
+        },
+        "environment_details": {"name": environment, "numbers": [1]},
+        "objects": out,
+        "class_list": [*classes, BENCHBOT_BACKGROUND],
+    }
+
+
+def _label_probs(o: MapObject, classes: list[str]) -> dict[str, float]:
+    counts = {c: float(o.class_counts.get(c, 0)) for c in classes}
+    if not any(counts.values()):
+        counts[o.class_name] = 1.0
+    top = max(n for c, n in counts.items() if c != o.class_name) if len(counts) > 1 else 0.0
+    if counts[o.class_name] <= top:  # the policy chose a class observed no more often
+        counts[o.class_name] = top + 1.0
+    total = sum(counts.values())
+    return {c: n / total for c, n in counts.items()}
 
 
 class McapSink:
@@ -135,7 +159,12 @@ class McapSink:
         about: dict[str, str] | None = None,
     ) -> None:
         """`about`: how the file was made (tool version, bag, parameters), written as the MCAP
-        metadata record "objtrack", which Foxglove lists among the file's metadata."""
+        metadata record "objtrack", which Foxglove lists among the file's metadata.
+
+        Log times are the colour image's header.stamp of each frame (when it was taken), so
+        the file lines up with the source bag's messages. The camera is published as its own
+        frame, `objtrack/<camera frame>` under the world frame, so that the file opens beside
+        the source bag, whose tf tree holds the camera frame under another parent."""
         import foxglove
         from foxglove import messages
         from foxglove.channels import (
@@ -149,9 +178,15 @@ class McapSink:
         self.m = messages
         self.ctx = foxglove.Context()
         self.writer = foxglove.open_mcap(str(path), context=self.ctx)
+        self.world, self.cam = world_frame, f"objtrack/{camera_frame or 'camera'}"
         if about:
+            about = {
+                **about,
+                "log_time": "header.stamp of each frame's colour image",
+                "camera_frame": f"{self.cam} (child of {self.world}; objtrack's own copy "
+                "of the camera, beside the source bag's tf tree)",
+            }
             self.writer.write_metadata("objtrack", about)
-        self.world, self.cam = world_frame, camera_frame or "camera"
         self.scene = SceneUpdateChannel("/objtrack/objects", context=self.ctx)
         self.annotations = ImageAnnotationsChannel("/objtrack/annotations", context=self.ctx)
         self.tf = FrameTransformsChannel("/tf", context=self.ctx)
