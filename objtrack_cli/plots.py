@@ -93,6 +93,13 @@ METRIC_NAMES = {
 
 
 def save_compare_png(path: Path, rows: list[dict], metric: str, title: str = "compare") -> None:
+    plt = _pyplot()
+    fig = compare_figure(rows, metric, title)
+    fig.savefig(path, metadata={"Software": None}, bbox_inches="tight")
+    plt.close(fig)
+
+
+def compare_figure(rows: list[dict], metric: str, title: str = "compare"):
     """The swept settings against the metrics, one panel per metric and one line per setting
     of the other swept keys: with ground truth class-aware F1, F1 and OMQ, without it what
     can be counted (duplicate pairs, label flips, objects). The legend sits outside the data."""
@@ -157,5 +164,4 @@ def save_compare_png(path: Path, rows: list[dict], metric: str, title: str = "co
     note = "" if with_gt else " (no ground truth: counts only)"
     fig.suptitle(f"{title}{note}", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, metadata={"Software": None}, bbox_inches="tight")
-    plt.close(fig)
+    return fig

@@ -1,16 +1,30 @@
-"""Shared fixtures: paths into ../shared (skipped with a reason where absent) and bag builders."""
+"""Shared fixtures: the installed objtrack, paths into ../shared (skipped with a reason where
+absent) and bag builders.
+
+The tests exercise objtrack as installed: `python -m pytest` from the checkout puts the
+checkout first on sys.path, where `import objtrack_cli` would find the source tree instead
+of the installed package (and miss a file the wheel lacks). It is taken off here, before
+anything imports objtrack_cli; with an editable install the package is the checkout anyway.
+"""
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
-import cv2
-import numpy as np
-import pytest
-
-from objtrack_cli.io.bagwriter import BagWriter
-
 ROOT = Path(__file__).resolve().parents[1]
+sys.path[:] = [p for p in sys.path if Path(os.path.abspath(p or ".")).resolve() != ROOT]
+assert "objtrack_cli" not in sys.modules, "objtrack_cli was imported before tests/conftest.py"
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from objtrack_cli.io.bagwriter import BagWriter  # noqa: E402
+
 SHARED = ROOT.parent / "shared"
 TUM = SHARED / "data" / "tum_fr3_cabinet"
 FIXTURES = SHARED / "fixtures" / "bags"
@@ -34,6 +48,27 @@ def fails(args, code: int, *words: str, out: Path | None = None):
     if out is not None:
         assert not out.exists()
     return res
+
+
+def objtrack_command() -> list[str]:
+    """The installed `objtrack` console script (beside this Python), as a user runs it."""
+    script = shutil.which("objtrack", path=str(Path(sys.executable).parent))
+    if script is None:
+        pytest.fail(f"no objtrack console script beside {sys.executable}: is objtrack installed?")
+    return [script]
+
+
+def objtrack(*args, cwd: Path, timeout: float = 300, env: dict | None = None, **kw):
+    """Run the installed command (outside the checkout: `cwd` is a test folder)."""
+    return subprocess.run(
+        [*objtrack_command(), *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "COLUMNS": "80", **(env or {})},
+        **kw,
+    )
 
 
 def need(path: Path) -> Path:

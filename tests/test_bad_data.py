@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from conftest import ROOT, YOLOX, fails, need, write_tum_bag
+from conftest import ROOT, YOLOX, fails, need, objtrack_command, write_tum_bag
 from typer.testing import CliRunner
 
 from objtrack_cli.cli import app
@@ -226,22 +226,22 @@ def test_unreadable_bag_says_permission_denied():
         shutil.copytree(ROOT / "sample_data" / "room_loop", bag)
         for f in bag.iterdir():
             f.chmod(0)
-        cmd = [sys.executable, "-m", "objtrack_cli", "info", str(bag)]
+        cmd = [*objtrack_command(), "info", str(bag)]
         if os.geteuid() == 0:  # root reads anything: ask as nobody
             setpriv = shutil.which("setpriv")
             if setpriv is None:
                 pytest.skip("running as root without setpriv: cannot test a permission error")
             as_nobody = [setpriv, "--reuid=65534", "--regid=65534", "--clear-groups"]
             probe = subprocess.run(
-                [*as_nobody, sys.executable, "-c", "import objtrack_cli"],
+                [*as_nobody, *objtrack_command(), "--version"],
                 capture_output=True,
-                cwd=ROOT,
+                cwd=where,
                 timeout=60,
             )
             if probe.returncode != 0:
                 pytest.skip("the project or its venv is not readable by user nobody here")
             cmd = [*as_nobody, *cmd]
-        res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=120)
+        res = subprocess.run(cmd, capture_output=True, text=True, cwd=where, timeout=120)
         assert res.returncode == 3, res.stderr
         assert "permission denied" in res.stderr.lower() and "Traceback" not in res.stderr
         assert "metadata.yaml" in res.stderr or "room_loop.mcap" in res.stderr
@@ -255,13 +255,13 @@ def test_interrupting_a_real_run_keeps_the_previous_results(tmp_path, sig):
     need(YOLOX)
     bag = ROOT / "sample_data" / "room_loop"
     out = tmp_path / "out"
-    base = [sys.executable, "-m", "objtrack_cli", "run", str(bag), "-o", str(out), "--no-plot"]
-    subprocess.run([*base, "-q"], check=True, cwd=ROOT, timeout=300)
+    base = [*objtrack_command(), "run", str(bag), "-o", str(out), "--no-plot"]
+    subprocess.run([*base, "-q"], check=True, cwd=tmp_path, timeout=300)
     before = (out / "objects.json").read_bytes()
     # A slower run of the same bag (the real detector, with images in the MCAP), stopped midway.
     proc = subprocess.Popen(
         [*base, "--force", "--model", str(YOLOX), "--with-images"],
-        cwd=ROOT,
+        cwd=tmp_path,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

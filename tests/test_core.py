@@ -266,9 +266,10 @@ def test_small_objects_on_a_table_stay_separate():
     assert sorted(o.class_name for o in m.snapshot()) == ["cup", "dining table"]
 
 
-def test_core_imports_no_io():
+def test_core_imports_no_io(tmp_path):
     code = "import sys, objtrack_cli.core as c; bad=[m for m in ('rosbags','mcap','cv2','onnxruntime','typer','foxglove') if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)"
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, cwd=tmp_path)
+    assert res.returncode == 0, res.stdout
 
 
 @settings(max_examples=200, deadline=None)

@@ -10,7 +10,7 @@ import threading
 import time
 
 import pytest
-from conftest import ROOT, YOLOX, need, write_tum_bag
+from conftest import ROOT, YOLOX, need, objtrack_command, write_tum_bag
 from typer.testing import CliRunner
 
 from objtrack_cli.cli import app
@@ -206,8 +206,9 @@ def test_quick_start_command_from_readme(tmp_path):
     run_part = lines[0].split("&&")[-1].strip()
     assert run_part.startswith("objtrack run sample_data/")
     args = run_part.split()[1:]
+    # The installed command, from the checkout (where the README's path is relative to).
     res = subprocess.run(
-        [sys.executable, "-m", "objtrack_cli", *args, "-o", str(tmp_path / "qs")],
+        [*objtrack_command(), *args, "-o", str(tmp_path / "qs")],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -268,8 +269,6 @@ def test_model_in_the_run_decides_as_its_recorded_detections(tmp_path):
 def test_progress_bar_shows_frames_of_the_planned_total(monkeypatch):
     """On a terminal: frames done of those the sync planned (known once pass 1 is over), and
     the objects reported so far."""
-    import sys
-
     from objtrack_cli.cli.progress import ProgressBar
 
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)

@@ -124,8 +124,9 @@ def debug_of(ctx: typer.Context) -> bool:
 Debug = Annotated[bool, typer.Option("--debug", help="Show the traceback of an error.", metavar="")]
 
 
-def command(name: str | None = None) -> Callable[[Callable], Callable]:
-    """Register `fn` as a command: option groups expanded, `--debug`, the error edge."""
+def command(name: str | None = None, on: typer.Typer | None = None) -> Callable:
+    """Register `fn` as a command of `on` (objtrack's app): option groups expanded, `--debug`,
+    the error edge."""
 
     def register(fn: Callable) -> Callable:
         body = expand_groups(fn)
@@ -155,7 +156,7 @@ def command(name: str | None = None) -> Callable[[Callable], Callable]:
         run.__signature__ = sig.replace(parameters=[*params, *extra])
         run.__annotations__ = {p.name: p.annotation for p in [*params, *extra]}
         del run.__wrapped__  # Typer must read the signature above, not fn's
-        app.command(name or fn.__name__, cls=ObjtrackCommand)(run)
+        (on or app).command(name or fn.__name__, cls=ObjtrackCommand)(run)
         return fn
 
     return register

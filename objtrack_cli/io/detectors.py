@@ -27,6 +27,16 @@ IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
 
 
+def ort_errors() -> tuple[type[Exception], ...]:
+    """onnxruntime's own errors (InvalidProtobuf, InvalidArgument, Fail, ...): a model it cannot
+    load or run. Anything else raised around it is a bug."""
+    from onnxruntime.capi import onnxruntime_pybind11_state as state
+
+    return tuple(
+        v for v in vars(state).values() if isinstance(v, type) and issubclass(v, Exception)
+    )
+
+
 @dataclass(frozen=True)
 class Prepared:
     """One image made ready for the network: its input tensors, and what decoding needs."""
@@ -128,7 +138,7 @@ class OnnxDetector:
         t0 = time.perf_counter()
         try:
             outputs = self.session.run(None, prepared.feed)
-        except Exception as err:  # onnxruntime raises its own types
+        except ort_errors() as err:
             h, w = prepared.image_hw
             raise DetectorError(
                 f"{self.path.name}: inference failed on a {w}x{h} image "
@@ -463,7 +473,7 @@ def load_detector(
         session = ort.InferenceSession(
             str(path), sess_options=opts, providers=["CPUExecutionProvider"]
         )
-    except Exception as err:
+    except (*ort_errors(), OSError) as err:
         raise DetectorError(
             f"--model {path}: not a loadable ONNX model ({str(err).splitlines()[0][:200]})"
         ) from err
@@ -484,7 +494,7 @@ def load_detector(
         ]
         try:
             probe = session.run(None, {inp.name: np.zeros(shape, np.float32)})
-        except Exception as err:
+        except ort_errors() as err:
             raise DetectorError(
                 f"--model {path}: a test run failed ({str(err).splitlines()[0][:200]}); pick --model-format"
             ) from err
