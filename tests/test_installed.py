@@ -34,7 +34,7 @@ def test_the_suite_tests_the_installed_package():
     import objtrack_cli
 
     where = Path(objtrack_cli.__file__).resolve()
-    inside = ROOT in where.parents
+    inside = where.parent == ROOT / "objtrack_cli"  # (the venv may live inside the checkout)
     if os.environ.get("CI") or not _editable():
         assert not _editable(), "CI must install objtrack from its wheel, not editable"
         assert not inside, f"the tests imported the checkout ({where}), not the installed wheel"

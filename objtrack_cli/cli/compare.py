@@ -49,10 +49,10 @@ def compare(
         str | None, _swept("--alpha", "Sweep: 0:1:0.1 or 0.2,0.4 (default: the preset's).")
     ] = None,
     label_policy: Annotated[
-        str | None, _swept("--label-policy", f"Comma list of {choices(LABEL_POLICIES)}.")
+        str | None, _swept("--label-policy", f"Comma list, from: {', '.join(LABEL_POLICIES)}.")
     ] = None,
     association: Annotated[
-        str | None, _swept("--association", f"Comma list of {choices(ASSOCIATIONS)}.")
+        str | None, _swept("--association", f"Comma list, from: {', '.join(ASSOCIATIONS)}.")
     ] = None,
     iou: Annotated[str | None, _swept("--iou", "Sweep of the association threshold.")] = None,
     dmin: Annotated[str | None, _swept("--dmin", "Sweep of dmin, metres.")] = None,
