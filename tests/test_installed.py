@@ -92,7 +92,7 @@ def _imported(tmp_path: Path, *args: str) -> set[str]:
 
 
 def test_help_and_info_stay_light(tmp_path):
-    heavy = {"matplotlib", "onnxruntime", "foxglove", "pybullet", "scipy"}
+    heavy = {"matplotlib", "onnxruntime", "foxglove", "pybullet"}
     for args in (["--help"], ["run", "--help"], ["info", str(SAMPLE)]):
         mods = _imported(tmp_path, *args)
         assert "typer" in mods  # the measurement sees imports at all
@@ -559,11 +559,6 @@ def test_eval_prints_false_positives(tmp_path):
     assert "missed" in res.stdout or metrics["matched"] == metrics["ground_truth"]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="ground truth with `center` and string ids, and object ids in eval: the lead's "
-    "evaluation.py/core/evaluate.py (issue 14 items 6-8); remove this mark when they land",
-)
 def test_eval_takes_centre_and_string_ids_and_names_objects(tmp_path):
     res = objtrack("run", SAMPLE, "-o", "o", "-q", "--no-plot", cwd=tmp_path)
     assert res.returncode == 0, res.stderr

@@ -66,18 +66,23 @@ def print_metrics(metrics: dict, gate: float) -> None:
 
     con = Console()
     table = Table(title="ground-truth objects", show_edge=False)
-    for col in ("gt", "class", "object", "as", "distance m", "quality"):
+    omq_pairs = any("omq_object_id" in r for r in metrics["per_object"])
+    cols = ["gt", "class", "object", "as", "distance m", *(["OMQ pair"] * omq_pairs), "quality"]
+    for col in cols:
         table.add_column(col, justify="right" if col in ("distance m", "quality") else "left")
     for r in metrics["per_object"]:
         matched = r.get("map_class") is not None
-        table.add_row(
+        row = [
             str(r["gt_id"]),
-            r["gt_class"],
+            r["gt_class"] + (" (difficult)" if r.get("difficult") else ""),
             _object(r) if matched else "missed",
             r["map_class"] or "",
             "" if r["distance"] is None else f"{r['distance']:.2f}",
-            f"{r['quality']:.2f}",
-        )
+        ]
+        if omq_pairs:  # OMQ pairs by quality, not by distance: its partner may differ
+            pair = r.get("omq_object_id")
+            row.append("" if pair is None else f"#{pair}")
+        table.add_row(*row, f"{r['quality']:.2f}")
     con.print(table)
     false_positives = metrics.get("false_positives")
     if false_positives:

@@ -13,7 +13,7 @@ from objtrack_cli.cli.options import Force, OptionGroup, Quiet, choices, option
 from objtrack_cli.cli.progress import ProgressBar
 from objtrack_cli.errors import ConfigError
 
-SCENARIOS = ("paper-approach", "room-loop")  # sim/simulate.SCENARIOS (kept light for --help)
+SCENARIOS = ("paper-approach", "room-loop", "kitchen")  # sim/simulate.SCENARIOS (light for --help)
 FORMATS = ("ros2-mcap", "ros2-db3", "ros1")  # io/bagwriter.FORMATS
 _sim = "Simulated detector"
 
