@@ -5,6 +5,7 @@ Each case builds its own bag folder in tmp_path and checks that every byte of it
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
 import shutil
@@ -157,3 +158,25 @@ def test_file_output_is_atomic_and_refuses_folders(tmp_path, monkeypatch):
     ):
         pass
     assert sorted(os.listdir(tmp_path)) == ["d", "dets.jsonl"]
+
+
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EDQUOT, errno.EROFS])
+def test_a_full_disk_while_writing_is_an_output_error(tmp_path, code):
+    """What only writing can fail with is exit 6 with nothing left, whichever writer met it."""
+    from objtrack_cli.errors import OutputError
+
+    out = tmp_path / "out"
+    with (
+        pytest.raises(OutputError, match=r"cannot write .*no partial results") as info,
+        atomic_output(out, False) as tmp,
+    ):
+        (tmp / "objects.json").write_text("{")
+        raise OSError(code, os.strerror(code))  # as a write() on a full disk raises it
+    assert info.value.exit_code == 6
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+    # An OSError naming a file of the output (permission denied there) is the output's too.
+    with pytest.raises(OutputError), atomic_output(out, False) as tmp:
+        raise PermissionError(errno.EACCES, "Permission denied", str(tmp / "map.png"))
+    # Reading an input is not: that error goes on as it was raised.
+    with pytest.raises(FileNotFoundError), atomic_output(out, False):
+        (tmp_path.parent / "no-such-input").read_bytes()

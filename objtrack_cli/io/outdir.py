@@ -14,6 +14,7 @@ Every command that writes (run, detect, compare, simulate) goes through `atomic_
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import shutil
@@ -165,12 +166,29 @@ def atomic_output(
             (tmp / MARKER).write_text(json.dumps(marker or {"written_by": "objtrack"}) + "\n")
             tmp.chmod(0o755)  # mkdtemp makes it private; results are ordinary files
         _replace(work, target, parent, name)
-    except BaseException:
+    except BaseException as err:
         shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(err, OSError) and _while_writing(err, tmp, target):
+            raise OutputError(
+                f"cannot write {out}: {err.strerror or err}; no partial results were left"
+            ) from err
         raise
     finally:
         if kind == "file":
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+# Errors only writing can give: a full disk or quota, a file too large, a read-only file system.
+_WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS}
+
+
+def _while_writing(err: OSError, tmp: Path, target: Path) -> bool:
+    """Whether an OSError inside the command came from writing its output (exit 6), not from
+    reading its inputs (their readers say so themselves)."""
+    if err.errno in _WRITE_ERRNOS:
+        return True
+    where = Path(os.path.abspath(err.filename)) if isinstance(err.filename, str) else None
+    return where is not None and (_inside(where, tmp) or _inside(where, target))
 
 
 def _replace(work: Path, target: Path, parent: Path, name: str) -> None:
