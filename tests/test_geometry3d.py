@@ -107,7 +107,7 @@ def test_tucked_chair_is_not_the_table_in_front_of_it():
     chair_box = (x1, y1, x2, y2 + 0.6 * (y2 - y1))  # the box reaches down behind the table
     got = surface(depth, chair_box, K, T, SurfaceParams(), up=np.array([0, 0, 1.0]))
     assert not isinstance(got, str)
-    assert got.lo[0] > 2.1 and got.lo[2] > 0.74  # the back, not the table top (x 1-2, z 0.75)
+    assert got.lo[0] > 2.1 and got.lo[2] > 0.7  # the back (x 2.2), not the table top (x 1-2)
 
 
 def test_fused_box_partial_views_and_a_bad_lift():

@@ -177,7 +177,12 @@ class MapObject:
         if not total:
             return {self.class_name: min(max(self.s_poc, 0.0), 1.0)}
         exists = total / (total + EXISTENCE_PRIOR)
-        return {k: exists * n / total for k, n in sorted(self.class_counts.items())}
+        counts = dict(self.class_counts)
+        others = max((n for c, n in counts.items() if c != self.class_name), default=0)
+        if counts.get(self.class_name, 0) <= others:  # the policy chose a less observed class:
+            counts[self.class_name] = others + 1  # it stays the peak, as the map says
+        share = sum(counts.values())
+        return {k: exists * n / share for k, n in sorted(counts.items())}
 
     def to_dict(self, world_frame: str) -> dict:
         lo, hi = self.bounds()
