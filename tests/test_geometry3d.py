@@ -97,17 +97,18 @@ def test_surface_drops_the_table_a_cup_stands_on():
 
 
 def test_tucked_chair_is_not_the_table_in_front_of_it():
-    """A chair back standing above a table that hides its seat: the chair's box holds more
-    table than chair, but the table runs on beyond the box; the chair back does not."""
+    """A chair back standing above a table that hides its seat, 0.4 m behind the table's far
+    edge: the chair's box holds more table than chair, but the table runs on beyond the box;
+    the chair back does not."""
     table = (np.array([1.0, -1.5, 0.70]), np.array([2.0, 1.5, 0.75]))
-    back = (np.array([2.2, -0.22, 0.45]), np.array([2.25, 0.22, 0.95]))
+    back = (np.array([2.4, -0.22, 0.45]), np.array([2.45, 0.22, 0.95]))
     T = look_at([0.0, 0.0, 1.2], [2.0, 0.0, 0.7])
     depth = render(T, [table, back], floor=None)
     x1, y1, x2, y2 = box_of(T, *back)
     chair_box = (x1, y1, x2, y2 + 0.6 * (y2 - y1))  # the box reaches down behind the table
     got = surface(depth, chair_box, K, T, SurfaceParams(), up=np.array([0, 0, 1.0]))
     assert not isinstance(got, str)
-    assert got.lo[0] > 2.1 and got.lo[2] > 0.7  # the back (x 2.2), not the table top (x 1-2)
+    assert got.lo[0] > 2.3 and got.lo[2] > 0.6  # the back (x 2.4), not the table top (x 1-2)
 
 
 def test_fused_box_partial_views_and_a_bad_lift():

@@ -39,8 +39,6 @@ class SurfaceParams:
     max_depth: float = 10.0
     gap: float = 0.02  # metres of depth step between grid neighbours that ends a surface ...
     gap_rel: float = 0.01  # ... plus this share of the depth, per pixel of grid spacing
-    max_step: float = 0.05  # metres: the step never exceeds this ...
-    max_step_rel: float = 0.05  # ... plus this share of the depth
     depth_span: float = 1.0  # the kept layer is at most this many times the box's larger side deep
     min_span: float = 0.15  # metres, at least
     quantile: float = 0.05  # box = [q, 1 - q] quantiles of the points per axis
@@ -111,13 +109,7 @@ def surface(
     if n_valid < params.min_points:
         return "no valid depth in box"
     z_box = z[valid & in_box]
-    z_mid_box = _median(z_box)
-    # A slanted surface steps further between samples the sparser the grid; two surfaces a
-    # hand apart must still separate: at most `max_step` + `max_step_rel` of the depth.
-    step = min(
-        s * (params.gap + params.gap_rel * z_mid_box),
-        params.max_step + params.max_step_rel * z_mid_box,
-    )
+    step = s * (params.gap + params.gap_rel * _median(z_box))
     labels = _regions(z, valid, step)
     # Step 3: the surface that fills the box and stays in it.
     inside = np.bincount(labels[in_box & valid], minlength=labels.max() + 1).astype(np.float64)
