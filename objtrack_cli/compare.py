@@ -134,23 +134,40 @@ def run_setting(
     return row
 
 
-def _job(args):
-    return run_setting(*args)
+def collect_task(given, settings: RunSettings, lifts: list[MapParams], gt_path):
+    """A bag's piece of a compare (here or on a worker): its cached frames, and (class names,
+    info, ground truth) -- the frames stay where they were made for the settings' pieces."""
+    from objtrack_cli.remote import local_input
+
+    with local_input(given) as bag:
+        frames, names, info = collect(bag, settings, lifts)
+        path = Path(gt_path) if gt_path else find_gt(bag)
+        gt = load_gt(path) if path else None
+    return frames, (names, info, gt)
+
+
+def settings_task(frames, params: list[MapParams], class_names, gt, gate, up) -> list[dict]:
+    """A chunk of the sweep over one bag's cached frames: a row per setting."""
+    return [run_setting(frames, p, class_names, gt, gate, up) for p in params]
 
 
 def compare(
-    bags: list[Path],
+    bags: list[Path | str],
     settings: RunSettings,
     grid: dict[str, list],
     gt_paths: list[Path | None],
     gate: float,
     jobs: int = 1,
     bases: dict[str, MapParams] | None = None,
+    executor=None,
 ) -> list[dict]:
     """Rows of metrics, one per bag and setting (plus '(all)' rows for several bags).
 
     `bases` are the starting parameters by preset name (default: the settings' own); the
-    sweep `grid` is applied on top of each.
+    sweep `grid` is applied on top of each. Each bag is read once (a piece of `executor`,
+    else of a local one with `jobs` processes), then its settings are evaluated in chunks
+    (pieces too) as soon as its frames are there; the rows come out in the same order
+    whatever ran them.
     """
     bases = bases or {settings.preset: settings.params}
     keys = sorted(grid)
@@ -165,20 +182,15 @@ def compare(
                 param_sets.append((name, base.with_(**combo)))
             except ConfigError as err:
                 raise ConfigError(f"sweep setting {combo}: {err}") from err
-    lifts = [p for _, p in param_sets]
-    rows = []
-    for bag, gt_path in zip(bags, gt_paths, strict=True):
-        frames, names, info = collect(bag, settings, lifts)
-        gt = load_gt(gt_path) if gt_path else None
-        tasks = [(frames, p, names, gt, gate, info["up"]) for _, p in param_sets]
-        if jobs > 1 and len(tasks) > 1:
-            from concurrent.futures import ProcessPoolExecutor
+    if executor is None:
+        from objtrack_cli.executors import ExecutorOptions, executor_for
 
-            with ProcessPoolExecutor(max_workers=jobs) as pool:
-                results = list(pool.map(_job, tasks, chunksize=max(1, len(tasks) // (4 * jobs))))
-        else:
-            results = [_job(t) for t in tasks]
-        for (name, p), res in zip(param_sets, results, strict=True):
+        with executor_for(ExecutorOptions(jobs=jobs), max(len(bags), len(param_sets))) as ex:
+            return compare(bags, settings, grid, gt_paths, gate, jobs, bases, ex)
+    results, infos = _sweep(executor, bags, settings, [p for _, p in param_sets], gt_paths, gate)
+    rows = []
+    for b, bag in enumerate(bags):
+        for j, (name, p) in enumerate(param_sets):
             row = {
                 "bag": str(bag),
                 "preset": name,
@@ -190,12 +202,44 @@ def compare(
                 "dmax": p.dmax,
                 "lift": p.lift,
             }
-            row.update(res)
-            row["frames"] = info["frames"]
+            row.update(results[b, j])
+            row["frames"] = infos[b]["frames"]
             rows.append(row)
     if len(bags) > 1:
         rows += aggregate(rows)
     return rows
+
+
+def _sweep(ex, bags, settings, params, gt_paths, gate) -> tuple[dict, dict]:
+    """Every (bag, setting) result, and each bag's info: bags read at most `ex.workers` at a
+    time (their frames held meanwhile), each bag's settings in chunks once it is read."""
+    size = max(1, len(params) // (4 * ex.workers))
+    chunks = [list(range(i, min(i + size, len(params)))) for i in range(0, len(params), size)]
+    todo = list(enumerate(bags))[::-1]
+    running: dict = {}
+    results: dict = {}
+    infos: dict = {}
+    while todo or running:
+        while todo and sum(kind == "collect" for kind, *_ in running.values()) < ex.workers:
+            b, bag = todo.pop()
+            gt = None if gt_paths[b] is None else str(gt_paths[b])
+            task = ex.submit(collect_task, bag, settings, params, gt, keep=True, detector=True)
+            running[task] = ("collect", b)
+        task, result = ex.wait_any()
+        kind, b, *chunk = running.pop(task)
+        if kind == "collect":
+            frames, (names, info, gt) = result
+            infos[b] = info
+            for c in chunks:
+                part = [params[j] for j in c]
+                running[ex.submit(settings_task, frames, part, names, gt, gate, info["up"])] = (
+                    "settings",
+                    b,
+                    c,
+                )
+        else:
+            results.update({(b, j): row for j, row in zip(chunk[0], result, strict=True)})
+    return results, infos
 
 
 SETTING_KEYS = ("preset", "alpha", "label_policy", "association", "iou", "dmin", "dmax", "lift")
@@ -260,7 +304,11 @@ def write_outputs(out: Path, rows: list[dict]) -> None:
     save_compare_png(out / "compare.png", pool, best_metric(rows), title)
 
 
-def gt_for(bags: list[Path], gt: Path | None) -> list[Path | None]:
+def gt_for(bags: list[Path | str], gt: Path | None) -> list[Path | None]:
+    """--gt for every bag, else each bag's sidecar (a bag given as a URL: the sidecar beside
+    it is copied with it and found there)."""
+    from objtrack_cli.remote import is_url
+
     if gt is not None:
         return [gt] * len(bags)
-    return [find_gt(b) for b in bags]
+    return [None if is_url(b) else find_gt(b) for b in bags]

@@ -330,15 +330,19 @@ def run_bag(
     settings: RunSettings,
     outputs: OutputOptions,
     progress: Progress | None = None,
+    shown: tuple[str, str] | None = None,
 ) -> dict:
-    """The main job for one bag; writes OUT atomically and returns the summary."""
+    """The main job for one bag; writes OUT atomically and returns the summary.
+
+    `shown`: the (bag, output) to record instead of the local paths, for a bag copied here
+    from a URL and an output uploaded after (remote.py)."""
     started = time.perf_counter()
     timing: Counter = Counter()
     digest = in_background(file_digest, Path(bag_path))
     plotter = MapPlotter() if outputs.plot else None  # imports matplotlib meanwhile
     try:
         return _run_bag(
-            bag_path, out, settings, outputs, progress, started, timing, digest, plotter
+            bag_path, out, settings, outputs, progress, started, timing, digest, plotter, shown
         )
     finally:
         if plotter is not None:
@@ -355,7 +359,9 @@ def _run_bag(
     timing: Counter,
     digest: Future,
     plotter: MapPlotter | None,
+    shown: tuple[str, str] | None = None,
 ) -> dict:
+    bag_name, out_name = shown or (str(bag_path), str(out))
     d = settings.detection
     inputs = [Path(bag_path), *(Path(p) for p in (d.model, d.labels, d.detections) if p)]
     marker = {"written_by": "objtrack", "version": __version__, "command": "run"}
@@ -367,7 +373,7 @@ def _run_bag(
         s = source.streams
         about = {
             "objtrack": __version__,
-            "bag": str(bag_path),
+            "bag": bag_name,
             "preset": settings.preset,
             "detections": dets.describe,
             "parameters": json.dumps(settings.to_dict(), sort_keys=True),
@@ -457,8 +463,8 @@ def _run_bag(
         elapsed = time.perf_counter() - started
         report = source.report()
         summary = {
-            "bag": str(bag_path),
-            "out": str(out),
+            "bag": bag_name,
+            "out": out_name,
             "frames": done,
             "frames_planned": total,
             "frames_dropped": sum(source.drops.values()),
@@ -474,7 +480,7 @@ def _run_bag(
         run = {
             "summary": summary,
             "parameters": settings.to_dict(),
-            "inputs": [digest.result()],
+            "inputs": [{**digest.result(), "path": bag_name}],
             "versions": versions(),
             "bag": {
                 "kind": bag.kind,

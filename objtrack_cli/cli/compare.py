@@ -9,10 +9,11 @@ from typing import Annotated
 
 import typer
 
-from objtrack_cli.cli.app import command
+from objtrack_cli.cli.app import command, debug_of
 from objtrack_cli.cli.options import (
     Config,
     DetectorFlags,
+    ExecutorFlags,
     Force,
     RecordedFlags,
     StreamFlags,
@@ -32,18 +33,19 @@ def _swept(flag: str, help: str):
 
 @command()
 def compare(
+    ctx: typer.Context,
     bags: Annotated[
-        list[Path], typer.Argument(metavar="BAG...", help="Bags to compare settings on.")
+        list[str], typer.Argument(metavar="BAG...", help="Bags (or URLs) to compare settings on.")
     ],
     out: Annotated[
-        Path,
+        str,
         option(
             "-o",
             "--out",
             metavar="DIR",
-            help="Folder for compare.csv, compare.json and compare.png.",
+            help="Folder (or URL) for compare.csv, compare.json and compare.png.",
         ),
-    ] = Path("objtrack-compare"),
+    ] = "objtrack-compare",
     force: Force = False,
     alpha: Annotated[
         str | None, _swept("--alpha", "Sweep: 0:1:0.1 or 0.2,0.4 (default: the preset's).")
@@ -79,21 +81,26 @@ def compare(
         float, option("--gate", metavar="M", help="Match and duplicate gate, metres.")
     ] = 0.5,
     jobs: Annotated[
-        int,
-        option("--jobs", "-j", metavar="N", help="Settings evaluated in parallel processes."),
-    ] = 1,
+        int | None,
+        option(
+            "--jobs", "-j", metavar="N", help="Bags and settings evaluated in parallel processes."
+        ),
+    ] = None,
     json_out: Annotated[bool, option("--json", help="Print the rows as JSON.")] = False,
     config: Config = None,
     *,
     detector: DetectorFlags,
     recorded: RecordedFlags,
     streams: StreamFlags,
+    execution: ExecutorFlags,
 ) -> None:
     """Which setting to trust on your data: sweep alpha, label policies, associations (cross product)."""
     from objtrack_cli import __version__
     from objtrack_cli import compare as cmp
     from objtrack_cli.errors import ConfigError
+    from objtrack_cli.executors import executor_for
     from objtrack_cli.io.outdir import atomic_output
+    from objtrack_cli.remote import is_url, local_output
 
     if gate <= 0:
         raise ConfigError("--gate must be positive")
@@ -117,12 +124,22 @@ def compare(
     for name in names[1:]:
         bases.setdefault(name, settings_from(config, name).params)
     settings_count = len(bases) * math.prod(len(v) for v in grid.values())
-    jobs = jobs_for(jobs, settings_count)
+    pieces = max(settings_count, len(bags))
+    jobs = None if jobs is None else jobs_for(jobs, pieces)
+    bags = [b if is_url(b) else Path(b) for b in bags]
+    out = out if is_url(out) else Path(out)
     d = settings.detection
-    inputs = [*bags, gt, config, *(Path(p) for p in (d.model, d.labels, d.detections) if p)]
+    local = [b for b in bags if not is_url(b)]
+    inputs = [*local, gt, config, *(Path(p) for p in (d.model, d.labels, d.detections) if p)]
     marker = {"written_by": "objtrack", "version": __version__, "command": "compare"}
-    with atomic_output(out, force, inputs, marker=marker) as tmp:
-        rows = cmp.compare(bags, settings, grid, cmp.gt_for(bags, gt), gate, jobs, bases)
+    execute = execution.options(jobs, settings, debug_of(ctx))
+    with (
+        local_output(out, force) as target,
+        atomic_output(target, force, inputs, marker=marker) as tmp,
+        executor_for(execute, pieces) as ex,
+    ):
+        gts = cmp.gt_for(bags, gt)
+        rows = cmp.compare(bags, settings, grid, gts, gate, bases=bases, executor=ex)
         best = cmp.mark_best(rows)
         cmp.write_outputs(tmp, rows)
     if json_out:

@@ -3,69 +3,175 @@
 from __future__ import annotations
 
 import json
+import traceback
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from objtrack_cli.cli.app import command
-from objtrack_cli.cli.options import DetectorFlags, Force, Quiet, StreamFlags, option, settings_from
-from objtrack_cli.cli.progress import ProgressBar
+from objtrack_cli.cli.app import command, debug_of
+from objtrack_cli.cli.options import (
+    DetectorFlags,
+    ExecutorFlags,
+    Force,
+    Quiet,
+    StreamFlags,
+    jobs_for,
+    option,
+    settings_from,
+)
+from objtrack_cli.cli.progress import BagsBar, ProgressBar
 from objtrack_cli.errors import ConfigError
 
 
 @command()
 def detect(
-    bag: Annotated[Path, typer.Argument(metavar="BAG", help="Bag to run the detector on.")],
+    ctx: typer.Context,
+    bags: Annotated[
+        list[str], typer.Argument(metavar="BAG...", help="Bags (or URLs) to run the detector on.")
+    ],
     output: Annotated[
-        Path,
-        option("-o", "--output", metavar="FILE.jsonl", help="Detections JSON Lines file to write."),
+        str,
+        option(
+            "-o",
+            "--output",
+            metavar="FILE.jsonl",
+            help="Detections JSON Lines file to write (a path or URL); several bags: a folder "
+            "that gets <bag>.jsonl for each.",
+        ),
     ],
     force: Force = False,
     quiet: Quiet = False,
+    json_out: Annotated[
+        bool,
+        option("--json", help="Print one JSON line per bag on stdout as each finishes."),
+    ] = False,
+    jobs: Annotated[
+        int | None,
+        option("--jobs", "-j", metavar="N", help="Bags processed in parallel processes."),
+    ] = None,
     *,
     detector: DetectorFlags,
     streams: StreamFlags,
+    execution: ExecutorFlags,
 ) -> None:
     """Run a detector once and save its detections, so that `run` and `compare` can reuse them."""
+    from objtrack_cli.cli.run import failed_result, tally, worst
+    from objtrack_cli.executors import SerialExecutor, each, executor_for
+    from objtrack_cli.remote import bag_stem, join
+
+    if detector.model is None:
+        raise ConfigError("detect runs a model: pass --model MODEL.onnx")
+    jobs = None if jobs is None else jobs_for(jobs, len(bags))
+    settings = settings_from(None, None, detector, streams)
+    debug = debug_of(ctx)
+    if len(bags) == 1:
+        targets = [output]
+    else:
+        names = [bag_stem(b) for b in bags]
+        if len(set(names)) != len(names):
+            names = [f"{i:02d}_{n}" for i, n in enumerate(names)]
+        targets = [join(output, f"{n}.jsonl") for n in names]
+    work = list(zip(bags, targets, strict=True))
+    results: list[dict] = []
+
+    def report(i: int, result: dict) -> None:
+        results.append(result)
+        if json_out:
+            typer.echo(json.dumps(result, sort_keys=True))
+        if not result["ok"] or not (quiet or json_out):
+            where = f"bag {i}/{len(work)}: " if len(work) > 1 else ""
+            typer.echo(_line(result, where), err=True)
+
+    def here(i: int, given: str, target) -> dict:
+        bar = ProgressBar(quiet or json_out, "detect", "detections")
+        return detect_one(given, target, settings, force, debug, bar)
+
+    with executor_for(execution.options(jobs, settings, debug), len(work)) as ex:
+        if isinstance(ex, SerialExecutor):
+            for i, result in each(ex, here, [(i, *w) for i, w in enumerate(work)]):
+                report(i + 1, result)
+        else:
+            items = [(given, target, settings, force, debug) for given, target in work]
+            with BagsBar(quiet or json_out, f"detect on {ex.kind}", len(work)) as bar:
+                lost = lambda i, err: failed_result(*work[i], err)  # noqa: E731
+                for i, result in each(ex, detect_one, items, detector=True, lost=lost):
+                    report(i + 1, result)
+                    bar.advance(result["ok"])
+    if len(work) > 1 and not quiet:
+        typer.echo(tally(results), err=True)
+    code = worst(results, strict=False)
+    if code:
+        raise typer.Exit(code)
+
+
+def detect_one(given: str, output, settings, force: bool, debug: bool, bar=None) -> dict:
+    """One bag's detections into `output` (here or on a worker): what it did, or what went
+    wrong; never raises for one bag's failure."""
+    try:
+        return {**_detect(given, output, settings, force, bar), "ok": True, "error": None}
+    except Exception as err:  # one bag's failure, bug or not, must not stop the others
+        if debug:
+            traceback.print_exc()
+        from objtrack_cli.cli.run import failed_result
+
+        return failed_result(given, output, err)
+
+
+def _detect(given: str, output, settings, force: bool, bar) -> dict:
     from collections import Counter
-    from contextlib import closing
+    from contextlib import closing, nullcontext
 
     from objtrack_cli.io.outdir import atomic_output
     from objtrack_cli.io.recorded import detection_to_json
     from objtrack_cli.pipeline import frames_with_detections, opened
+    from objtrack_cli.remote import local_input, local_output
 
-    if detector.model is None:
-        raise ConfigError("detect runs a model: pass --model MODEL.onnx")
-    settings = settings_from(None, None, detector, streams)
-    inputs = [bag, detector.model, detector.labels]
+    d = settings.detection
     with (
-        atomic_output(output, force, inputs, kind="file") as tmp,
-        opened(bag, settings) as (_, src, dets),
+        local_output(output, force, kind="file") as target,
+        local_input(given) as bag,
     ):
-        n = 0
-        frames = frames_with_detections(src, dets, Counter(), need_depth=False)
+        inputs = [bag, Path(d.model), Path(d.labels) if d.labels else None]
         with (
-            closing(frames),
-            tmp.open("w") as f,
-            ProgressBar(quiet, "detect", "detections") as tick,
+            atomic_output(target, force, inputs, kind="file") as tmp,
+            opened(bag, settings) as (_, src, dets),
         ):
-            tick(0, len(src), 0)
-            for done, (frame, found) in enumerate(frames, 1):
-                n += len(found)
-                row = {
-                    "stamp_ns": frame.stamp_ns,
-                    "width": frame.width,
-                    "height": frame.height,
-                    "detections": [detection_to_json(d) for d in found],
-                }
-                f.write(json.dumps(row) + "\n")
-                tick(done, len(src), n)
-    t = dets.detector.timing
-    if not quiet:
-        dropped = sum(src.drops.values())
-        typer.echo(
-            f"{bag.name}: {t['frames']} frames ({dropped} dropped), {n} detections, "
-            f"{1000 * t['model'] / max(t['frames'], 1):.1f} ms/frame in the model -> {output}",
-            err=True,
-        )
+            n = 0
+            frames = frames_with_detections(src, dets, Counter(), need_depth=False)
+            with closing(frames), tmp.open("w") as f, bar or nullcontext(None) as tick:
+                tick = tick or (lambda *_: None)
+                tick(0, len(src), 0)
+                for done, (frame, found) in enumerate(frames, 1):
+                    n += len(found)
+                    row = {
+                        "stamp_ns": frame.stamp_ns,
+                        "width": frame.width,
+                        "height": frame.height,
+                        "detections": [detection_to_json(d) for d in found],
+                    }
+                    f.write(json.dumps(row) + "\n")
+                    tick(done, len(src), n)
+        t = dets.detector.timing
+    return {
+        "bag": given,
+        "out": str(output),
+        "exit_code": 0,
+        "frames": t["frames"],
+        "frames_dropped": sum(src.drops.values()),
+        "detections": n,
+        "model_ms_per_frame": round(1000 * t["model"] / max(t["frames"], 1), 3),
+    }
+
+
+def _line(result: dict, where: str) -> str:
+    from objtrack_cli.cli.app import format_error
+
+    if not result["ok"]:
+        return format_error(result["error"], result.get("internal_error", False), where)
+    name = Path(str(result["bag"])).name
+    return (
+        f"{where}{name}: {result['frames']} frames ({result['frames_dropped']} dropped), "
+        f"{result['detections']} detections, {result['model_ms_per_frame']:.1f} ms/frame in the "
+        f"model -> {result['out']}"
+    )

@@ -46,6 +46,7 @@ def _panel(name: str):
 
 
 _streams, _detector, _map = _panel("Streams"), _panel("Detections"), _panel("Map")
+_execution = _panel("Execution")
 
 # ---------------------------------------------------------------- options of one line
 Force = Annotated[bool, option("--force", help="Replace an output objtrack wrote before.")]
@@ -350,6 +351,51 @@ class MapFlags(OptionGroup):
         out = super().settings()
         del out["preset"]  # build_settings takes it apart
         return out
+
+
+@dataclass(frozen=True)
+class ExecutorFlags(OptionGroup):
+    """Where the bags run (objtrack_cli/executors.py): this machine's processes or Ray."""
+
+    executor: Annotated[
+        str,
+        _execution(
+            "--executor",
+            metavar="NAME",
+            help="local (default: --jobs processes here) or ray (one Ray task per bag).",
+        ),
+    ] = "local"
+    ray_address: Annotated[
+        str | None,
+        _execution(
+            "--ray-address",
+            metavar="ADDRESS",
+            help="Ray cluster to join, host:port or ray://host:10001 (default: RAY_ADDRESS, "
+            "else a local Ray instance started for the command with --jobs CPUs).",
+        ),
+    ] = None
+    ray_gpus_per_task: Annotated[
+        float,
+        _execution(
+            "--ray-gpus-per-task",
+            metavar="N",
+            help="GPUs each task that runs --model asks Ray for (0.25: four share one GPU).",
+        ),
+    ] = 0.0
+
+    def options(self, jobs: int | None, settings, debug: bool = False):
+        """The executors.ExecutorOptions these flags, --jobs and a detector's --threads ask."""
+        from objtrack_cli.executors import ExecutorOptions
+
+        model = settings.detection.model is not None
+        return ExecutorOptions(
+            kind=self.executor,
+            jobs=jobs,
+            address=self.ray_address,
+            gpus_per_task=self.ray_gpus_per_task,
+            cpus_per_task=max(1, settings.detection.threads or 1) if model else 1,
+            debug=debug,
+        )
 
 
 def settings_from(config: Path | None, preset: str | None, *groups: OptionGroup):

@@ -54,3 +54,48 @@ class ProgressBar:
     def __exit__(self, *exc):
         if self.enabled:
             self.bar.stop()
+
+
+class BagsBar:
+    """A rich progress bar over the bags of a batch, on a terminal only: bags finished of the
+    total and how many failed (the executor runs them anywhere; this counts what came back)."""
+
+    def __init__(self, quiet: bool, what: str, total: int) -> None:
+        self.enabled = not quiet and sys.stderr.isatty()
+        self.what, self.total = what, total
+        self.done = self.failed = 0
+
+    def __enter__(self):
+        if self.enabled:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+            )
+
+            self.bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("bags {task.fields[failed]}"),
+                TimeElapsedColumn(),
+                console=Console(stderr=True),  # stdout keeps the --json lines
+                transient=True,
+            )
+            self.bar.start()
+            self.task = self.bar.add_task(self.what, total=self.total, failed="")
+        return self
+
+    def advance(self, ok: bool) -> None:
+        self.done += 1
+        self.failed += not ok
+        if self.enabled:
+            failed = f"({self.failed} failed)" if self.failed else ""
+            self.bar.update(self.task, completed=self.done, failed=failed)
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self.bar.stop()

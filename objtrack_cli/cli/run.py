@@ -21,6 +21,7 @@ from objtrack_cli.cli.app import (
 from objtrack_cli.cli.options import (
     Config,
     DetectorFlags,
+    ExecutorFlags,
     Force,
     MapFlags,
     Quiet,
@@ -30,7 +31,7 @@ from objtrack_cli.cli.options import (
     option,
     settings_from,
 )
-from objtrack_cli.cli.progress import ProgressBar
+from objtrack_cli.cli.progress import BagsBar, ProgressBar
 from objtrack_cli.errors import ConfigError
 
 EXPORTS = ("benchbot",)
@@ -46,12 +47,12 @@ def run(
         ),
     ],
     out: Annotated[
-        Path | None,
+        str | None,
         option(
             "-o",
             "--out",
             metavar="DIR",
-            help="Output folder; several bags: a folder per bag inside it "
+            help="Output folder or URL; several bags: a folder per bag inside it "
             "(default: objtrack-out/<bag>).",
         ),
     ] = None,
@@ -66,8 +67,15 @@ def run(
         ),
     ] = False,
     jobs: Annotated[
-        int, option("--jobs", "-j", metavar="N", help="Bags processed in parallel processes.")
-    ] = 1,
+        int | None,
+        option(
+            "--jobs",
+            "-j",
+            metavar="N",
+            help="Bags processed in parallel processes (default 1; ray: the CPUs of the "
+            "instance started for the command, default all).",
+        ),
+    ] = None,
     with_images: Annotated[
         bool, option("--with-images", help="Put the colour images into objtrack.mcap.")
     ] = False,
@@ -89,6 +97,7 @@ def run(
     detector: DetectorFlags,
     recorded: RecordedFlags,
     streams: StreamFlags,
+    execution: ExecutorFlags,
 ) -> None:
     """Build the object map of each bag: objects.json, decisions.jsonl, run.json, objtrack.mcap, map.png.
 
@@ -100,14 +109,14 @@ def run(
     if set(fmt) - set(EXPORTS):
         unknown = ", ".join(sorted(set(fmt) - set(EXPORTS)))
         raise ConfigError(f"unknown --format {unknown}; available: {', '.join(EXPORTS)}")
-    jobs = jobs_for(jobs, len(bags))
+    jobs = None if jobs is None else jobs_for(jobs, len(bags))
     settings = settings_from(config, map_flags.preset, map_flags, detector, recorded, streams)
     outputs = OutputOptions(
         force=force, with_images=with_images, plot=not no_plot, benchbot="benchbot" in fmt
     )
-    paths = [Path(b) for b in bags]
-    work = list(zip(bags, paths, out_dirs(paths, out), strict=True))
+    work = list(zip(bags, out_dirs(bags, out), strict=True))
     debug = debug_of(ctx)
+    execute = execution.options(jobs, settings, debug)
     results: list[dict] = []
 
     def report(i: int, result: dict) -> None:
@@ -118,21 +127,29 @@ def run(
         if not result["ok"] or not (quiet or json_out):
             typer.echo(result_line(result, i, len(work)), err=True)
 
-    if jobs == 1:
-        for i, (given, bag, target) in enumerate(work, 1):
-            what = f"run {bag.name}" if len(work) == 1 else f"run bag {i}/{len(work)} {bag.name}"
-            with ProgressBar(quiet or json_out, what, "objects") as tick:
-                report(i, run_one(given, bag, target, settings, outputs, debug, tick))
-    else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+    from objtrack_cli.executors import SerialExecutor, each, executor_for
 
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {
-                pool.submit(run_one, given, bag, target, settings, outputs, debug): i
-                for i, (given, bag, target) in enumerate(work, 1)
-            }
-            for f in as_completed(futures):
-                report(futures[f], f.result())
+    def here(i: int, given: str, target) -> dict:
+        """A bag run in this process, with its progress bar over frames."""
+        name = Path(given).name
+        what = f"run {name}" if len(work) == 1 else f"run bag {i + 1}/{len(work)} {name}"
+        with ProgressBar(quiet or json_out, what, "objects") as tick:
+            return run_one(given, target, settings, outputs, debug, tick)
+
+    def lost(i: int, err: Exception) -> dict:
+        return failed_result(work[i][0], work[i][1], err)
+
+    with executor_for(execute, len(work)) as ex:
+        if isinstance(ex, SerialExecutor):
+            items = [(i, given, target) for i, (given, target) in enumerate(work)]
+            for i, result in each(ex, here, items):
+                report(i + 1, result)
+        else:
+            items = [(given, target, settings, outputs, debug) for given, target in work]
+            with BagsBar(quiet or json_out, f"run on {ex.kind}", len(work)) as bar:
+                for i, result in each(ex, run_one, items, detector=True, lost=lost):
+                    report(i + 1, result)
+                    bar.advance(result["ok"])
     if len(work) > 1 and not quiet:
         typer.echo(tally(results), err=True)
     code = worst(results, strict)
@@ -140,25 +157,34 @@ def run(
         raise typer.Exit(code)
 
 
-def run_one(given: str, bag: Path, out: Path, settings, outputs, debug: bool, tick=None) -> dict:
-    """One bag of a batch: its summary, or what went wrong; never raises for one bag's failure
-    (KeyboardInterrupt still stops the batch)."""
+def run_one(given: str, out, settings, outputs, debug: bool, tick=None) -> dict:
+    """One bag of a batch (here or on a worker): its summary, or what went wrong; never raises
+    for one bag's failure (KeyboardInterrupt still stops the batch). A bag or an output given
+    as a URL is copied here first, or uploaded after (remote.py)."""
     from objtrack_cli.pipeline import run_bag
+    from objtrack_cli.remote import is_url, local_input, local_output
 
     try:
-        summary = run_bag(bag, out, settings, outputs, tick)
+        with local_output(out, outputs.force) as target, local_input(given) as bag:
+            shown = (given, str(out)) if is_url(given) or is_url(out) else None
+            summary = run_bag(bag, target, settings, outputs, tick, shown=shown)
     except Exception as err:  # one bag's failure, bug or not, must not stop the others
         if debug:
             traceback.print_exc()
-        return {
-            "bag": given,
-            "ok": False,
-            "exit_code": exit_code_of(err),
-            "error": error_message(err),
-            "internal_error": is_bug(err),
-            "out": str(out),
-        }
+        return failed_result(given, out, err)
     return {**summary, "bag": given, "ok": True, "exit_code": 0, "error": None}
+
+
+def failed_result(given: str, out, err: BaseException) -> dict:
+    """The JSON line of a bag that failed: its exit code and one-line message."""
+    return {
+        "bag": given,
+        "ok": False,
+        "exit_code": exit_code_of(err),
+        "error": error_message(err),
+        "internal_error": is_bug(err),
+        "out": str(out),
+    }
 
 
 def result_line(result: dict, i: int, n: int) -> str:
@@ -189,12 +215,17 @@ def tally(results: list[dict]) -> str:
     return line
 
 
-def out_dirs(bags: list[Path], out: Path | None) -> list[Path]:
-    names = [b.name if b.is_dir() else b.stem for b in bags]
+def out_dirs(bags: list[str], out: str | None) -> list[Path | str]:
+    """The output of each bag: OUT itself for one bag, OUT/<bag name> for several (a URL
+    stays a URL)."""
+    from objtrack_cli.remote import bag_stem, is_url, join
+
+    names = [bag_stem(b) for b in bags]
     if len(set(names)) != len(names):
         names = [f"{i:02d}_{n}" for i, n in enumerate(names)]
     if out is None:
         return [Path("objtrack-out") / n for n in names]
+    root = out if is_url(out) else Path(out)
     if len(bags) == 1:
-        return [out]
-    return [out / n for n in names]
+        return [root]
+    return [join(root, n) for n in names]

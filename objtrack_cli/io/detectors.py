@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ast
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -445,6 +446,20 @@ def _sniff_layout(session, probe_outputs) -> str:
     )
 
 
+def providers(ort) -> list[str]:
+    """onnxruntime's execution providers: the CPU's, or CUDA's first in a Ray task that was
+    given a GPU (`--ray-gpus-per-task`, executors.py sets OBJTRACK_GPU), which then needs an
+    onnxruntime with CUDA (the onnxruntime-gpu package) on the worker."""
+    if not os.environ.get("OBJTRACK_GPU"):
+        return ["CPUExecutionProvider"]
+    if "CUDAExecutionProvider" not in ort.get_available_providers():
+        raise DetectorError(
+            "this task was given a GPU (--ray-gpus-per-task) but onnxruntime here has no CUDA "
+            "provider: install onnxruntime-gpu instead of onnxruntime on the GPU workers"
+        )
+    return ["CUDAExecutionProvider", "CPUExecutionProvider"]
+
+
 def load_detector(
     path: str | Path,
     model_format: str = "auto",
@@ -470,9 +485,7 @@ def load_detector(
     if threads > 1:  # spin-waiting threads starve the rest of a 2-core robot
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
-        session = ort.InferenceSession(
-            str(path), sess_options=opts, providers=["CPUExecutionProvider"]
-        )
+        session = ort.InferenceSession(str(path), sess_options=opts, providers=providers(ort))
     except (*ort_errors(), OSError) as err:
         raise DetectorError(
             f"--model {path}: not a loadable ONNX model ({str(err).splitlines()[0][:200]})"

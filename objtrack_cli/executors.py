@@ -1,0 +1,324 @@
+"""Where the pieces of a batch run: in this process, a local process pool, or a Ray cluster.
+
+cli/ and compare.py hand an Executor module-level functions with plain arguments (one bag,
+or one bag's chunk of a sweep) and take the results back in completion order; nothing else
+knows which executor runs them. `--executor local` (the default) imports no Ray at all.
+
+Ray, in short: one task per piece; a task asks for 1 CPU (a detector's `--threads` when it
+runs a model, `--ray-gpus-per-task` GPUs too); a worker lost mid-task is retried by Ray
+(`max_retries`), which is safe because a piece writes its output atomically and the same
+input gives the same bytes; a task's own error comes back as that error; Ctrl-C cancels
+what is still queued or running, waits for the running pieces to remove their temporaries,
+and stops the instance started for the command.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+
+from objtrack_cli.errors import ConfigError, ObjtrackError
+
+EXECUTORS = ("local", "ray")
+RETRIES = 3  # Ray retries a task whose worker died this many times (retry_exceptions off)
+CANCEL_GRACE_S = 20.0  # how long cancelled Ray tasks get to remove their temporaries
+
+
+class TaskLostError(ObjtrackError):
+    """The process running a piece died (killed, out of memory, its node lost) too often."""
+
+    exit_code = 1
+    task: Task | None = None  # the piece it was, set by the executor
+
+
+@dataclass(frozen=True)
+class ExecutorOptions:
+    """How to run the pieces: `jobs` processes (local) or CPUs of the instance started for
+    the command (ray; None: every CPU here), or a cap on tasks in flight on a given cluster."""
+
+    kind: str = "local"
+    jobs: int | None = None
+    address: str | None = None
+    gpus_per_task: float = 0.0
+    cpus_per_task: int = 1  # of a task that runs the detector (its --threads)
+    debug: bool = False
+
+    def __post_init__(self) -> None:
+        if self.kind not in EXECUTORS:
+            raise ConfigError(f"unknown --executor {self.kind}; available: {', '.join(EXECUTORS)}")
+        if self.gpus_per_task < 0:
+            raise ConfigError(f"--ray-gpus-per-task must be 0 or more, got {self.gpus_per_task:g}")
+        if self.kind == "local" and (self.address or self.gpus_per_task):
+            flag = "--ray-address" if self.address else "--ray-gpus-per-task"
+            raise ConfigError(f"{flag} needs --executor ray")
+
+
+@dataclass(eq=False)
+class Task:
+    """One submitted piece; `keep`: its result is (big, small) and only `small` comes back
+    to this process (the big part stays where it was made, for later pieces)."""
+
+    fn: Callable
+    args: tuple
+    detector: bool = False
+    keep: bool = False
+    handle: object = None
+    seq: int = field(default_factory=itertools.count().__next__)
+
+
+class Executor:
+    """submit() pieces, wait_any() for the next one finished: (task, result). A piece's
+    own error is raised by wait_any as that error; a lost process as TaskLostError."""
+
+    kind = "local"
+    workers = 1  # pieces that run at once (for sizing chunks)
+
+    def __init__(self) -> None:
+        self.pending: list[Task] = []
+
+    def submit(self, fn: Callable, *args, detector: bool = False, keep: bool = False) -> Task:
+        task = Task(fn, args, detector, keep)
+        self._start(task)
+        self.pending.append(task)
+        return task
+
+    def wait_any(self) -> tuple[Task, object]:
+        raise NotImplementedError
+
+    def _start(self, task: Task) -> None:
+        pass
+
+    def cancel(self) -> None:
+        """Stop every piece not finished, leaving no partial output of theirs."""
+        self.pending.clear()
+
+    def close(self) -> None:
+        pass
+
+
+class SerialExecutor(Executor):
+    """In this process, in order of submission (a run of one bag, `--jobs 1`)."""
+
+    def wait_any(self) -> tuple[Task, object]:
+        task = self.pending.pop(0)
+        return task, task.fn(*task.args)
+
+
+class PoolExecutor(Executor):
+    """`--jobs N` local processes (concurrent.futures)."""
+
+    def __init__(self, jobs: int) -> None:
+        super().__init__()
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.workers = jobs
+        self.pool = ProcessPoolExecutor(max_workers=jobs)
+
+    def _start(self, task: Task) -> None:
+        task.handle = self.pool.submit(task.fn, *task.args)
+
+    def wait_any(self) -> tuple[Task, object]:
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        wait([t.handle for t in self.pending], return_when=FIRST_COMPLETED)
+        task = next(t for t in self.pending if t.handle.done())
+        self.pending.remove(task)
+        try:
+            return task, task.handle.result()
+        except BrokenProcessPool as err:
+            raise _lost(task, f"a worker process died ({err})") from err
+
+    def cancel(self) -> None:
+        # Queued pieces never start; running ones get SIGTERM, which objtrack turns into
+        # KeyboardInterrupt (cli/app.py), so that atomic_output removes their temporaries.
+        import signal
+
+        for t in self.pending:
+            t.handle.cancel()
+        for proc in list(getattr(self.pool, "_processes", {}).values()):
+            with contextlib.suppress(OSError):
+                os.kill(proc.pid, signal.SIGTERM)
+        self.pending.clear()
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _lost(task: Task, message: str) -> TaskLostError:
+    err = TaskLostError(message)
+    err.task = task
+    return err
+
+
+def import_ray():
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError(
+            "--executor ray needs Ray, which is not installed: pip install 'objtrack[ray]'"
+        ) from None
+    return ray
+
+
+def _in_worker(fn: Callable, gpu: bool, *args):
+    """A piece on a Ray worker: the detector is told whether this task holds a GPU
+    (io/detectors.py reads OBJTRACK_GPU), then fn runs as it would here."""
+    if gpu:
+        os.environ["OBJTRACK_GPU"] = "1"
+    else:
+        os.environ.pop("OBJTRACK_GPU", None)
+    return fn(*args)
+
+
+class RayExecutor(Executor):
+    """Ray tasks on the cluster at `address` (else RAY_ADDRESS, else a local instance started
+    for the command with `jobs` CPUs); a Ray that this process already joined is used as is."""
+
+    kind = "ray"
+
+    def __init__(self, opts: ExecutorOptions) -> None:
+        super().__init__()
+        ray = self.ray = import_ray()
+        self.opts = opts
+        self.owned = False
+        address = opts.address or os.environ.get("RAY_ADDRESS") or "local"
+        if not ray.is_initialized():
+            import logging
+
+            kw: dict = {
+                "include_dashboard": False,
+                "log_to_driver": opts.debug,
+                "logging_level": logging.ERROR,
+                "configure_logging": True,
+            }
+            if address == "local":
+                kw["num_cpus"] = opts.jobs or os.cpu_count() or 1
+            try:
+                ray.init(address=address, **kw)
+            except (ConnectionError, ValueError, RuntimeError) as err:
+                raise ConfigError(f"cannot join the Ray cluster at {address}: {err}") from None
+            self.owned = True
+        try:
+            resources = ray.cluster_resources()
+            self.workers = max(1, int(resources.get("CPU", 1)))
+            gpus = resources.get("GPU", 0.0)
+            if opts.gpus_per_task and gpus < opts.gpus_per_task:
+                raise ConfigError(
+                    f"--ray-gpus-per-task {opts.gpus_per_task:g}: the Ray cluster at "
+                    f"{address} has {gpus:g} GPUs; its tasks could never start"
+                )
+        except BaseException:
+            self.close()
+            raise
+        self.remote = ray.remote(_in_worker)
+
+    def _start(self, task: Task) -> None:
+        gpu = task.detector and self.opts.gpus_per_task > 0
+        options = {
+            "num_cpus": self.opts.cpus_per_task if task.detector else 1,
+            "num_gpus": self.opts.gpus_per_task if gpu else 0,
+            "max_retries": RETRIES,
+            "retry_exceptions": False,
+            "name": f"objtrack.{task.fn.__name__}",
+        }
+        if task.keep:
+            options["num_returns"] = 2
+        task.handle = self.remote.options(**options).remote(task.fn, gpu, *task.args)
+
+    @staticmethod
+    def _waited(task: Task):
+        return task.handle[1] if task.keep else task.handle
+
+    def wait_any(self) -> tuple[Task, object]:
+        ray = self.ray
+        by_ref = {self._waited(t): t for t in self.pending}
+        ready, _ = ray.wait(list(by_ref), num_returns=1)
+        task = by_ref[ready[0]]
+        self.pending.remove(task)
+        try:
+            value = ray.get(ready[0])
+        except ray.exceptions.RayTaskError as err:
+            if isinstance(err.cause, Exception):
+                raise err.cause from None  # the piece's own error, as a local run raises it
+            raise _lost(task, f"a Ray task failed: {err}") from None
+        except ray.exceptions.RayError as err:
+            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise _lost(
+                task, f"the Ray worker running it was lost ({RETRIES} retries): {first}"
+            ) from None
+        return task, ((task.handle[0], value) if task.keep else value)
+
+    def cancel(self) -> None:
+        """Queued tasks never start; running ones get KeyboardInterrupt (atomic_output then
+        removes their temporaries); those still running after the grace are killed."""
+        ray = self.ray
+        refs = [self._waited(t) for t in self.pending]
+        self.pending.clear()
+        if not refs:
+            return
+        for ref in refs:
+            with contextlib.suppress(ray.exceptions.RayError, ValueError):
+                ray.cancel(ref, force=False)
+        with contextlib.suppress(ray.exceptions.RayError):
+            _, left = ray.wait(refs, num_returns=len(refs), timeout=CANCEL_GRACE_S)
+            for ref in left:
+                with contextlib.suppress(ray.exceptions.RayError, ValueError):
+                    ray.cancel(ref, force=True)
+
+    def close(self) -> None:
+        if self.owned:
+            self.owned = False
+            self.ray.shutdown()
+
+
+@contextlib.contextmanager
+def executor_for(opts: ExecutorOptions, work: int = 1) -> Iterator[Executor]:
+    """The executor asked for; on any error or Ctrl-C its unfinished pieces are cancelled
+    before the error goes on."""
+    if opts.kind == "ray":
+        ex: Executor = RayExecutor(opts)
+    elif (opts.jobs or 1) > 1 and work > 1:
+        ex = PoolExecutor(min(opts.jobs or 1, work))
+    else:
+        ex = SerialExecutor()
+    try:
+        yield ex
+    except BaseException:
+        ex.cancel()
+        raise
+    finally:
+        ex.close()
+
+
+def each(
+    ex: Executor,
+    fn: Callable,
+    items: Iterable[tuple],
+    *,
+    detector: bool = False,
+    lost: Callable[[int, TaskLostError], object] | None = None,
+    window: int | None = None,
+) -> Iterator[tuple[int, object]]:
+    """fn(*item) for every item, as pieces of `ex`: (index, result) in completion order.
+    A piece whose process was lost gives `lost(index, error)` (None: the error is raised);
+    `window` caps the pieces submitted and not finished."""
+    todo = deque(enumerate(items))
+    running: dict[Task, int] = {}
+    while todo or running:
+        while todo and (window is None or len(running) < window):
+            i, args = todo.popleft()
+            running[ex.submit(fn, *args, detector=detector)] = i
+        try:
+            task, result = ex.wait_any()
+        except TaskLostError as err:
+            if lost is None or err.task not in running:
+                raise
+            i = running.pop(err.task)
+            yield i, lost(i, err)
+            continue
+        yield running.pop(task), result

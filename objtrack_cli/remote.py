@@ -1,0 +1,172 @@
+"""Bags and outputs named by fsspec URLs (s3://, gs://, file://, memory://, ...).
+
+A worker reads and writes local files only, exactly as a run on one machine does: a bag named
+by a URL is copied into a local temporary folder first (with its `<bag>.gt.json` sidecar when
+there is one) and deleted after; an output named by a URL is written locally through
+io/outdir.atomic_output, then uploaded beside its target and moved into place, so that the
+target never holds a partial result. Plain paths pass through untouched (a shared file
+system is the workers' business). fsspec is optional (`pip install 'objtrack[remote]'`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import shutil
+import socket
+import tempfile
+import uuid
+from collections.abc import Iterator
+from pathlib import Path, PurePosixPath
+
+from objtrack_cli.errors import BagError, ConfigError, ObjtrackError, OutputError
+
+_URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
+MARKER = ".objtrack"  # the same marker as io/outdir's: --force replaces only objtrack's outputs
+BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+
+
+def is_url(text: object) -> bool:
+    return isinstance(text, str) and bool(_URL.match(text))
+
+
+def url_name(url: str) -> str:
+    """The last part of a URL's path ('s3://b/run/room_loop/' -> 'room_loop')."""
+    return PurePosixPath(url.split("://", 1)[1].rstrip("/")).name
+
+
+def join(root: str | Path, name: str) -> str | Path:
+    """`root/name` for a folder path or a URL (a URL keeps its '//')."""
+    return f"{root.rstrip('/')}/{name}" if is_url(root) else Path(root) / name
+
+
+def bag_stem(given: str) -> str:
+    """The name a bag's outputs take: a folder's name, a file's name without its suffix."""
+    if is_url(given):
+        name = url_name(given)
+        return name.rsplit(".", 1)[0] if name.endswith(BAG_SUFFIXES) else name
+    p = Path(given)
+    return p.name if p.is_dir() else p.stem
+
+
+def filesystem(url: str):
+    """fsspec's file system for `url` and the path inside it; exit 2 when fsspec (or the
+    protocol's own package, s3fs for s3://) is not installed."""
+    try:
+        import fsspec.core
+    except ImportError:
+        raise ConfigError(
+            f"{url} is a URL: reading and writing URLs needs fsspec, "
+            "pip install 'objtrack[remote]' (and s3fs or gcsfs for s3:// or gs://)"
+        ) from None
+    try:
+        return fsspec.core.url_to_fs(url)
+    except (ImportError, ValueError) as err:  # an unknown protocol, or its package missing
+        raise ConfigError(f"{url}: {err}") from None
+
+
+@contextlib.contextmanager
+def local_input(given: str | Path) -> Iterator[Path]:
+    """The bag as a local path: a plain path as is, a URL copied into a temporary folder
+    (removed when the block ends, whatever happens)."""
+    if not is_url(given):
+        yield Path(given)
+        return
+    fs, path = filesystem(str(given))
+    scratch = Path(tempfile.mkdtemp(prefix="objtrack-fetch-"))
+    try:
+        local = scratch / url_name(str(given))
+        try:
+            if fs.isdir(path):
+                fs.get(path, str(local), recursive=True)
+            elif fs.isfile(path):
+                fs.get(path, str(local))
+            else:
+                raise BagError(f"{given}: no such file or folder")
+            sidecar = path.rstrip("/") + ".gt.json"
+            if fs.isfile(sidecar):
+                fs.get(sidecar, str(local) + ".gt.json")
+        except OSError as err:
+            raise BagError(f"{given}: cannot copy it here: {err}") from err
+        try:
+            yield local
+        except ObjtrackError as err:  # its message names the URL, not the local copy
+            err.args = tuple(
+                a.replace(str(local), str(given)) if isinstance(a, str) else a for a in err.args
+            )
+            raise
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def local_output(target: str | Path, force: bool, kind: str = "dir") -> Iterator[Path]:
+    """Where to write the output `target`: a plain path as is (io/outdir.atomic_output does
+    the rest), a URL as a local path in a temporary folder whose result is uploaded when the
+    block succeeds. Refuses an existing URL target without `force` before any work."""
+    if not is_url(target):
+        yield Path(target)
+        return
+    fs, path = filesystem(str(target))
+    path = path.rstrip("/")
+    _check_remote(fs, path, str(target), force, kind)
+    scratch = Path(tempfile.mkdtemp(prefix="objtrack-stage-"))
+    try:
+        local = scratch / url_name(str(target))
+        yield local
+        upload(fs, local, path, str(target), force, kind)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _check_remote(fs, path: str, shown: str, force: bool, kind: str) -> None:
+    try:
+        exists = fs.exists(path)
+    except OSError as err:
+        raise OutputError(f"cannot reach the output {shown}: {err}") from err
+    if not exists:
+        return
+    if not force:
+        raise OutputError(f"{shown} exists; pass --force to replace it")
+    if kind == "dir" and not fs.isfile(f"{path}/{MARKER}"):
+        raise OutputError(
+            f"{shown} was not written by objtrack (it has no {MARKER} marker); --force "
+            "replaces only objtrack's own output folders: move it away or choose another output"
+        )
+    if kind == "file" and fs.isdir(path):
+        raise OutputError(f"{shown} is a folder; give a file name for the output")
+
+
+def upload(fs, local: Path, path: str, shown: str, force: bool, kind: str) -> None:
+    """Put the finished local output at `path`: uploaded beside it under a temporary name,
+    then moved into place (the old one, with --force, goes only after); on failure the
+    temporary upload is removed and the target is as it was."""
+    _check_remote(fs, path, shown, force, kind)  # again: another run may have written it since
+    parent, name = path.rsplit("/", 1) if "/" in path else ("", path)
+    tag = f"{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
+    partial = f"{parent}/.{name}.partial-{tag}"
+    old = f"{parent}/.{name}.old-{tag}"
+    try:
+        if kind == "dir":
+            fs.put(str(local), partial, recursive=True)
+        else:
+            fs.put(str(local), partial)
+        had = fs.exists(path)
+        if had:
+            fs.mv(path, old, recursive=kind == "dir")
+        try:
+            fs.mv(partial, path, recursive=kind == "dir")
+        except BaseException:
+            if had:
+                fs.mv(old, path, recursive=kind == "dir")  # put the previous results back
+            raise
+        if had:
+            fs.rm(old, recursive=kind == "dir")
+    except BaseException as err:
+        with contextlib.suppress(Exception):
+            if fs.exists(partial):
+                fs.rm(partial, recursive=kind == "dir")
+        if isinstance(err, OSError):
+            raise OutputError(f"cannot write {shown}: {err}; no partial results were left") from err
+        raise

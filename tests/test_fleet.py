@@ -1,0 +1,160 @@
+"""Batches without Ray: bags and outputs named by fsspec URLs (memory:// here: in this
+process), the executor's flags and its messages when Ray or fsspec is missing."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+from bagcuts import three_bags
+from typer.testing import CliRunner
+
+from objtrack_cli.cli import app
+
+runner = CliRunner()
+OUTPUTS = ("objects.json", "decisions.jsonl", "objtrack.mcap")
+
+
+def cli(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def _lines(text: str) -> list[dict]:
+    return [json.loads(line) for line in text.splitlines() if line.startswith("{")]
+
+
+@pytest.fixture
+def memfs():
+    fsspec = pytest.importorskip("fsspec", reason="URLs need the [remote] extra (fsspec)")
+    fs = fsspec.filesystem("memory")
+
+    def clear():
+        for root in ("/bags", "/out"):
+            if fs.exists(root):
+                fs.rm(root, recursive=True)
+
+    clear()
+    yield fs
+    clear()
+
+
+def test_memory_urls_in_and_out_give_the_bytes_of_local_paths(tmp_path, memfs):
+    """Bags copied here from URLs, outputs uploaded after: the same objects and decisions as
+    the same bags on disk; run.json names the URLs; the fetched copies are gone."""
+    bags = three_bags(tmp_path / "bags")
+    for b in bags:
+        memfs.put(str(b), f"/bags/{b.name}")
+        memfs.put(str(b) + ".gt.json", f"/bags/{b.name}.gt.json")
+    res = cli("run", *bags, "-o", tmp_path / "local", "-q", "--no-plot", "--preset", "paper")
+    assert res.exit_code == 0, res.output
+    fetched_before = set(_fetch_dirs())
+    urls = [f"memory://bags/{b.name}" for b in bags]
+    res = cli("run", *urls, "-o", "memory://out", "--json", "--no-plot", "--preset", "paper")
+    assert res.exit_code == 0, res.output
+    lines = _lines(res.stdout)
+    assert [line["bag"] for line in lines] == urls and all(line["ok"] for line in lines)
+    for b in bags:
+        name = b.stem
+        for f in ("objects.json", "decisions.jsonl"):
+            assert memfs.cat(f"/out/{name}/{f}") == (tmp_path / "local" / name / f).read_bytes()
+        run = json.loads(memfs.cat(f"/out/{name}/run.json"))
+        assert run["inputs"][0]["path"] == f"memory://bags/{b.name}"
+        assert run["summary"]["out"] == f"memory://out/{name}"
+        assert run["inputs"][0]["sha256"] == json.loads(
+            (tmp_path / "local" / name / "run.json").read_text()
+        )["inputs"][0]["sha256"]
+    assert sorted(p.rsplit("/", 1)[-1] for p in memfs.ls("/out", detail=False)) == sorted(
+        b.stem for b in bags
+    )  # nothing partial beside them
+    assert set(_fetch_dirs()) == fetched_before  # the local copies were removed
+
+
+def _fetch_dirs() -> list[str]:
+    import tempfile
+    from pathlib import Path
+
+    return [p.name for p in Path(tempfile.gettempdir()).glob("objtrack-*-*")]
+
+
+def test_memory_url_outputs_are_refused_replaced_and_never_partial(tmp_path, memfs):
+    bag = three_bags(tmp_path / "bags")[0]
+    memfs.put(str(bag), "/bags/a.mcap")
+    url = "memory://out/a"
+    assert cli("run", "memory://bags/a.mcap", "-o", url, "-q", "--no-plot").exit_code == 0
+    first = memfs.cat("/out/a/objects.json")
+    res = cli("run", "memory://bags/a.mcap", "-o", url, "-q", "--no-plot")
+    assert res.exit_code == 6 and "--force" in res.output
+    res = cli("run", "memory://bags/a.mcap", "-o", url, "-q", "--no-plot", "--preset", "paper")
+    assert res.exit_code == 6
+    res = cli("run", "memory://bags/a.mcap", "-o", url, "-q", "--no-plot", "--force")
+    assert res.exit_code == 0 and memfs.cat("/out/a/objects.json") == first
+    # A failing bag leaves its output URL as it was, with nothing beside it.
+    res = cli("run", "memory://bags/a.mcap", "-o", "memory://out/b", "--detections-topic", "/no")
+    assert res.exit_code == 3 and "Traceback" not in res.output
+    assert "memory://bags/a.mcap: no topic '/no'" in res.output  # the URL, not the local copy
+    assert memfs.ls("/out", detail=False) == ["/out/a"]
+    # Someone else's folder is never replaced, even with --force.
+    memfs.pipe("/out/theirs/notes.txt", b"keep")
+    res = cli("run", "memory://bags/a.mcap", "-o", "memory://out/theirs", "--force", "-q")
+    assert res.exit_code == 6 and "not written by objtrack" in res.output
+    assert memfs.cat("/out/theirs/notes.txt") == b"keep"
+    res = cli("run", "memory://bags/missing.mcap", "-o", "memory://out/m")
+    assert res.exit_code == 3 and "no such file" in res.output
+
+
+def test_local_pool_batch_with_a_failing_bag_in_the_middle(tmp_path):
+    first, _, last = three_bags(tmp_path / "bags")
+    bad = tmp_path / "bags" / "bad.mcap"
+    bad.write_bytes(b"not a bag")
+    given = [first, bad, last]
+    res = cli("run", *given, "-o", tmp_path / "o", "-j", "2", "--json", "--no-plot")
+    assert res.exit_code == 3, res.output
+    by_bag = {line["bag"]: line for line in _lines(res.stdout)}
+    assert [by_bag[str(g)]["exit_code"] for g in given] == [0, 3, 0]
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["first", "last"]
+
+
+def test_executor_flags_are_checked_before_any_work(tmp_path):
+    bag = three_bags(tmp_path / "bags")[0]
+    out = tmp_path / "o"
+    for args, words in (
+        (["--executor", "dask"], "unknown --executor dask"),
+        (["--ray-address", "10.0.0.1:6379"], "--ray-address needs --executor ray"),
+        (["--ray-gpus-per-task", "1"], "--ray-gpus-per-task needs --executor ray"),
+        (["--executor", "ray", "--ray-gpus-per-task", "-1"], "must be 0 or more"),
+    ):
+        res = cli("run", bag, "-o", out, *args)
+        assert res.exit_code == 2, res.output
+        assert words in res.output and "Traceback" not in res.output
+    assert not out.exists()
+
+
+def test_ray_or_fsspec_missing_is_exit_2_saying_what_to_install(tmp_path, monkeypatch):
+    bag = three_bags(tmp_path / "bags")[0]
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed
+    res = cli("run", bag, "-o", tmp_path / "o", "--executor", "ray")
+    assert res.exit_code == 2 and "pip install 'objtrack[ray]'" in res.output, res.output
+    res = cli("compare", bag, "-o", tmp_path / "c", "--executor", "ray")
+    assert res.exit_code == 2 and "objtrack[ray]" in res.output, res.output
+    monkeypatch.setitem(sys.modules, "fsspec", None)
+    monkeypatch.setitem(sys.modules, "fsspec.core", None)
+    res = cli("run", "s3://bucket/bag.mcap", "-o", tmp_path / "o")
+    assert res.exit_code == 2 and "pip install 'objtrack[remote]'" in res.output, res.output
+    assert not (tmp_path / "o").exists() and not (tmp_path / "c").exists()
+
+
+def test_a_gpu_task_needs_onnxruntime_with_cuda(monkeypatch):
+    """A Ray task given a GPU uses onnxruntime's CUDA provider, or says what to install."""
+    import onnxruntime as ort
+
+    from objtrack_cli.errors import DetectorError
+    from objtrack_cli.io.detectors import providers
+
+    assert providers(ort) == ["CPUExecutionProvider"]
+    monkeypatch.setenv("OBJTRACK_GPU", "1")
+    if "CUDAExecutionProvider" in ort.get_available_providers():
+        assert providers(ort)[0] == "CUDAExecutionProvider"
+    else:
+        with pytest.raises(DetectorError, match="onnxruntime-gpu"):
+            providers(ort)
