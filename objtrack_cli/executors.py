@@ -76,6 +76,7 @@ class Executor:
 
     kind = "local"
     workers = 1  # pieces that run at once (for sizing chunks)
+    window: int | None = None  # pieces to keep submitted at once (None: all)
 
     def __init__(self) -> None:
         self.pending: list[Task] = []
@@ -206,6 +207,8 @@ class RayExecutor(Executor):
         try:
             resources = ray.cluster_resources()
             self.workers = max(1, int(resources.get("CPU", 1)))
+            if opts.jobs:  # on a cluster: no more than --jobs pieces at once
+                self.window, self.workers = opts.jobs, min(opts.jobs, self.workers)
             gpus = resources.get("GPU", 0.0)
             if opts.gpus_per_task and gpus < opts.gpus_per_task:
                 raise ConfigError(

@@ -61,9 +61,12 @@ def test_memory_urls_in_and_out_give_the_bytes_of_local_paths(tmp_path, memfs):
         run = json.loads(memfs.cat(f"/out/{name}/run.json"))
         assert run["inputs"][0]["path"] == f"memory://bags/{b.name}"
         assert run["summary"]["out"] == f"memory://out/{name}"
-        assert run["inputs"][0]["sha256"] == json.loads(
-            (tmp_path / "local" / name / "run.json").read_text()
-        )["inputs"][0]["sha256"]
+        assert (
+            run["inputs"][0]["sha256"]
+            == json.loads((tmp_path / "local" / name / "run.json").read_text())["inputs"][0][
+                "sha256"
+            ]
+        )
     assert sorted(p.rsplit("/", 1)[-1] for p in memfs.ls("/out", detail=False)) == sorted(
         b.stem for b in bags
     )  # nothing partial beside them

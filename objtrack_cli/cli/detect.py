@@ -95,7 +95,9 @@ def detect(
             items = [(given, target, settings, force, debug) for given, target in work]
             with BagsBar(quiet or json_out, f"detect on {ex.kind}", len(work)) as bar:
                 lost = lambda i, err: failed_result(*work[i], err)  # noqa: E731
-                for i, result in each(ex, detect_one, items, detector=True, lost=lost):
+                for i, result in each(
+                    ex, detect_one, items, detector=True, lost=lost, window=ex.window
+                ):
                     report(i + 1, result)
                     bar.advance(result["ok"])
     if len(work) > 1 and not quiet:

@@ -147,7 +147,9 @@ def run(
         else:
             items = [(given, target, settings, outputs, debug) for given, target in work]
             with BagsBar(quiet or json_out, f"run on {ex.kind}", len(work)) as bar:
-                for i, result in each(ex, run_one, items, detector=True, lost=lost):
+                for i, result in each(
+                    ex, run_one, items, detector=True, lost=lost, window=ex.window
+                ):
                     report(i + 1, result)
                     bar.advance(result["ok"])
     if len(work) > 1 and not quiet:
