@@ -199,11 +199,15 @@ class RayExecutor(Executor):
             }
             if address == "local":
                 kw["num_cpus"] = opts.jobs or os.cpu_count() or 1
+                # Ray runs its workers at nice 15 (background work on a cluster node); here
+                # they are the command's own work, so they run as the command does.
+                os.environ.setdefault("RAY_worker_niceness", "0")
             try:
                 ray.init(address=address, **kw)
             except (ConnectionError, ValueError, RuntimeError) as err:
                 raise ConfigError(f"cannot join the Ray cluster at {address}: {err}") from None
             self.owned = True
+        ok = False
         try:
             resources = ray.cluster_resources()
             self.workers = max(1, int(resources.get("CPU", 1)))
@@ -215,9 +219,10 @@ class RayExecutor(Executor):
                     f"--ray-gpus-per-task {opts.gpus_per_task:g}: the Ray cluster at "
                     f"{address} has {gpus:g} GPUs; its tasks could never start"
                 )
-        except BaseException:
-            self.close()
-            raise
+            ok = True
+        finally:
+            if not ok:
+                self.close()
         self.remote = ray.remote(_in_worker)
 
     def _start(self, task: Task) -> None:
@@ -289,12 +294,13 @@ def executor_for(opts: ExecutorOptions, work: int = 1) -> Iterator[Executor]:
         ex = PoolExecutor(min(opts.jobs or 1, work))
     else:
         ex = SerialExecutor()
+    ok = False
     try:
         yield ex
-    except BaseException:
-        ex.cancel()
-        raise
+        ok = True
     finally:
+        if not ok:
+            ex.cancel()
         ex.close()
 
 

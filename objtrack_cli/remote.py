@@ -147,26 +147,27 @@ def upload(fs, local: Path, path: str, shown: str, force: bool, kind: str) -> No
     tag = f"{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
     partial = f"{parent}/.{name}.partial-{tag}"
     old = f"{parent}/.{name}.old-{tag}"
+    recursive = kind == "dir"
+    done = False
     try:
-        if kind == "dir":
-            fs.put(str(local), partial, recursive=True)
-        else:
-            fs.put(str(local), partial)
+        fs.put(str(local), partial, recursive=recursive)
         had = fs.exists(path)
         if had:
-            fs.mv(path, old, recursive=kind == "dir")
+            fs.mv(path, old, recursive=recursive)
+        moved = False
         try:
-            fs.mv(partial, path, recursive=kind == "dir")
-        except BaseException:
-            if had:
-                fs.mv(old, path, recursive=kind == "dir")  # put the previous results back
-            raise
+            fs.mv(partial, path, recursive=recursive)
+            moved = True
+        finally:
+            if had and not moved:
+                fs.mv(old, path, recursive=recursive)  # put the previous results back
         if had:
-            fs.rm(old, recursive=kind == "dir")
-    except BaseException as err:
-        with contextlib.suppress(Exception):
-            if fs.exists(partial):
-                fs.rm(partial, recursive=kind == "dir")
-        if isinstance(err, OSError):
-            raise OutputError(f"cannot write {shown}: {err}; no partial results were left") from err
-        raise
+            fs.rm(old, recursive=recursive)
+        done = True
+    except OSError as err:
+        raise OutputError(f"cannot write {shown}: {err}; no partial results were left") from err
+    finally:
+        if not done:
+            with contextlib.suppress(OSError):
+                if fs.exists(partial):
+                    fs.rm(partial, recursive=recursive)

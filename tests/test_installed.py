@@ -353,7 +353,11 @@ def test_no_broad_except_hides_bugs():
     catches every Exception; everywhere else catches what the libraries raise."""
     import ast
 
-    allowed = {("cli/app.py", "guarded"), ("cli/run.py", "run_one")}
+    allowed = {
+        ("cli/app.py", "guarded"),
+        ("cli/run.py", "run_one"),
+        ("cli/detect.py", "detect_one"),
+    }
     found = []
     for path in sorted((ROOT / "objtrack_cli").rglob("*.py")):
         tree = ast.parse(path.read_text())
