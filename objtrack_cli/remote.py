@@ -74,7 +74,7 @@ def local_input(given: str | Path) -> Iterator[Path]:
         yield Path(given)
         return
     fs, path = filesystem(str(given))
-    scratch = Path(tempfile.mkdtemp(prefix="objtrack-fetch-"))
+    scratch = _scratch("fetch")
     try:
         local = scratch / url_name(str(given))
         try:
@@ -111,7 +111,7 @@ def local_output(target: str | Path, force: bool, kind: str = "dir") -> Iterator
     fs, path = filesystem(str(target))
     path = path.rstrip("/")
     _check_remote(fs, path, str(target), force, kind)
-    scratch = Path(tempfile.mkdtemp(prefix="objtrack-stage-"))
+    scratch = _scratch("stage")
     try:
         local = scratch / url_name(str(target))
         yield local
@@ -138,13 +138,50 @@ def _check_remote(fs, path: str, shown: str, force: bool, kind: str) -> None:
         raise OutputError(f"{shown} is a folder; give a file name for the output")
 
 
+# ---------------------------------------------------------------- what killed runs left
+# A worker killed mid-task (SIGKILL, out of memory) cannot remove its local copies or its
+# half-uploaded output; their names carry host and pid, and the next run on the same host
+# removes those whose process is gone (as io/outdir.clean_stale does for local outputs).
+_HOST = socket.gethostname().replace(".", "_").replace("-", "_") or "host"
+
+
+def _scratch(kind: str) -> Path:
+    base = Path(tempfile.gettempdir())
+    for p in base.glob(f"objtrack-{kind}-{_HOST}.*"):
+        if _dead(p.name.split(".")[1]):
+            shutil.rmtree(p, ignore_errors=True)
+    return Path(tempfile.mkdtemp(prefix=f"objtrack-{kind}-{_HOST}.{os.getpid()}.", dir=base))
+
+
+def _dead(pid_text: str) -> bool:
+    if not pid_text.isdigit():
+        return False
+    try:
+        os.kill(int(pid_text), 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:  # someone else's live process
+        return False
+    return False
+
+
+def _clean_stale_uploads(fs, parent: str, name: str) -> None:
+    prefix = f".{name}.partial-{_HOST}."
+    with contextlib.suppress(OSError):
+        for entry in fs.ls(parent or "/", detail=False):
+            base = entry.rstrip("/").rsplit("/", 1)[-1]
+            if base.startswith(prefix) and _dead(base[len(prefix) :].split(".")[0]):
+                fs.rm(entry, recursive=True)
+
+
 def upload(fs, local: Path, path: str, shown: str, force: bool, kind: str) -> None:
     """Put the finished local output at `path`: uploaded beside it under a temporary name,
     then moved into place (the old one, with --force, goes only after); on failure the
     temporary upload is removed and the target is as it was."""
     _check_remote(fs, path, shown, force, kind)  # again: another run may have written it since
     parent, name = path.rsplit("/", 1) if "/" in path else ("", path)
-    tag = f"{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
+    _clean_stale_uploads(fs, parent, name)
+    tag = f"{_HOST}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
     partial = f"{parent}/.{name}.partial-{tag}"
     old = f"{parent}/.{name}.old-{tag}"
     recursive = kind == "dir"

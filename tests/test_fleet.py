@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import pytest
 from bagcuts import three_bags
@@ -75,9 +76,9 @@ def test_memory_urls_in_and_out_give_the_bytes_of_local_paths(tmp_path, memfs):
 
 def _fetch_dirs() -> list[str]:
     import tempfile
-    from pathlib import Path
 
-    return [p.name for p in Path(tempfile.gettempdir()).glob("objtrack-*-*")]
+    tmp = Path(tempfile.gettempdir())
+    return [p.name for k in ("fetch", "stage") for p in tmp.glob(f"objtrack-{k}-*")]
 
 
 def test_memory_url_outputs_are_refused_replaced_and_never_partial(tmp_path, memfs):
@@ -104,6 +105,42 @@ def test_memory_url_outputs_are_refused_replaced_and_never_partial(tmp_path, mem
     assert memfs.cat("/out/theirs/notes.txt") == b"keep"
     res = cli("run", "memory://bags/missing.mcap", "-o", "memory://out/m")
     assert res.exit_code == 3 and "no such file" in res.output
+
+
+def test_what_a_killed_worker_left_is_removed_by_the_next_run(tmp_path, memfs):
+    """A worker SIGKILLed while it uploads (or holds a fetched bag) leaves names with its host
+    and pid; the next run on the host removes those whose process is gone."""
+    import tempfile
+
+    from objtrack_cli.remote import _HOST
+
+    bag = three_bags(tmp_path / "bags")[0]
+    memfs.put(str(bag), "/bags/a.mcap")
+    dead = 4_194_304 + 12345  # above Linux's largest pid: no such process
+    memfs.pipe(f"/out/.a.partial-{_HOST}.{dead}.0badc0de/objects.json", b"half")
+    memfs.pipe(f"/out/.a.partial-otherhost.{dead}.0badc0de/objects.json", b"not ours")
+    stale = Path(tempfile.gettempdir()) / f"objtrack-fetch-{_HOST}.{dead}.x"
+    stale.mkdir()
+    (stale / "a.mcap").write_bytes(b"copy")
+    res = cli("run", "memory://bags/a.mcap", "-o", "memory://out/a", "-q", "--no-plot")
+    assert res.exit_code == 0, res.output
+    assert not stale.exists()
+    left = sorted(p.rsplit("/", 1)[-1] for p in memfs.ls("/out", detail=False))
+    assert left == [f".a.partial-otherhost.{dead}.0badc0de", "a"]  # another host's: its own
+
+
+def test_bags_bar_counts_bags_and_failures(monkeypatch):
+    from objtrack_cli.cli.progress import BagsBar
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
+    with BagsBar(False, "run on ray", 3) as bar:
+        bar.advance(True)
+        bar.advance(False)
+        task = bar.bar.tasks[0]
+        assert (task.completed, task.total, task.fields["failed"]) == (2, 3, "(1 failed)")
+    with BagsBar(True, "run", 3) as bar:  # --quiet: nothing drawn
+        bar.advance(True)
+        assert not bar.enabled
 
 
 def test_local_pool_batch_with_a_failing_bag_in_the_middle(tmp_path):
