@@ -197,8 +197,8 @@ class RayExecutor(Executor):
                 "logging_level": logging.ERROR,
                 "configure_logging": True,
             }
-            if address == "local":
-                kw["num_cpus"] = opts.jobs or os.cpu_count() or 1
+            if address == "local":  # --jobs bags at once, each with the CPUs it asks for
+                kw["num_cpus"] = (opts.jobs or os.cpu_count() or 1) * opts.cpus_per_task
                 # Ray runs its workers at nice 15 (background work on a cluster node); here
                 # they are the command's own work, so they run as the command does.
                 os.environ.setdefault("RAY_worker_niceness", "0")
@@ -213,11 +213,19 @@ class RayExecutor(Executor):
             self.workers = max(1, int(resources.get("CPU", 1)))
             if opts.jobs:  # on a cluster: no more than --jobs pieces at once
                 self.window, self.workers = opts.jobs, min(opts.jobs, self.workers)
-            gpus = resources.get("GPU", 0.0)
+            # A task asking more than any one node has would wait for ever: refuse it now.
+            nodes = [n.get("Resources", {}) for n in ray.nodes() if n.get("Alive")]
+            cpus = max((n.get("CPU", 0.0) for n in nodes), default=0.0)
+            gpus = max((n.get("GPU", 0.0) for n in nodes), default=0.0)
             if opts.gpus_per_task and gpus < opts.gpus_per_task:
                 raise ConfigError(
-                    f"--ray-gpus-per-task {opts.gpus_per_task:g}: the Ray cluster at "
-                    f"{address} has {gpus:g} GPUs; its tasks could never start"
+                    f"--ray-gpus-per-task {opts.gpus_per_task:g}: no node of the Ray cluster "
+                    f"at {address} has that many GPUs (the most: {gpus:g})"
+                )
+            if cpus < opts.cpus_per_task:
+                raise ConfigError(
+                    f"--threads {opts.cpus_per_task}: each task asks for that many CPUs, and no "
+                    f"node of the Ray cluster at {address} has them (the most: {cpus:g})"
                 )
             ok = True
         finally:

@@ -160,9 +160,15 @@ def test_detect_on_ray_writes_what_detect_writes_locally(cluster, bags, tmp_path
         assert (tmp_path / "ray" / name).read_bytes() == (tmp_path / "local" / name).read_bytes()
 
 
-def test_gpus_asked_of_a_cluster_without_any_is_exit_2(cluster, bags, tmp_path):
+def test_more_gpus_or_cpus_than_a_node_has_is_exit_2(cluster, bags, tmp_path):
     res = cli("run", bags[0], "-o", tmp_path / "o", "--executor", "ray", "--ray-gpus-per-task", "1")
-    assert res.exit_code == 2 and "has 0 GPUs" in res.output, res.output
+    assert res.exit_code == 2 and "no node of the Ray cluster" in res.output, res.output
+    assert "the most: 0" in res.output
+    model = need(YOLOX)  # a detector's --threads are the CPUs its tasks ask for
+    res = cli(
+        "run", bags[0], "-o", tmp_path / "o", "--executor", "ray", "-m", model, "--threads", "3"
+    )
+    assert res.exit_code == 2 and "--threads 3" in res.output and "the most: 2" in res.output
     assert not (tmp_path / "o").exists()
 
 
