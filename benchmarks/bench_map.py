@@ -1,4 +1,5 @@
-"""Per-detection map update time against map size, for both presets and reproj-iou vs iou3d.
+"""Per-detection map update time against map size: the paper (reproj-iou, and iou3d) and the
+robust default (geometric association on 3D boxes, and the older hybrid).
 
 python benchmarks/bench_map.py [--sizes 100,1000,10000,100000] [--reps 300] [--per-frame 4]
                                [--repeats 3]
@@ -12,7 +13,8 @@ Two layouts of the stored objects, because the nearest-neighbour search behaves 
   falls in a small region in front of a fixed camera, far from all of them: the neighbours
   a detection meets are the objects earlier detections made there (a dense cluster).
 Timed is one `ObjectMap.update` call per frame, as `run` makes them; reported is that time
-divided by the frame's detections.
+divided by the frame's detections. Observations carry a 3D box and ~100 surface points, so the
+robust preset's box association, fusion and per-frame view count are included.
 """
 
 from __future__ import annotations
@@ -51,7 +53,17 @@ def observation(p: np.ndarray, size: float, cam: Camera, i: int, rng) -> Observa
     half = K[0, 0] * size / (2 * pc[2])
     box = (u - half, v - half, u + half, v + half)
     det = Detection(box, 56, "chair", float(rng.uniform(0.3, 0.95)))
-    return Observation(det, p, float(pc[2]), (size, size), i, i, box)
+    return _with_box(Observation(det, p, float(pc[2]), (size, size), i, i, box), size, rng)
+
+
+def _with_box(obs: Observation, size: float, rng) -> Observation:
+    """The 3D box and surface points the `points` extent lifts (a front face, ~100 points):
+    what the robust preset's association and fusion work on."""
+    half = np.full(3, size / 2) * rng.uniform(0.8, 1.2, 3)
+    obs.lo, obs.hi = obs.position - half, obs.position + half
+    obs.points = obs.position + rng.uniform(-1, 1, (100, 3)) * half
+    obs.coverage, obs.n_points = 0.6, 100
+    return obs
 
 
 def layout(kind: str, n: int, rng) -> np.ndarray:
@@ -79,7 +91,8 @@ def bench(
     overview = Camera(K, W, H, np.eye(4))
     for i, p in enumerate(pts):
         det = Detection((0, 0, 10, 10), 56, "chair", 0.5)
-        omap._insert(Observation(det, p, 2.0, (0.4, 0.4), i, i, det.box), 0.5, 0.5, 0.5, overview)
+        obs = _with_box(Observation(det, p, 2.0, (0.4, 0.4), i, i, det.box), 0.4, rng)
+        omap._insert(obs, 0.5, 0.5, 0.5, overview)
     times = []
     i = n
     while len(times) < reps:
@@ -128,7 +141,12 @@ def main() -> None:
         f"{'median us':>9s} {'p99 us':>8s}"
     )
     res = {}
-    runs = [("paper", "reproj-iou"), ("paper", "iou3d"), ("robust", "hybrid"), ("robust", "iou3d")]
+    runs = [
+        ("paper", "reproj-iou"),
+        ("paper", "iou3d"),
+        ("robust", "geometric"),
+        ("robust", "hybrid"),
+    ]
     for kind in ("building", "sparse"):
         for name, assoc in runs:
             for n in sizes:
@@ -141,12 +159,15 @@ def main() -> None:
                 print(f"{name:7s} {assoc:11s} {kind:8s} {n:8d} {med:9.1f} {p99:8.1f}")
     big, ref = sizes[-1], 1000 if 1000 in sizes else sizes[0]
     for kind in ("building", "sparse"):
-        for name, native in (("paper", "reproj-iou"), ("robust", "hybrid")):
+        for name, native, other in (
+            ("paper", "reproj-iou", "iou3d"),
+            ("robust", "geometric", "hybrid"),
+        ):
             growth = res[(name, native, kind, big)] / res[(name, native, kind, ref)]
-            ratio = res[(name, "iou3d", kind, big)] / res[(name, native, kind, big)]
+            ratio = res[(name, other, kind, big)] / res[(name, native, kind, big)]
             print(
                 f"{kind:8s} {name:6s}: growth {ref} -> {big} objects {growth:.2f}x; "
-                f"iou3d / {native} at {big}: {ratio:.2f}x"
+                f"{other} / {native} at {big}: {ratio:.2f}x"
             )
 
 

@@ -17,7 +17,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:] = [p for p in sys.path if Path(os.path.abspath(p or ".")).resolve() != ROOT]
-assert "objtrack_cli" not in sys.modules, "objtrack_cli was imported before tests/conftest.py"
+# (only under pytest: a benchmark may import the bag builders below after objtrack_cli)
+assert "_pytest" not in sys.modules or "objtrack_cli" not in sys.modules, (
+    "objtrack_cli was imported before tests/conftest.py"
+)
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402

@@ -23,7 +23,7 @@ from typing import Annotated
 
 import typer
 
-from objtrack_cli.core.params import ASSOCIATIONS, LABEL_POLICIES, LIFTS
+from objtrack_cli.core.params import ASSOCIATIONS, EXTENTS, LABEL_POLICIES, LIFTS
 from objtrack_cli.errors import ConfigError
 
 # io/detectors.FORMATS, repeated so that `--help` does not import OpenCV (a test checks both agree)
@@ -307,18 +307,19 @@ class MapFlags(OptionGroup):
         _map(
             "--iou",
             metavar="IOU",
-            help="Association threshold (reproj-iou: 0.9, hybrid: 0.3, iou3d: 0.25).",
+            help="Association threshold (reproj-iou: 0.9, hybrid and geometric: 0.3, iou3d: 0.25).",
         ),
     ] = None
     k: Annotated[
-        int | None, _map("--k", metavar="N", help="Nearest stored objects compared (paper: 3).")
+        int | None,
+        _map("--k", metavar="N", help="Nearest stored objects compared (paper: 3, robust: 8)."),
     ] = None
     association: Annotated[
         str | None,
         _map(
             "--association",
             metavar="NAME",
-            help=f"{choices(ASSOCIATIONS)} (paper: reproj-iou, robust: hybrid).",
+            help=f"{choices(ASSOCIATIONS)} (paper: reproj-iou, robust: geometric).",
         ),
     ] = None
     label_policy: Annotated[
@@ -334,7 +335,35 @@ class MapFlags(OptionGroup):
         _map(
             "--gate",
             metavar="M",
-            help="3D gate of centroid/hybrid association, metres (default: 0.5).",
+            help="3D gate of centroid/hybrid association, and the farthest a geometric one "
+            "looks, metres (default: 0.5).",
+        ),
+    ] = None
+    extent: Annotated[
+        str | None,
+        _map(
+            "--extent",
+            metavar="NAME",
+            help=f"{choices(EXTENTS)}: an object's extent from its box's width and height "
+            "(paper) or the 3D box of its depth points (robust).",
+        ),
+    ] = None
+    up: Annotated[
+        str | None,
+        _map(
+            "--up",
+            metavar="AXIS",
+            help="The world's up: auto (estimated from the first frames; run.json says how), "
+            "x, -x, y, -y, z, -z, or ux,uy,uz.",
+        ),
+    ] = None
+    min_detection_rate: Annotated[
+        float | None,
+        _map(
+            "--min-detection-rate",
+            metavar="R",
+            help="Report objects detected in at least this share of the frames they were "
+            "in view (paper: 0, robust: 0.15).",
         ),
     ] = None
     min_observations: Annotated[

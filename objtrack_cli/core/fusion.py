@@ -26,22 +26,24 @@ from bisect import insort
 import numpy as np
 
 KEEP = 32
-SAMPLE = 256  # surface points kept per object (for its upright box and yaw)
+PART = 16  # surface points kept per observation (for the object's upright box and yaw) ...
+PARTS = 32  # ... from at most this many observations
 
 
 class BoxFusion:
-    __slots__ = ("_bounds", "_hi", "_lo", "n", "share")
+    __slots__ = ("_bounds", "_center", "_hi", "_lo", "n", "share")
 
     def __init__(self, share: int = 10) -> None:
         """`share`: one face value in `share` may be an outlier and is skipped."""
         self.share = share
         self._bounds: tuple[np.ndarray, np.ndarray] | None = None  # cached until the next add
+        self._center: tuple[float, float, float] | None = None
         self.n = 0
         self._lo: list[list[float]] = [[], [], []]  # ascending: smallest (most extreme) first
         self._hi: list[list[float]] = [[], [], []]  # negated, ascending: largest first
 
     def add(self, lo, hi) -> None:
-        self._bounds = None
+        self._bounds = self._center = None
         self.n += 1
         for axis in range(3):
             _push(self._lo[axis], float(lo[axis]))
@@ -49,7 +51,7 @@ class BoxFusion:
 
     def absorb(self, other: BoxFusion) -> None:
         """Merge another object's observations into this one (duplicates merged)."""
-        self._bounds = None
+        self._bounds = self._center = None
         self.n += other.n
         for axis in range(3):
             for v in other._lo[axis]:
@@ -66,9 +68,10 @@ class BoxFusion:
         return self._bounds
 
     def center(self) -> tuple[float, float, float]:
-        lo, hi = self.bounds()
-        c = (lo + hi) / 2
-        return float(c[0]), float(c[1]), float(c[2])
+        if self._center is None:
+            lo, hi = self.bounds()
+            self._center = tuple(float(v) for v in (lo + hi) / 2)
+        return self._center
 
 
 def _push(faces: list[float], v: float) -> None:
@@ -79,10 +82,11 @@ def _push(faces: list[float], v: float) -> None:
         faces.pop()
 
 
-def merge_sample(sample: np.ndarray | None, points: np.ndarray, cap: int = SAMPLE) -> np.ndarray:
-    """A bounded, deterministic sample of an object's surface points: the new points appended,
-    then every k-th kept when over `cap` (old and new views stay represented)."""
-    pts = points if sample is None else np.concatenate((sample, points))
-    if len(pts) > cap:
-        pts = pts[np.linspace(0, len(pts) - 1, cap).round().astype(np.int64)]
-    return pts
+def add_sample(parts: list[np.ndarray], points: np.ndarray) -> None:
+    """Keep a bounded, deterministic sample of an object's surface: PART points of each view;
+    past PARTS views, every other view is dropped (old and new stay represented). O(1) per
+    observation: the points are joined only when a box is asked for."""
+    step = max(1, len(points) // PART)
+    parts.append(points[::step][:PART])
+    if len(parts) > PARTS:
+        del parts[1::2]

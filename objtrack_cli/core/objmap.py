@@ -21,7 +21,7 @@ import numpy as np
 
 from objtrack_cli.core import geometry as geo
 from objtrack_cli.core.association import ASSOCIATIONS, Candidate, Pair, size_ratio
-from objtrack_cli.core.fusion import BoxFusion, merge_sample
+from objtrack_cli.core.fusion import BoxFusion, add_sample
 from objtrack_cli.core.labels import LABEL_POLICIES, Vote, add_log_probs, detection_log_probs
 from objtrack_cli.core.objectness import depth_score, objectness
 from objtrack_cli.core.params import MapParams, parse_up, preset
@@ -303,16 +303,23 @@ class ObjectMap:
         objects = self.objects
         neighbours = self._index.nearest(obs.position, p.k)
         near = [objects[oid] for oid, _ in neighbours]
-        # Re-projected boxes: what the 2D overlap compares, and what a viewer draws.
-        boxes = self._projected(near, camera)
         with_boxes = self._points and obs.has_box
-        if rule.overlap_3d and not self._points:  # the size extent's boxes, as before
-            aabb_new = geo.world_aabb(obs.position, obs.size, camera.T_world_cam)
-            overlap3 = [(geo.iou_3d(aabb_new, self._aabb[o.id]), 0.0, math.inf) for o in near]
-        elif rule.overlap_3d and with_boxes:
-            overlap3 = [geo.box_overlap(obs.lo, obs.hi, *o.bounds()) for o in near]
+        if rule.overlap_3d and with_boxes:
+            # The 3D boxes first, all candidates in one numpy pass; only those within the
+            # gate of the observation are re-projected (farther ones cannot be it).
+            overlap3 = geo.box_overlaps(obs.lo, obs.hi, [o.bounds() for o in near])
+            close = [i for i, (_, _, gap3) in enumerate(overlap3) if gap3 <= p.gate]
+            boxes: list = [None] * len(near)
+            for i, b in zip(close, self._projected([near[i] for i in close], camera), strict=True):
+                boxes[i] = b
         else:
-            overlap3 = [(0.0, 0.0, math.inf)] * len(near)
+            # Re-projected boxes: what the 2D overlap compares, and what a viewer draws.
+            boxes = self._projected(near, camera)
+            if rule.overlap_3d:  # the size extent's boxes, as before
+                aabb_new = geo.world_aabb(obs.position, obs.size, camera.T_world_cam)
+                overlap3 = [(geo.iou_3d(aabb_new, self._aabb[o.id]), 0.0, math.inf) for o in near]
+            else:
+                overlap3 = [(0.0, 0.0, math.inf)] * len(near)
         ext_new = _extent(obs.size)
         shown_3d = rule.name == "iou3d"
         best: tuple[float, int, float, float] | None = None
@@ -320,6 +327,11 @@ class ObjectMap:
         for (oid, dist), o, box, (iou3, cont, gap3) in zip(
             neighbours, near, boxes, overlap3, strict=True
         ):
+            if with_boxes and rule.overlap_3d and gap3 > p.gate:  # beyond the gate: not it
+                candidates.append(
+                    Candidate(oid, o.class_name, 0.0, dist, o.s_obj, False, None, iou3, cont)
+                )
+                continue
             iou2 = 0.0 if box is None else geo.iou_2d(box, obs.box)
             # hybrid scales its gate with the pair's larger extent (see `_gate`)
             gate = p.gate
@@ -434,7 +446,7 @@ class ObjectMap:
                 o.size = tuple(map(float, obs.size))
                 if o.geometry is not None:
                     o.geometry = self._fusion()  # replaced wholesale; _bookkeep adds this view
-                    o.sample = None
+                    o.sample_parts = []
         return replace
 
     def _bookkeep(self, o: MapObject, obs: Observation, camera: Camera) -> None:
@@ -457,7 +469,7 @@ class ObjectMap:
                 o.geometry = self._fusion()
             o.geometry.add(obs.lo, obs.hi)
             if obs.points is not None:
-                o.sample = merge_sample(o.sample, obs.points)
+                add_sample(o.sample_parts, obs.points)
         if self.params.fuse_position:
             # Depth noise of structured-light/ToF sensors grows roughly with d^2.
             w = 1.0 / max(obs.distance, 0.5) ** 2
@@ -578,8 +590,8 @@ class ObjectMap:
             if keep.geometry is None:
                 keep.geometry = self._fusion()
             keep.geometry.absorb(gone.geometry)
-        if gone.sample is not None:
-            keep.sample = merge_sample(keep.sample, gone.sample)
+        for part in gone.sample_parts:
+            add_sample(keep.sample_parts, part)
         keep.n_obs += gone.n_obs
         keep.first_seen_ns = min(keep.first_seen_ns, gone.first_seen_ns)
         keep.last_seen_ns = max(keep.last_seen_ns, gone.last_seen_ns)

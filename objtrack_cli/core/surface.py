@@ -66,15 +66,21 @@ def _regions(z: np.ndarray, valid: np.ndarray, step: float) -> np.ndarray:
 
     Labelled with scipy.ndimage on a grid of twice the resolution, whose odd cells are the
     links between neighbours: measured 70 us for 600 samples, against 180 us for
-    scipy.sparse.csgraph on the same graph."""
+    scipy.sparse.csgraph on the same graph (OpenCV's connectedComponents is faster still,
+    but the core stays numpy/scipy)."""
     rows, cols = z.shape
     big = np.zeros((2 * rows - 1, 2 * cols - 1), dtype=bool)
     big[::2, ::2] = valid
     with np.errstate(invalid="ignore"):
         big[::2, 1::2] = valid[:, :-1] & valid[:, 1:] & (np.abs(np.diff(z, axis=1)) <= step)
         big[1::2, ::2] = valid[:-1, :] & valid[1:, :] & (np.abs(np.diff(z, axis=0)) <= step)
-    labels, _ = ndimage.label(big)
+    labels, _ = ndimage.label(big, structure=_CROSS)
     return labels[::2, ::2]
+
+
+# 4-connectivity, made once: ndimage.label builds it on every call otherwise (half its time
+# on a few hundred samples)
+_CROSS = ndimage.generate_binary_structure(2, 1)
 
 
 def surface(

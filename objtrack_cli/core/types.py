@@ -98,6 +98,13 @@ class Observation:
     def has_box(self) -> bool:
         return self.lo is not None
 
+    def upright(self, up):
+        """This view's upright box (core.geometry.UprightBox: extent along its yaw, across it
+        and along `up`) from its surface points, or None without points."""
+        from objtrack_cli.core.geometry import upright_box  # geometry imports this module
+
+        return None if self.points is None else upright_box(self.points, up)
+
 
 @dataclass
 class MapObject:
@@ -124,7 +131,7 @@ class MapObject:
     fused_weight: float = 0.0
     flips: int = 0
     geometry: BoxFusion | None = None  # the fused 3D box (extent "points")
-    sample: np.ndarray | None = None  # a bounded sample of its surface points (world)
+    sample_parts: list = field(default_factory=list)  # a bounded sample of its surface points
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)  # the world's up, for boxes without points
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -143,11 +150,12 @@ class MapObject:
         box (points outside it are the outliers the fusion left out), or None."""
         from objtrack_cli.core.geometry import upright_box  # geometry imports this module
 
-        if self.sample is None:
+        if not self.sample_parts:
             return None
+        sample = np.concatenate(self.sample_parts)
         lo, hi = self.bounds()
-        inside = np.all((self.sample >= lo - 0.01) & (self.sample <= hi + 0.01), axis=1)
-        return upright_box(self.sample[inside], self.up)
+        inside = np.all((sample >= lo - 0.01) & (sample <= hi + 0.01), axis=1)
+        return upright_box(sample[inside], self.up)
 
     def _bbox_dict(self, lo, hi) -> dict:
         out = {

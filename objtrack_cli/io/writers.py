@@ -271,10 +271,9 @@ class McapSink:
             )
         points, texts = [], []
         # The stored boxes each detection was compared with, as they were re-projected then.
-        compared = {c["id"]: c["box"] for r in rows for c in r["candidates"]}
+        compared = {c["id"]: c["box"] for r in rows for c in r["candidates"] if c["box"]}
         for oid in sorted(compared):
-            if compared[oid] is not None:
-                points.append(self._box(compared[oid], STORED_COLOUR, ts, 1.5))
+            points.append(self._box(compared[oid], STORED_COLOUR, ts, 1.5))
         for r in rows:
             if r["detection_index"] < 0:
                 continue
