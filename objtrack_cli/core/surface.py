@@ -28,7 +28,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 
 @dataclass(frozen=True)
@@ -74,13 +73,20 @@ def _regions(z: np.ndarray, valid: np.ndarray, step: float) -> np.ndarray:
     with np.errstate(invalid="ignore"):
         big[::2, 1::2] = valid[:, :-1] & valid[:, 1:] & (np.abs(np.diff(z, axis=1)) <= step)
         big[1::2, ::2] = valid[:-1, :] & valid[1:, :] & (np.abs(np.diff(z, axis=0)) <= step)
-    labels, _ = ndimage.label(big, structure=_CROSS)
+    labels, _ = _ndimage().label(big, structure=_CROSS)
     return labels[::2, ::2]
 
 
 # 4-connectivity, made once: ndimage.label builds it on every call otherwise (half its time
 # on a few hundred samples)
-_CROSS = ndimage.generate_binary_structure(2, 1)
+_CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], dtype=bool)
+
+
+def _ndimage():
+    """scipy.ndimage, imported on the first lift (0.3 s: not for `--help` or `info`)."""
+    from scipy import ndimage
+
+    return ndimage
 
 
 def surface(
