@@ -44,15 +44,8 @@ FR1 = SHARED / "data" / "tum_fr1_rpy"
 CABINET = SHARED / "data" / "tum_fr3_cabinet"
 
 D = preset("robust")
-PREVIOUS = preset("paper").with_(  # the robust preset before 3D boxes (size extent, hybrid)
-    lift="median-inner",
-    association="hybrid",
-    label_policy="vote",
-    class_compatible=True,
-    max_size_ratio=6.0,
-    fuse_position=True,
-    min_observations=2,
-)
+# the robust preset before 3D boxes: the size extent, hybrid association, k 3, no rate
+PREVIOUS = D.with_(extent="size", association="hybrid", k=3, min_detection_rate=0.0)
 VARIANTS = {
     "paper": preset("paper"),
     "previous default": PREVIOUS,

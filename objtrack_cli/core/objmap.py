@@ -87,55 +87,16 @@ def lift_detections(
     (core/surface.py): a world box, and its centre as the position; otherwise (the paper) one
     point at the box centre and the configured depth estimate."""
     if params.extent == "points":
-        return _lift_surfaces(detections, depth, camera, params, frame_index, stamp_ns, up)
-    observations: list[Observation | None] = []
-    reasons: dict[int, str] = {}
-    for i, det in enumerate(detections):
-        why = reject_reason(det, camera, params.min_score)
-        got = None
-        if why is None:
-            got = geo.lift(
-                det,
-                depth,
-                camera,
-                params.lift,
-                inner_fraction=params.inner_fraction,
-                min_depth=params.min_depth,
-                max_depth=params.max_depth,
-            )
-            if isinstance(got, str):
-                why = got
-        if why is not None:
-            reasons[i] = why
-            observations.append(None)
-            continue
-        box = geo.clip_box(det.box, camera.width, camera.height)
-        observations.append(
-            Observation(det, got.position, got.distance, got.size, stamp_ns, frame_index, box)
-        )
-    return observations, reasons
+        sp = surface_params(params)
+        up_v = None if up is None else np.asarray(up, dtype=float)
 
-
-def _lift_surfaces(detections, depth, camera, params, frame_index, stamp_ns, up):
-    sp = surface_params(params)
-    up_v = None if up is None else np.asarray(up, dtype=float)
-    observations: list[Observation | None] = []
-    reasons: dict[int, str] = {}
-    for i, det in enumerate(detections):
-        why = reject_reason(det, camera, params.min_score)
-        if why is None:
-            box = geo.clip_box(det.box, camera.width, camera.height)
+        def lift_one(det: Detection, box) -> Observation | str:
             got = surface(depth, box, camera.K, camera.T_world_cam, sp, det.mask, up_v)
             if isinstance(got, str):
-                why = got
-        if why is not None:
-            reasons[i] = why
-            observations.append(None)
-            continue
-        z = got.z_ref
-        size = ((box[2] - box[0]) * z / camera.fx, (box[3] - box[1]) * z / camera.fy)
-        observations.append(
-            Observation(
+                return got
+            z = got.z_ref
+            size = ((box[2] - box[0]) * z / camera.fx, (box[3] - box[1]) * z / camera.fy)
+            return Observation(
                 det,
                 got.center,
                 z,
@@ -149,7 +110,39 @@ def _lift_surfaces(detections, depth, camera, params, frame_index, stamp_ns, up)
                 coverage=got.coverage,
                 n_points=len(got.points),
             )
+
+    else:
+
+        def lift_one(det: Detection, box) -> Observation | str:
+            got = geo.lift(
+                det,
+                depth,
+                camera,
+                params.lift,
+                inner_fraction=params.inner_fraction,
+                min_depth=params.min_depth,
+                max_depth=params.max_depth,
+            )
+            if isinstance(got, str):
+                return got
+            return Observation(
+                det, got.position, got.distance, got.size, stamp_ns, frame_index, box
+            )
+
+    observations: list[Observation | None] = []
+    reasons: dict[int, str] = {}
+    for i, det in enumerate(detections):
+        why = reject_reason(det, camera, params.min_score)
+        got = (
+            why
+            if why is not None
+            else lift_one(det, geo.clip_box(det.box, camera.width, camera.height))
         )
+        if isinstance(got, str):
+            reasons[i] = got
+            observations.append(None)
+        else:
+            observations.append(got)
     return observations, reasons
 
 

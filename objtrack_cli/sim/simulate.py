@@ -99,16 +99,11 @@ def scenario_path(
                     ang + math.pi / 2 + rng.uniform(-0.4, 0.4),
                 )
             )
-        period = opts.duration / 2 if opts.duration else 20.0
-        steps = int(2 * period / dt)
-        poses = []
-        for k in range(steps):
-            t = k * dt
-            direction = 1 if t < period else -1
-            phase = 2 * math.pi * t / period * direction
-            rr = 1.0
-            x, y = rr * math.cos(phase), rr * math.sin(phase)
-            poses.append((x, y, phase + direction * math.pi / 2 - direction * 1.0))
+        poses = _two_loops(
+            opts,
+            dt,
+            lambda phase, d: (math.cos(phase), math.sin(phase), phase + d * math.pi / 2 - d * 1.0),
+        )
     else:
         raise ConfigError(
             f"unknown --scenario {opts.scenario!r}; choose one of {', '.join(SCENARIOS)}"
@@ -152,18 +147,26 @@ def _kitchen(opts: SimOptions, rng, dt: float):
     # Two screens on the counter against the north wall, facing the table (screen at local +y).
     for sx in (-0.7, 0.7):
         objs.append(("tv", sx, 2.75, math.pi, 0.6))
-    period = opts.duration / 2 if opts.duration else 20.0
-    steps = int(2 * period / dt)
-    poses = []
-    for k in range(steps):
-        t = k * dt
-        direction = 1 if t < period else -1
-        phase = 2 * math.pi * t / period * direction - math.pi / 2
+
+    def place(phase: float, _direction: int) -> tuple[float, float, float]:
+        phase -= math.pi / 2  # start south of the table
         x, y = 2.1 * math.cos(phase), 1.45 * math.sin(phase)
         # Look at the table, sweeping a little to each side so things cross the image.
-        heading = math.atan2(-y, -x) + 0.35 * math.sin(3 * phase)
-        poses.append((x, y, heading))
-    return objs, poses
+        return x, y, math.atan2(-y, -x) + 0.35 * math.sin(3 * phase)
+
+    return objs, _two_loops(opts, dt, place)
+
+
+def _two_loops(opts: SimOptions, dt: float, place) -> list[tuple[float, float, float]]:
+    """Base poses at the image rate going twice round, once each way (half the duration
+    each, 20 s by default): `place(phase, direction)` gives (x, y, heading) at a phase."""
+    period = opts.duration / 2 if opts.duration else 20.0
+    poses = []
+    for k in range(int(2 * period / dt)):
+        t = k * dt
+        direction = 1 if t < period else -1
+        poses.append(place(2 * math.pi * t / period * direction, direction))
+    return poses
 
 
 def _camera(opts: SimOptions) -> tuple[float, float]:
