@@ -21,7 +21,7 @@ import numpy as np
 
 from objtrack_cli.core import geometry as geo
 from objtrack_cli.core.association import ASSOCIATIONS, Candidate, Pair, size_ratio
-from objtrack_cli.core.fusion import BoxFusion, merge_sample
+from objtrack_cli.core.fusion import BoxFusion, add_sample
 from objtrack_cli.core.labels import LABEL_POLICIES, Vote, add_log_probs, detection_log_probs
 from objtrack_cli.core.objectness import depth_score, objectness
 from objtrack_cli.core.params import MapParams, parse_up, preset
@@ -87,55 +87,16 @@ def lift_detections(
     (core/surface.py): a world box, and its centre as the position; otherwise (the paper) one
     point at the box centre and the configured depth estimate."""
     if params.extent == "points":
-        return _lift_surfaces(detections, depth, camera, params, frame_index, stamp_ns, up)
-    observations: list[Observation | None] = []
-    reasons: dict[int, str] = {}
-    for i, det in enumerate(detections):
-        why = reject_reason(det, camera, params.min_score)
-        got = None
-        if why is None:
-            got = geo.lift(
-                det,
-                depth,
-                camera,
-                params.lift,
-                inner_fraction=params.inner_fraction,
-                min_depth=params.min_depth,
-                max_depth=params.max_depth,
-            )
-            if isinstance(got, str):
-                why = got
-        if why is not None:
-            reasons[i] = why
-            observations.append(None)
-            continue
-        box = geo.clip_box(det.box, camera.width, camera.height)
-        observations.append(
-            Observation(det, got.position, got.distance, got.size, stamp_ns, frame_index, box)
-        )
-    return observations, reasons
+        sp = surface_params(params)
+        up_v = None if up is None else np.asarray(up, dtype=float)
 
-
-def _lift_surfaces(detections, depth, camera, params, frame_index, stamp_ns, up):
-    sp = surface_params(params)
-    up_v = None if up is None else np.asarray(up, dtype=float)
-    observations: list[Observation | None] = []
-    reasons: dict[int, str] = {}
-    for i, det in enumerate(detections):
-        why = reject_reason(det, camera, params.min_score)
-        if why is None:
-            box = geo.clip_box(det.box, camera.width, camera.height)
+        def lift_one(det: Detection, box) -> Observation | str:
             got = surface(depth, box, camera.K, camera.T_world_cam, sp, det.mask, up_v)
             if isinstance(got, str):
-                why = got
-        if why is not None:
-            reasons[i] = why
-            observations.append(None)
-            continue
-        z = got.z_ref
-        size = ((box[2] - box[0]) * z / camera.fx, (box[3] - box[1]) * z / camera.fy)
-        observations.append(
-            Observation(
+                return got
+            z = got.z_ref
+            size = ((box[2] - box[0]) * z / camera.fx, (box[3] - box[1]) * z / camera.fy)
+            return Observation(
                 det,
                 got.center,
                 z,
@@ -149,7 +110,39 @@ def _lift_surfaces(detections, depth, camera, params, frame_index, stamp_ns, up)
                 coverage=got.coverage,
                 n_points=len(got.points),
             )
+
+    else:
+
+        def lift_one(det: Detection, box) -> Observation | str:
+            got = geo.lift(
+                det,
+                depth,
+                camera,
+                params.lift,
+                inner_fraction=params.inner_fraction,
+                min_depth=params.min_depth,
+                max_depth=params.max_depth,
+            )
+            if isinstance(got, str):
+                return got
+            return Observation(
+                det, got.position, got.distance, got.size, stamp_ns, frame_index, box
+            )
+
+    observations: list[Observation | None] = []
+    reasons: dict[int, str] = {}
+    for i, det in enumerate(detections):
+        why = reject_reason(det, camera, params.min_score)
+        got = (
+            why
+            if why is not None
+            else lift_one(det, geo.clip_box(det.box, camera.width, camera.height))
         )
+        if isinstance(got, str):
+            reasons[i] = got
+            observations.append(None)
+        else:
+            observations.append(got)
     return observations, reasons
 
 
@@ -303,16 +296,23 @@ class ObjectMap:
         objects = self.objects
         neighbours = self._index.nearest(obs.position, p.k)
         near = [objects[oid] for oid, _ in neighbours]
-        # Re-projected boxes: what the 2D overlap compares, and what a viewer draws.
-        boxes = self._projected(near, camera)
         with_boxes = self._points and obs.has_box
-        if rule.overlap_3d and not self._points:  # the size extent's boxes, as before
-            aabb_new = geo.world_aabb(obs.position, obs.size, camera.T_world_cam)
-            overlap3 = [(geo.iou_3d(aabb_new, self._aabb[o.id]), 0.0, math.inf) for o in near]
-        elif rule.overlap_3d and with_boxes:
-            overlap3 = [geo.box_overlap(obs.lo, obs.hi, *o.bounds()) for o in near]
+        if rule.overlap_3d and with_boxes:
+            # The 3D boxes first, all candidates in one numpy pass; only those within the
+            # gate of the observation are re-projected (farther ones cannot be it).
+            overlap3 = geo.box_overlaps(obs.lo, obs.hi, [o.bounds() for o in near])
+            close = [i for i, (_, _, gap3) in enumerate(overlap3) if gap3 <= p.gate]
+            boxes: list = [None] * len(near)
+            for i, b in zip(close, self._projected([near[i] for i in close], camera), strict=True):
+                boxes[i] = b
         else:
-            overlap3 = [(0.0, 0.0, math.inf)] * len(near)
+            # Re-projected boxes: what the 2D overlap compares, and what a viewer draws.
+            boxes = self._projected(near, camera)
+            if rule.overlap_3d:  # the size extent's boxes, as before
+                aabb_new = geo.world_aabb(obs.position, obs.size, camera.T_world_cam)
+                overlap3 = [(geo.iou_3d(aabb_new, self._aabb[o.id]), 0.0, math.inf) for o in near]
+            else:
+                overlap3 = [(0.0, 0.0, math.inf)] * len(near)
         ext_new = _extent(obs.size)
         shown_3d = rule.name == "iou3d"
         best: tuple[float, int, float, float] | None = None
@@ -320,6 +320,11 @@ class ObjectMap:
         for (oid, dist), o, box, (iou3, cont, gap3) in zip(
             neighbours, near, boxes, overlap3, strict=True
         ):
+            if with_boxes and rule.overlap_3d and gap3 > p.gate:  # beyond the gate: not it
+                candidates.append(
+                    Candidate(oid, o.class_name, 0.0, dist, o.s_obj, False, None, iou3, cont)
+                )
+                continue
             iou2 = 0.0 if box is None else geo.iou_2d(box, obs.box)
             # hybrid scales its gate with the pair's larger extent (see `_gate`)
             gate = p.gate
@@ -434,7 +439,7 @@ class ObjectMap:
                 o.size = tuple(map(float, obs.size))
                 if o.geometry is not None:
                     o.geometry = self._fusion()  # replaced wholesale; _bookkeep adds this view
-                    o.sample = None
+                    o.sample_parts = []
         return replace
 
     def _bookkeep(self, o: MapObject, obs: Observation, camera: Camera) -> None:
@@ -457,7 +462,7 @@ class ObjectMap:
                 o.geometry = self._fusion()
             o.geometry.add(obs.lo, obs.hi)
             if obs.points is not None:
-                o.sample = merge_sample(o.sample, obs.points)
+                add_sample(o.sample_parts, obs.points)
         if self.params.fuse_position:
             # Depth noise of structured-light/ToF sensors grows roughly with d^2.
             w = 1.0 / max(obs.distance, 0.5) ** 2
@@ -578,8 +583,8 @@ class ObjectMap:
             if keep.geometry is None:
                 keep.geometry = self._fusion()
             keep.geometry.absorb(gone.geometry)
-        if gone.sample is not None:
-            keep.sample = merge_sample(keep.sample, gone.sample)
+        for part in gone.sample_parts:
+            add_sample(keep.sample_parts, part)
         keep.n_obs += gone.n_obs
         keep.first_seen_ns = min(keep.first_seen_ns, gone.first_seen_ns)
         keep.last_seen_ns = max(keep.last_seen_ns, gone.last_seen_ns)
