@@ -110,6 +110,8 @@ def local_output(target: str | Path, force: bool, kind: str = "dir") -> Iterator
         return
     fs, path = filesystem(str(target))
     path = path.rstrip("/")
+    if "/" not in path:  # a bucket itself: an output is a folder inside one
+        raise OutputError(f"{target}: name a folder inside it for the output (-o {target}/out)")
     _check_remote(fs, path, str(target), force, kind)
     scratch = _scratch("stage")
     try:
@@ -179,7 +181,7 @@ def upload(fs, local: Path, path: str, shown: str, force: bool, kind: str) -> No
     then moved into place (the old one, with --force, goes only after); on failure the
     temporary upload is removed and the target is as it was."""
     _check_remote(fs, path, shown, force, kind)  # again: another run may have written it since
-    parent, name = path.rsplit("/", 1) if "/" in path else ("", path)
+    parent, name = path.rsplit("/", 1)
     _clean_stale_uploads(fs, parent, name)
     tag = f"{_HOST}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
     partial = f"{parent}/.{name}.partial-{tag}"
