@@ -109,6 +109,35 @@ class SerialExecutor(Executor):
         return task, task.fn(*task.args)
 
 
+# A pool process told to stop (SIGTERM from cancel(), or SIGINT from the terminal's Ctrl-C)
+# interrupts the piece it runs, whose atomic_output then removes its temporary, and starts
+# no other: the pool hands a process the next piece before the first is done.
+_child = {"running": False, "stopped": False}
+
+
+def _child_stop(_signum, _frame) -> None:
+    _child["stopped"] = True
+    if _child["running"]:
+        raise KeyboardInterrupt
+
+
+def _child_init() -> None:
+    import signal
+
+    signal.signal(signal.SIGTERM, _child_stop)
+    signal.signal(signal.SIGINT, _child_stop)
+
+
+def _pooled(fn: Callable, *args):
+    if _child["stopped"]:
+        raise KeyboardInterrupt
+    _child["running"] = True
+    try:
+        return fn(*args)
+    finally:
+        _child["running"] = False
+
+
 class PoolExecutor(Executor):
     """`--jobs N` local processes (concurrent.futures)."""
 
@@ -117,10 +146,10 @@ class PoolExecutor(Executor):
         from concurrent.futures import ProcessPoolExecutor
 
         self.workers = jobs
-        self.pool = ProcessPoolExecutor(max_workers=jobs)
+        self.pool = ProcessPoolExecutor(max_workers=jobs, initializer=_child_init)
 
     def _start(self, task: Task) -> None:
-        task.handle = self.pool.submit(task.fn, *task.args)
+        task.handle = self.pool.submit(_pooled, task.fn, *task.args)
 
     def wait_any(self) -> tuple[Task, object]:
         from concurrent.futures import FIRST_COMPLETED, wait
@@ -135,8 +164,7 @@ class PoolExecutor(Executor):
             raise _lost(task, f"a worker process died ({err})") from err
 
     def cancel(self) -> None:
-        # Queued pieces never start; running ones get SIGTERM, which objtrack turns into
-        # KeyboardInterrupt (cli/app.py), so that atomic_output removes their temporaries.
+        """Queued pieces never start; running ones are interrupted (see _child_stop)."""
         import signal
 
         for t in self.pending:
