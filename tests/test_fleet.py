@@ -198,3 +198,35 @@ def test_a_gpu_task_needs_onnxruntime_with_cuda(monkeypatch):
     else:
         with pytest.raises(DetectorError, match="onnxruntime-gpu"):
             providers(ort)
+
+
+def test_sigterm_stops_the_local_pool_with_nothing_partial(tmp_path):
+    """SIGTERM while two pool processes write: exit 130, no temporary left, and the bags not
+    started (one is already handed to a process by then) never run."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from bagcuts import SAMPLE
+    from conftest import objtrack_command
+
+    given = []
+    for i in range(5):
+        given.append(tmp_path / f"bag{i}")
+        os.symlink(SAMPLE, given[-1])
+    out = tmp_path / "out"
+    args = ["run", *given, "-o", out, "-j", "2", "--with-images"]
+    proc = subprocess.Popen(
+        [*objtrack_command(), *map(str, args)], cwd=tmp_path, stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.monotonic() + 60
+    while not (out.exists() and list(out.glob(".*.partial-*"))):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
+    # Nothing partial, and nothing finished: the signal came as the first bag started, and
+    # the bag already handed to a process was not run after it.
+    assert list(out.iterdir()) == []
