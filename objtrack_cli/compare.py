@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import itertools
 import json
+import os
 from collections import Counter
 from contextlib import closing
 from dataclasses import dataclass, replace
@@ -134,14 +135,15 @@ def run_setting(
     return row
 
 
-def collect_task(given, settings: RunSettings, lifts: list[MapParams], gt_path):
-    """A bag's piece of a compare (here or on a worker): its cached frames, and (class names,
-    info, ground truth) -- the frames stay where they were made for the settings' pieces."""
-    from objtrack_cli.remote import local_input
+def collect_task(given, settings: RunSettings, lifts: list[MapParams], gt_path, cwd=None):
+    """A bag's piece of a compare (here or on a worker; relative paths from `cwd`): its cached
+    frames, and (class names, info, ground truth) -- the frames stay where they were made,
+    for the settings' pieces."""
+    from objtrack_cli.remote import local_input, resolved
 
-    with local_input(given) as bag:
+    with local_input(given, cwd) as bag:
         frames, names, info = collect(bag, settings, lifts)
-        path = Path(gt_path) if gt_path else find_gt(bag)
+        path = resolved(gt_path, cwd) if gt_path else find_gt(bag)
         gt = load_gt(path) if path else None
     return frames, (names, info, gt)
 
@@ -216,6 +218,7 @@ def _sweep(ex, bags, settings, params, gt_paths, gate) -> tuple[dict, dict]:
     size = max(1, len(params) // (4 * ex.workers))
     chunks = [list(range(i, min(i + size, len(params)))) for i in range(0, len(params), size)]
     todo = list(enumerate(bags))[::-1]
+    cwd = os.getcwd() if ex.kind == "ray" else None  # a worker may run in another folder
     running: dict = {}
     results: dict = {}
     infos: dict = {}
@@ -223,7 +226,7 @@ def _sweep(ex, bags, settings, params, gt_paths, gate) -> tuple[dict, dict]:
         while todo and sum(kind == "collect" for kind, *_ in running.values()) < ex.workers:
             b, bag = todo.pop()
             gt = None if gt_paths[b] is None else str(gt_paths[b])
-            task = ex.submit(collect_task, bag, settings, params, gt, keep=True, detector=True)
+            task = ex.submit(collect_task, bag, settings, params, gt, cwd, keep=True, detector=True)
             running[task] = ("collect", b)
         task, result = ex.wait_any()
         kind, b, *chunk = running.pop(task)

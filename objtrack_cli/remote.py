@@ -67,11 +67,33 @@ def filesystem(url: str):
 
 
 @contextlib.contextmanager
-def local_input(given: str | Path) -> Iterator[Path]:
-    """The bag as a local path: a plain path as is, a URL copied into a temporary folder
-    (removed when the block ends, whatever happens)."""
+def renamed(local: Path, shown: str) -> Iterator[None]:
+    """An objtrack error raised in the block names `shown` where it said `local` (the URL a
+    bag was copied from, the path as the user gave it)."""
+    try:
+        yield
+    except ObjtrackError as err:
+        if str(local) != shown:
+            err.args = tuple(
+                a.replace(str(local), shown) if isinstance(a, str) else a for a in err.args
+            )
+        raise
+
+
+def resolved(given: str | Path, cwd: str | None) -> Path:
+    """A path as given, or, for a worker elsewhere, joined to the command's folder `cwd`."""
+    return Path(cwd, given) if cwd else Path(given)
+
+
+@contextlib.contextmanager
+def local_input(given: str | Path, cwd: str | None = None) -> Iterator[Path]:
+    """The bag as a local path: a plain path as is (relative to `cwd` when given), a URL
+    copied into a temporary folder (removed when the block ends, whatever happens). Errors
+    name the bag as given."""
     if not is_url(given):
-        yield Path(given)
+        local = resolved(given, cwd)
+        with renamed(local, str(Path(given))):
+            yield local
         return
     fs, path = filesystem(str(given))
     scratch = _scratch("fetch")
@@ -89,24 +111,24 @@ def local_input(given: str | Path) -> Iterator[Path]:
                 fs.get(sidecar, str(local) + ".gt.json")
         except OSError as err:
             raise BagError(f"{given}: cannot copy it here: {err}") from err
-        try:
+        with renamed(local, str(given)):
             yield local
-        except ObjtrackError as err:  # its message names the URL, not the local copy
-            err.args = tuple(
-                a.replace(str(local), str(given)) if isinstance(a, str) else a for a in err.args
-            )
-            raise
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
 
 
 @contextlib.contextmanager
-def local_output(target: str | Path, force: bool, kind: str = "dir") -> Iterator[Path]:
-    """Where to write the output `target`: a plain path as is (io/outdir.atomic_output does
-    the rest), a URL as a local path in a temporary folder whose result is uploaded when the
-    block succeeds. Refuses an existing URL target without `force` before any work."""
+def local_output(
+    target: str | Path, force: bool, kind: str = "dir", cwd: str | None = None
+) -> Iterator[Path]:
+    """Where to write the output `target`: a plain path as is (relative to `cwd` when given;
+    io/outdir.atomic_output does the rest), a URL as a local path in a temporary folder whose
+    result is uploaded when the block succeeds. Refuses an existing URL target without
+    `force` before any work."""
     if not is_url(target):
-        yield Path(target)
+        local = resolved(target, cwd)
+        with renamed(local, str(Path(target))):
+            yield local
         return
     fs, path = filesystem(str(target))
     path = path.rstrip("/")

@@ -53,19 +53,29 @@ def _partials(root: Path) -> list[Path]:
     return [p for p in root.rglob(".*") if ".partial-" in p.name or ".old-" in p.name]
 
 
-def test_ray_gives_the_bytes_of_the_local_pool_and_reports_a_failing_bag(cluster, bags, tmp_path):
-    bad = tmp_path / "bad.mcap"
-    bad.write_bytes(b"not a bag at all")
-    given = [bags[0], bad, bags[2]]
+def test_ray_gives_the_bytes_of_the_local_pool_and_reports_a_failing_bag(
+    cluster, bags, tmp_path, monkeypatch
+):
+    """Relative paths, from a folder that is not the workers' own: each worker takes them
+    from the command's folder; the JSON lines, messages and bytes are the local pool's."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "in").mkdir()
+    for b in bags:
+        os.symlink(b, tmp_path / "in" / b.name)
+    (tmp_path / "in" / "bad.mcap").write_bytes(b"not a bag at all")
+    given = ["in/first.mcap", "./in/bad.mcap", "in/last.mcap"]
     flags = ["--json", "--preset", "paper"]
-    local = cli("run", *given, "-o", tmp_path / "local", "-j", "2", *flags)
-    res = cli("run", *given, "-o", tmp_path / "ray", "--executor", "ray", *flags)
+    local = cli("run", *given, "-o", "local", "-j", "2", *flags)
+    res = cli("run", *given, "-o", "ray", "--executor", "ray", *flags)
     assert local.exit_code == res.exit_code == 3, res.output
     lines = _lines(res.stdout)
-    assert len(lines) == 3 and {line["bag"] for line in lines} == {str(g) for g in given}
+    assert len(lines) == 3 and {line["bag"] for line in lines} == set(given)
     by_bag = {line["bag"]: line for line in lines}
-    assert [by_bag[str(g)]["exit_code"] for g in given] == [0, 3, 0]
-    assert "not a ROS1 bag" in by_bag[str(bad)]["error"] and by_bag[str(bad)]["ok"] is False
+    assert [by_bag[g]["exit_code"] for g in given] == [0, 3, 0]
+    bad = "./in/bad.mcap"
+    assert "not a ROS1 bag" in by_bag[bad]["error"] and by_bag[bad]["ok"] is False
+    assert by_bag[bad]["error"] == {x["bag"]: x for x in _lines(local.stdout)}[bad]["error"]
+    assert by_bag[bad]["error"].startswith("in/bad.mcap: ")  # as given, not the worker's path
     assert "3 bags: 2 done, 1 failed" in res.stderr and "Traceback" not in res.output
     for name in ("first", "last"):
         for f in (*OUTPUTS, "map.png"):

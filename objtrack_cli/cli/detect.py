@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import traceback
 from pathlib import Path
 from typing import Annotated
@@ -92,7 +93,8 @@ def detect(
             for i, result in each(ex, here, [(i, *w) for i, w in enumerate(work)]):
                 report(i + 1, result)
         else:
-            items = [(given, target, settings, force, debug) for given, target in work]
+            cwd = os.getcwd()  # a Ray worker may run in another folder, on another machine
+            items = [(given, target, settings, force, debug, None, cwd) for given, target in work]
             with BagsBar(quiet or json_out, f"detect on {ex.kind}", len(work)) as bar:
                 lost = lambda i, err: failed_result(*work[i], err)  # noqa: E731
                 for i, result in each(
@@ -107,11 +109,11 @@ def detect(
         raise typer.Exit(code)
 
 
-def detect_one(given: str, output, settings, force: bool, debug: bool, bar=None) -> dict:
-    """One bag's detections into `output` (here or on a worker): what it did, or what went
-    wrong; never raises for one bag's failure."""
+def detect_one(given: str, output, settings, force: bool, debug: bool, bar=None, cwd=None) -> dict:
+    """One bag's detections into `output` (here or on a worker; relative paths from `cwd`):
+    what it did, or what went wrong; never raises for one bag's failure."""
     try:
-        return {**_detect(given, output, settings, force, bar), "ok": True, "error": None}
+        return {**_detect(given, output, settings, force, bar, cwd), "ok": True, "error": None}
     except Exception as err:  # one bag's failure, bug or not, must not stop the others
         if debug:
             traceback.print_exc()
@@ -120,7 +122,7 @@ def detect_one(given: str, output, settings, force: bool, debug: bool, bar=None)
         return failed_result(given, output, err)
 
 
-def _detect(given: str, output, settings, force: bool, bar) -> dict:
+def _detect(given: str, output, settings, force: bool, bar, cwd) -> dict:
     from collections import Counter
     from contextlib import closing, nullcontext
 
@@ -131,8 +133,8 @@ def _detect(given: str, output, settings, force: bool, bar) -> dict:
 
     d = settings.detection
     with (
-        local_output(output, force, kind="file") as target,
-        local_input(given) as bag,
+        local_output(output, force, kind="file", cwd=cwd) as target,
+        local_input(given, cwd) as bag,
     ):
         inputs = [bag, Path(d.model), Path(d.labels) if d.labels else None]
         with (

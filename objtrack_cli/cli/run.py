@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import traceback
 from pathlib import Path
 from typing import Annotated
@@ -145,7 +146,8 @@ def run(
             for i, result in each(ex, here, items):
                 report(i + 1, result)
         else:
-            items = [(given, target, settings, outputs, debug) for given, target in work]
+            cwd = os.getcwd()  # a Ray worker may run in another folder, on another machine
+            items = [(given, target, settings, outputs, debug, None, cwd) for given, target in work]
             with BagsBar(quiet or json_out, f"run on {ex.kind}", len(work)) as bar:
                 for i, result in each(
                     ex, run_one, items, detector=True, lost=lost, window=ex.window
@@ -159,16 +161,22 @@ def run(
         raise typer.Exit(code)
 
 
-def run_one(given: str, out, settings, outputs, debug: bool, tick=None) -> dict:
+def run_one(given: str, out, settings, outputs, debug: bool, tick=None, cwd=None) -> dict:
     """One bag of a batch (here or on a worker): its summary, or what went wrong; never raises
     for one bag's failure (KeyboardInterrupt still stops the batch). A bag or an output given
-    as a URL is copied here first, or uploaded after (remote.py)."""
+    as a URL is copied here first, or uploaded after (remote.py); relative paths are taken
+    from the command's folder `cwd` on a worker that runs elsewhere."""
     from objtrack_cli.pipeline import run_bag
     from objtrack_cli.remote import is_url, local_input, local_output
 
     try:
-        with local_output(out, outputs.force) as target, local_input(given) as bag:
-            shown = (given, str(out)) if is_url(given) or is_url(out) else None
+        with (
+            local_output(out, outputs.force, cwd=cwd) as target,
+            local_input(given, cwd) as bag,
+        ):
+            shown = None  # what run.json and objtrack.mcap record: the paths as a local run does
+            if cwd or is_url(given) or is_url(out):
+                shown = (given if is_url(given) else str(Path(given)), str(out))
             summary = run_bag(bag, target, settings, outputs, tick, shown=shown)
     except Exception as err:  # one bag's failure, bug or not, must not stop the others
         if debug:
