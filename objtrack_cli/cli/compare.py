@@ -20,6 +20,8 @@ from objtrack_cli.cli.options import (
     choices,
     jobs_for,
     option,
+    path_or_url,
+    paths_or_urls,
     settings_from,
 )
 from objtrack_cli.core.params import ASSOCIATIONS, LABEL_POLICIES, PRESETS
@@ -35,7 +37,10 @@ def _swept(flag: str, help: str):
 def compare(
     ctx: typer.Context,
     bags: Annotated[
-        list[str], typer.Argument(metavar="BAG...", help="Bags (or URLs) to compare settings on.")
+        list[str],
+        typer.Argument(
+            metavar="BAG...", help="Bags (or URLs) to compare settings on.", callback=paths_or_urls
+        ),
     ],
     out: Annotated[
         str,
@@ -44,6 +49,7 @@ def compare(
             "--out",
             metavar="DIR",
             help="Folder (or URL) for compare.csv, compare.json and compare.png.",
+            callback=path_or_url,
         ),
     ] = "objtrack-compare",
     force: Force = False,
@@ -98,9 +104,7 @@ def compare(
     from objtrack_cli import __version__
     from objtrack_cli import compare as cmp
     from objtrack_cli.errors import ConfigError
-    from objtrack_cli.executors import executor_for
     from objtrack_cli.io.outdir import atomic_output
-    from objtrack_cli.remote import is_url, local_output
 
     if gate <= 0:
         raise ConfigError("--gate must be positive")
@@ -124,11 +128,12 @@ def compare(
     for name in names[1:]:
         bases.setdefault(name, settings_from(config, name).params)
     settings_count = len(bases) * math.prod(len(v) for v in grid.values())
-    pieces = max(settings_count, len(bags))
-    jobs = None if jobs is None else jobs_for(jobs, pieces)
-    bags = [b if is_url(b) else Path(b) for b in bags]
-    out = out if is_url(out) else Path(out)
+    jobs = jobs_for(jobs, settings_count)
     d = settings.detection
+    from objtrack_cli.executors import executor_for
+    from objtrack_cli.remote import is_url, local_output
+
+    pieces = max(settings_count, len(bags))  # a piece per bag, then per chunk of settings
     local = [b for b in bags if not is_url(b)]
     inputs = [*local, gt, config, *(Path(p) for p in (d.model, d.labels, d.detections) if p)]
     marker = {"written_by": "objtrack", "version": __version__, "command": "compare"}

@@ -63,7 +63,7 @@ def detect(
 
     if detector.model is None:
         raise ConfigError("detect runs a model: pass --model MODEL.onnx")
-    jobs = None if jobs is None else jobs_for(jobs, len(bags))
+    jobs = jobs_for(jobs, len(bags))
     settings = settings_from(None, None, detector, streams)
     debug = debug_of(ctx)
     if len(bags) == 1:
@@ -85,8 +85,7 @@ def detect(
             typer.echo(_line(result, where), err=True)
 
     def here(i: int, given: str, target) -> dict:
-        bar = ProgressBar(quiet or json_out, "detect", "detections")
-        return detect_one(given, target, settings, force, debug, bar)
+        return detect_one(given, target, settings, force, debug, quiet or json_out, detector)
 
     with executor_for(execution.options(jobs, settings, debug), len(work)) as ex:
         if isinstance(ex, SerialExecutor):
@@ -94,7 +93,10 @@ def detect(
                 report(i + 1, result)
         else:
             cwd = os.getcwd()  # a Ray worker may run in another folder, on another machine
-            items = [(given, target, settings, force, debug, None, cwd) for given, target in work]
+            items = [
+                (given, target, settings, force, debug, True, detector, cwd)
+                for given, target in work
+            ]
             with BagsBar(quiet or json_out, f"detect on {ex.kind}", len(work)) as bar:
                 lost = lambda i, err: failed_result(*work[i], err)  # noqa: E731
                 for i, result in each(
@@ -109,58 +111,62 @@ def detect(
         raise typer.Exit(code)
 
 
-def detect_one(given: str, output, settings, force: bool, debug: bool, bar=None, cwd=None) -> dict:
-    """One bag's detections into `output` (here or on a worker; relative paths from `cwd`):
-    what it did, or what went wrong; never raises for one bag's failure."""
+def detect_one(
+    given: str, output, settings, force: bool, debug: bool, quiet: bool, detector, cwd=None
+) -> dict:
+    """One bag's detections into `output` (here or on a worker; relative paths from `cwd`;
+    a URL copied here, or uploaded after): what it did, or what went wrong; never raises for
+    one bag's failure."""
+    from objtrack_cli.remote import local_input, local_output
+
     try:
-        return {**_detect(given, output, settings, force, bar, cwd), "ok": True, "error": None}
+        with (
+            local_output(output, force, kind="file", cwd=cwd) as target,
+            local_input(given, cwd) as bag,
+        ):
+            done = _detect(bag, target, force, quiet, detector, settings)
     except Exception as err:  # one bag's failure, bug or not, must not stop the others
         if debug:
             traceback.print_exc()
         from objtrack_cli.cli.run import failed_result
 
         return failed_result(given, output, err)
+    return {**done, "bag": given, "out": str(output), "ok": True, "exit_code": 0, "error": None}
 
 
-def _detect(given: str, output, settings, force: bool, bar, cwd) -> dict:
+def _detect(bag: Path, output: Path, force: bool, quiet: bool, detector, settings) -> dict:
     from collections import Counter
-    from contextlib import closing, nullcontext
+    from contextlib import closing
 
     from objtrack_cli.io.outdir import atomic_output
     from objtrack_cli.io.recorded import detection_to_json
     from objtrack_cli.pipeline import frames_with_detections, opened
-    from objtrack_cli.remote import local_input, local_output
 
-    d = settings.detection
+    inputs = [bag, detector.model, detector.labels]
     with (
-        local_output(output, force, kind="file", cwd=cwd) as target,
-        local_input(given, cwd) as bag,
+        atomic_output(output, force, inputs, kind="file") as tmp,
+        opened(bag, settings) as (_, src, dets),
     ):
-        inputs = [bag, Path(d.model), Path(d.labels) if d.labels else None]
+        n = 0
+        frames = frames_with_detections(src, dets, Counter(), need_depth=False)
         with (
-            atomic_output(target, force, inputs, kind="file") as tmp,
-            opened(bag, settings) as (_, src, dets),
+            closing(frames),
+            tmp.open("w") as f,
+            ProgressBar(quiet, "detect", "detections") as tick,
         ):
-            n = 0
-            frames = frames_with_detections(src, dets, Counter(), need_depth=False)
-            with closing(frames), tmp.open("w") as f, bar or nullcontext(None) as tick:
-                tick = tick or (lambda *_: None)
-                tick(0, len(src), 0)
-                for done, (frame, found) in enumerate(frames, 1):
-                    n += len(found)
-                    row = {
-                        "stamp_ns": frame.stamp_ns,
-                        "width": frame.width,
-                        "height": frame.height,
-                        "detections": [detection_to_json(d) for d in found],
-                    }
-                    f.write(json.dumps(row) + "\n")
-                    tick(done, len(src), n)
-        t = dets.detector.timing
+            tick(0, len(src), 0)
+            for done, (frame, found) in enumerate(frames, 1):
+                n += len(found)
+                row = {
+                    "stamp_ns": frame.stamp_ns,
+                    "width": frame.width,
+                    "height": frame.height,
+                    "detections": [detection_to_json(d) for d in found],
+                }
+                f.write(json.dumps(row) + "\n")
+                tick(done, len(src), n)
+    t = dets.detector.timing
     return {
-        "bag": given,
-        "out": str(output),
-        "exit_code": 0,
         "frames": t["frames"],
         "frames_dropped": sum(src.drops.values()),
         "detections": n,

@@ -65,8 +65,11 @@ Config = Annotated[
 MAX_JOBS = 256
 
 
-def jobs_for(jobs: int, work: int) -> int:
-    """--jobs as asked, refused when absurd, and never more processes than pieces of work."""
+def jobs_for(jobs: int | None, work: int) -> int | None:
+    """--jobs as asked, refused when absurd, and never more processes than pieces of work
+    (None: not given, the executor's default)."""
+    if jobs is None:
+        return None
     if jobs < 1:
         raise ConfigError(f"--jobs must be at least 1, got {jobs}")
     if jobs > MAX_JOBS:
@@ -425,6 +428,17 @@ class ExecutorFlags(OptionGroup):
             cpus_per_task=max(1, settings.detection.threads or 1) if model else 1,
             debug=debug,
         )
+
+
+def path_or_url(value: str | None) -> Path | str | None:
+    """A path argument that may also be a URL (s3://...), which Path would mangle."""
+    from objtrack_cli.remote import is_url
+
+    return value if value is None or is_url(value) else Path(value)
+
+
+def paths_or_urls(values: list[str] | None) -> list[Path | str] | None:
+    return None if values is None else [path_or_url(v) for v in values]
 
 
 def settings_from(config: Path | None, preset: str | None, *groups: OptionGroup):

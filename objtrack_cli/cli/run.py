@@ -110,7 +110,7 @@ def run(
     if set(fmt) - set(EXPORTS):
         unknown = ", ".join(sorted(set(fmt) - set(EXPORTS)))
         raise ConfigError(f"unknown --format {unknown}; available: {', '.join(EXPORTS)}")
-    jobs = None if jobs is None else jobs_for(jobs, len(bags))
+    jobs = jobs_for(jobs, len(bags))
     settings = settings_from(config, map_flags.preset, map_flags, detector, recorded, streams)
     outputs = OutputOptions(
         force=force, with_images=with_images, plot=not no_plot, benchbot="benchbot" in fmt
