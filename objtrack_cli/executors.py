@@ -20,6 +20,7 @@ import os
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from objtrack_cli.errors import ConfigError, ObjtrackError
 
@@ -93,8 +94,9 @@ class Executor:
     def _start(self, task: Task) -> None:
         pass
 
-    def cancel(self) -> None:
-        """Stop every piece not finished, leaving no partial output of theirs."""
+    def cancel(self, outputs: Iterable = ()) -> None:
+        """Stop every piece not finished, leaving no partial output of theirs beside
+        `outputs` (the pieces' output paths that this process can see)."""
         self.pending.clear()
 
     def close(self) -> None:
@@ -163,9 +165,11 @@ class PoolExecutor(Executor):
         except BrokenProcessPool as err:
             raise _lost(task, f"a worker process died ({err})") from err
 
-    def cancel(self) -> None:
-        """Queued pieces never start; running ones are interrupted (see _child_stop)."""
+    def cancel(self, outputs: Iterable = ()) -> None:
+        """Queued pieces never start; running ones are interrupted (see _child_stop), and
+        this process waits for them to remove their temporaries."""
         import signal
+        import time
 
         for t in self.pending:
             t.handle.cancel()
@@ -173,6 +177,7 @@ class PoolExecutor(Executor):
             with contextlib.suppress(OSError):
                 os.kill(proc.pid, signal.SIGTERM)
         self.pending.clear()
+        settle(outputs, time.monotonic() + CANCEL_GRACE_S)
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
@@ -297,22 +302,30 @@ class RayExecutor(Executor):
             ) from None
         return task, ((task.handle[0], value) if task.keep else value)
 
-    def cancel(self) -> None:
+    def cancel(self, outputs: Iterable = ()) -> None:
         """Queued tasks never start; running ones get KeyboardInterrupt (atomic_output then
-        removes their temporaries); those still running after the grace are killed."""
+        removes their temporaries), and this process waits for that: Ray may report a task
+        cancelled before its worker is done, and the workers of a job that ends are killed.
+        Those still running after the grace are killed, and what they left is removed."""
+        import time
+
         ray = self.ray
         refs = [self._waited(t) for t in self.pending]
         self.pending.clear()
         if not refs:
             return
+        deadline = time.monotonic() + CANCEL_GRACE_S
         for ref in refs:
             with contextlib.suppress(ray.exceptions.RayError, ValueError):
                 ray.cancel(ref, force=False)
         with contextlib.suppress(ray.exceptions.RayError):
-            _, left = ray.wait(refs, num_returns=len(refs), timeout=CANCEL_GRACE_S)
-            for ref in left:
-                with contextlib.suppress(ray.exceptions.RayError, ValueError):
-                    ray.cancel(ref, force=True)
+            ray.wait(refs, num_returns=len(refs), timeout=CANCEL_GRACE_S)
+        if settle(outputs, deadline):
+            return
+        for ref in refs:  # a task that finished meanwhile is left as it is
+            with contextlib.suppress(ray.exceptions.RayError, ValueError):
+                ray.cancel(ref, force=True)
+        settle(outputs, time.monotonic() + 5.0)
 
     def close(self) -> None:
         if self.owned:
@@ -320,10 +333,31 @@ class RayExecutor(Executor):
             self.ray.shutdown()
 
 
+def settle(outputs: Iterable, deadline: float) -> bool:
+    """Wait until no temporary is left beside these output paths (URLs: not seen from here),
+    removing those whose process is gone (io/outdir.clean_stale); whether none is left."""
+    import time
+
+    from objtrack_cli.io.outdir import clean_stale
+    from objtrack_cli.remote import is_url
+
+    places = {(Path(o).absolute().parent, Path(o).name) for o in outputs if not is_url(o)}
+    while True:
+        left = []
+        for parent, name in places:
+            clean_stale(parent, name)
+            left += list(parent.glob(f".{name}.partial-*"))
+        if not left or time.monotonic() >= deadline:
+            return not left
+        time.sleep(0.05)
+
+
 @contextlib.contextmanager
-def executor_for(opts: ExecutorOptions, work: int = 1) -> Iterator[Executor]:
+def executor_for(
+    opts: ExecutorOptions, work: int = 1, outputs: Iterable = ()
+) -> Iterator[Executor]:
     """The executor asked for; on any error or Ctrl-C its unfinished pieces are cancelled
-    before the error goes on."""
+    (and their temporaries beside `outputs` gone) before the error goes on."""
     if opts.kind == "ray":
         ex: Executor = RayExecutor(opts)
     elif (opts.jobs or 1) > 1 and work > 1:
@@ -336,7 +370,7 @@ def executor_for(opts: ExecutorOptions, work: int = 1) -> Iterator[Executor]:
         ok = True
     finally:
         if not ok:
-            ex.cancel()
+            ex.cancel(outputs)
         ex.close()
 
 

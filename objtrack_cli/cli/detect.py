@@ -87,7 +87,9 @@ def detect(
     def here(i: int, given: str, target) -> dict:
         return detect_one(given, target, settings, force, debug, quiet or json_out, detector)
 
-    with executor_for(execution.options(jobs, settings, debug), len(work)) as ex:
+    with executor_for(
+        execution.options(jobs, settings, debug), len(work), [t for _, t in work]
+    ) as ex:
         if isinstance(ex, SerialExecutor):
             for i, result in each(ex, here, [(i, *w) for i, w in enumerate(work)]):
                 report(i + 1, result)

@@ -140,7 +140,7 @@ def run(
     def lost(i: int, err: Exception) -> dict:
         return failed_result(work[i][0], work[i][1], err)
 
-    with executor_for(execute, len(work)) as ex:
+    with executor_for(execute, len(work), [t for _, t in work]) as ex:
         if isinstance(ex, SerialExecutor):
             items = [(i, given, target) for i, (given, target) in enumerate(work)]
             for i, result in each(ex, here, items):
