@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -10,6 +11,7 @@ from pathlib import Path
 from objtrack_cli.core.params import MapParams, preset
 from objtrack_cli.errors import ConfigError
 from objtrack_cli.io.frames import StreamOptions
+from objtrack_cli.numbers import INT64_MAX, BadNumber, number, numbers
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -125,33 +127,64 @@ def load_toml(path: str | Path) -> dict[str, dict]:
     return out
 
 
-def _typed(cls, key: str, value, source: str):
+# Ranges of the stream and detection settings, checked where a value enters (the map's are
+# MapParams.validate's). Tolerances are milliseconds that must fit int64 nanoseconds.
+_LIMITS: dict[str, dict] = {
+    "sync_tolerance_ms": {"above": 0.0, "at_most": INT64_MAX / 1e6},
+    "max_pose_gap_ms": {"above": 0.0, "at_most": INT64_MAX / 1e6},
+    "pose_slack_ms": {"at_least": 0.0, "at_most": INT64_MAX / 1e6},
+    "match_tolerance_ms": {"at_least": 0.0, "at_most": INT64_MAX / 1e6},
+    "score_threshold": {"at_least": 0.0, "at_most": 1.0},
+    "nms_iou": {"above": 0.0, "at_most": 1.0},
+    "threads": {"at_least": 1, "at_most": 1024},
+}
+
+
+def _typed(cls, key: str, value, source: str, flag: bool = False):
+    """A setting's value as its field's type, its numbers checked by objtrack_cli.numbers.
+    `flag`: `source` is the flag itself, whose value may be text ('fx,fy,cx,cy')."""
     for f in fields(cls):
         if f.name == key:
             kind = str(f.type)
+            what = source if flag else f"{source}: '{key}'"
+            if value is None:
+                if "None" in kind:
+                    return None
+                raise ConfigError(f"{what} must be {kind}, got null")
             try:
-                if "tuple" in kind and value is not None:
-                    if isinstance(value, str):
-                        value = [float(v) for v in value.split(",")]
-                    return tuple(float(v) for v in value)
-                if kind.startswith("float") and value is not None:
-                    if isinstance(value, bool):
-                        raise TypeError
-                    return float(value)
-                if kind.startswith("int") and value is not None:
-                    if isinstance(value, bool) or (
-                        isinstance(value, float) and not value.is_integer()
-                    ):
-                        raise TypeError
-                    return int(value)
+                if kind.startswith("tuple"):
+                    return _vector(key, value, what)
+                if kind.startswith(("float", "int")):
+                    return number(
+                        value, what, integer=kind.startswith("int"), **_LIMITS.get(key, {})
+                    )
                 if kind.startswith("bool") and not isinstance(value, bool):
-                    raise TypeError
-                if kind.startswith("str") and value is not None and not isinstance(value, str):
-                    raise TypeError
-            except (TypeError, ValueError):
-                raise ConfigError(f"{source}: '{key}' must be {kind}, got {value!r}") from None
+                    raise BadNumber(f"{what} must be true or false, got {value!r}")
+                if kind.startswith("str") and not isinstance(value, str):
+                    raise BadNumber(f"{what} must be text, got {value!r}")
+            except BadNumber as err:
+                raise ConfigError(str(err)) from None
             return value
     raise ConfigError(f"{source}: unknown key '{key}'")
+
+
+def _vector(key: str, value, what: str) -> tuple[float, ...]:
+    """intrinsics fx,fy,cx,cy (focal lengths positive) or extrinsic x,y,z,qx,qy,qz,qw (a
+    quaternion that is not zero); a flag's text 'a,b,c' or a list."""
+    if key == "intrinsics":
+        fx, fy, cx, cy = numbers(value, 4, f"{what} (fx,fy,cx,cy)", text=True)
+        for name, v in (("fx", fx), ("fy", fy)):
+            number(v, f"{what}: {name}", above=0.0)
+        return (fx, fy, cx, cy)
+    if key == "extrinsic":
+        v = numbers(value, 7, f"{what} (x,y,z,qx,qy,qz,qw)", text=True)
+        if math.hypot(*v[3:]) < 1e-9:
+            raise BadNumber(
+                f"{what}: the quaternion {v[3:]} is zero and describes no rotation; "
+                "the identity is 0,0,0,1"
+            )
+        return v
+    return numbers(value, None, what, text=True)
 
 
 def build_settings(
@@ -159,12 +192,15 @@ def build_settings(
 ) -> RunSettings:
     """Preset < config file < flags. Flags whose value is None are 'not given'."""
     file = load_toml(config) if config else _no_settings()
+    src = f"--config {config}" if config else "flags"
     name = preset_name or file["top"].get("preset") or "robust"
+    if not isinstance(name, str):
+        raise ConfigError(f"{src}: 'preset' must be text (robust or paper), got {name!r}")
     params = preset(name)
     streams = StreamOptions()
     detection = DetectionOptions()
-    src = f"--config {config}" if config else "flags"
     merged = {s: dict(file[s]) for s in _SECTIONS}
+    given_as_flag: set[str] = set()
     if any(
         flags.get(k) is not None for k in SOURCES
     ):  # a source given as a flag replaces the file's
@@ -177,7 +213,15 @@ def build_settings(
         if section is None:
             raise ConfigError(f"unknown setting '{key}'")
         merged[section][key] = value
-    changes = {k: _typed(MapParams, k, v, src) for k, v in merged["map"].items()}
+        given_as_flag.add(key)
+
+    def typed(cls, key: str, value):
+        # A flag is named as typed (--sync-tolerance-ms), a file's key with the file.
+        if key in given_as_flag:
+            return _typed(cls, key, value, "--" + key.replace("_", "-"), flag=True)
+        return _typed(cls, key, value, src)
+
+    changes = {k: typed(MapParams, k, v) for k, v in merged["map"].items()}
     params = params.with_(**changes) if changes else params.validate()
     derived = file["derived"].get("map.iou_effective") if "derived" in file else None
     if derived is not None:  # it must agree with the file's own settings (flags may differ)
@@ -189,26 +233,17 @@ def build_settings(
                 f"{expected}; it follows from 'iou' and 'association': set 'iou' instead"
             )
     streams = replace(
-        streams, **{k: _typed(StreamOptions, k, v, src) for k, v in merged["streams"].items()}
+        streams, **{k: typed(StreamOptions, k, v) for k, v in merged["streams"].items()}
     )
     detection = replace(
         detection,
-        **{k: _typed(DetectionOptions, k, v, src) for k, v in merged["detection"].items()},
+        **{k: typed(DetectionOptions, k, v) for k, v in merged["detection"].items()},
     )
-    if streams.sync_tolerance_ms <= 0 or streams.max_pose_gap_ms <= 0 or streams.pose_slack_ms < 0:
+    if streams.intrinsics is not None and streams.camera_info_topic:
         raise ConfigError(
-            "sync_tolerance_ms and max_pose_gap_ms must be positive, pose_slack_ms >= 0"
+            "give --intrinsics or --camera-info-topic, not both: the intrinsics would replace "
+            "the topic's K while run.json names the topic"
         )
-    if detection.match_tolerance_ms < 0:
-        raise ConfigError("match_tolerance_ms must be >= 0")
-    if not 0 <= detection.score_threshold <= 1 or not 0 < detection.nms_iou <= 1:
-        raise ConfigError("score_threshold must be in [0, 1] and nms_iou in (0, 1]")
-    if detection.threads < 1:
-        raise ConfigError("threads must be >= 1")
-    if streams.intrinsics is not None and len(streams.intrinsics) != 4:
-        raise ConfigError("intrinsics must be fx,fy,cx,cy")
-    if streams.extrinsic is not None and len(streams.extrinsic) != 7:
-        raise ConfigError("extrinsic must be x,y,z,qx,qy,qz,qw")
     given = [k for k in ("model", "detections_topic", "detections") if getattr(detection, k)]
     if len(given) > 1:
         raise ConfigError(

@@ -76,18 +76,6 @@ def jobs_for(jobs: int, work: int) -> int:
     return max(1, min(jobs, work))
 
 
-def floats(text: str | None, n: int, flag: str) -> tuple[float, ...] | None:
-    if text is None:
-        return None
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise ConfigError(f"{flag} expects {n} comma-separated numbers, got {text!r}") from None
-    if len(values) != n:
-        raise ConfigError(f"{flag} expects {n} comma-separated numbers, got {len(values)}")
-    return values
-
-
 # ---------------------------------------------------------------- groups
 class OptionGroup:
     """Base of the option groups; `settings()` is what the group asks of build_settings."""
@@ -180,12 +168,6 @@ class StreamFlags(OptionGroup):
             help="Max gap between the poses bracketing a frame (default: 250).",
         ),
     ] = None
-
-    def settings(self) -> dict:
-        out = super().settings()
-        out["extrinsic"] = floats(self.extrinsic, 7, "--extrinsic")
-        out["intrinsics"] = floats(self.intrinsics, 4, "--intrinsics")
-        return out
 
 
 @dataclass(frozen=True)
