@@ -26,11 +26,21 @@ BUNDLED_NOTE = "objtrack's definition (none in the bag)"
 @dataclass(frozen=True)
 class TopicInfo:
     name: str
-    msgtype: str  # normalised, e.g. sensor_msgs/msg/Image
-    count: int
+    msgtype: str  # normalised, e.g. sensor_msgs/msg/Image; of several, the one objtrack reads
+    count: int  # messages of every type on the topic
     encoding: str  # cdr | ros1 | protobuf | json | ...
     decodable: bool
     note: str = ""
+    types: tuple[tuple[str, int], ...] = ()  # (type, count) when the topic carries several
+
+
+def _several_types(topic: str, counts: dict[str, int]) -> tuple[str, str, tuple]:
+    """The type objtrack reads on a topic that carries several (the most frequent, ties by
+    name), the note saying so, and every type with its count."""
+    ranked = sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
+    listed = ", ".join(f"{t} ({n})" for t, n in ranked)
+    note = f"{len(ranked)} message types on one topic: {listed}; only {ranked[0][0]} is read"
+    return ranked[0][0], note, tuple(ranked)
 
 
 @dataclass(frozen=True)
@@ -76,6 +86,9 @@ def read_errors() -> tuple[type[BaseException], ...]:
 # reader look the connection (channel) id of a message up unguarded (KeyError). Caught only
 # around the readers' own calls, as a damaged bag.
 READER_QUIRKS = (AssertionError, KeyError, RuntimeError, TypeError, ValueError)
+# What rosbags' deserialisers raise from plain Python on a payload shorter than its type
+# (found with zero-length and 2-byte payloads of each message type): caught around decode().
+DECODE_QUIRKS = (IndexError, struct.error, ValueError, UnicodeDecodeError)
 
 
 def _optional_errors() -> tuple[type[BaseException], ...]:
@@ -179,10 +192,14 @@ def _knows(store, msgtype: str) -> bool:
 
 
 class Bag:
-    """Open any supported bag; iterate raw messages; decode on demand."""
+    """Open any supported bag; iterate raw messages; decode on demand.
 
-    def __init__(self, path: str | Path) -> None:
+    `strict`: an MCAP chunk whose CRC does not match stops the reading (exit 3) instead of
+    being dropped with a warning."""
+
+    def __init__(self, path: str | Path, strict: bool = False) -> None:
         self.path = Path(path)
+        self.strict = strict
         self.kind = sniff(self.path)
         self.warnings: list[str] = []
         self.topics: dict[str, TopicInfo] = {}
@@ -205,6 +222,11 @@ class Bag:
         except read_errors() as err:  # rosbags/mcap errors: name the file, keep the cause
             self.close()
             raise BagError(f"{self.path}: cannot read bag: {err}") from err
+
+    def warn(self, text: str) -> None:
+        """A warning for `info`, run.json and the summary; each said once."""
+        if text not in self.warnings:
+            self.warnings.append(text)
 
     # ----------------------------------------------------------------- context
     def __enter__(self) -> Bag:
@@ -254,14 +276,22 @@ class Bag:
             if info.encoding == "ros1":
                 return self._store_for(topic).deserialize_ros1(data, info.msgtype)
             return self._store_for(topic).deserialize_cdr(data, info.msgtype)
-        except (SerdeError, *definition_errors()) as err:
-            raise DecodeError(f"{topic}: cannot decode {info.msgtype} message: {err}") from err
+        except (SerdeError, *definition_errors(), *DECODE_QUIRKS) as err:
+            raise DecodeError(
+                f"{topic}: cannot decode {info.msgtype} message ({len(data)} bytes): "
+                f"{type(err).__name__}: {err}"
+            ) from err
 
-    def header_stamp(self, topic: str, data: bytes | memoryview) -> int:
-        """header.stamp in ns straight from the serialised bytes (messages that start with a Header)."""
+    def header_stamp(self, topic: str, data: bytes | memoryview) -> int | None:
+        """header.stamp in ns straight from the serialised bytes (messages that start with a
+        Header); None when the payload is too short to hold one."""
         if self.topics[topic].encoding == "ros1":
+            if len(data) < 12:
+                return None
             sec, nsec = struct.unpack_from("<II", data, 4)
         else:
+            if len(data) < 12:
+                return None
             endian = "<" if data[1] == 1 else ">"
             sec, nsec = struct.unpack_from(endian + "iI", data, 4)
         return sec * 1_000_000_000 + nsec
@@ -271,23 +301,18 @@ class Bag:
         return self._stores.get(topic, self._store)
 
     def _open_rosbags(self) -> None:
-        from rosbags.highlevel import AnyReader, AnyReaderError
-
+        """A ROS1 bag or a ROS2 bag folder, with rosbags' readers. Each connection's message
+        definition is parsed on its own (rosbags' AnyReader refuses the whole bag when one
+        does not parse, e.g. a service-event topic), so one bad definition costs one topic."""
         ros1 = self.kind == "ros1"
-        store = default_typestore(ros1)
-        # AnyReader picks ROS1 by the ".bag" suffix only; we sniffed the bytes instead.
-        path = self.path
-        if ros1 != (path.suffix == ".bag"):
-            # AnyReader decides by suffix; show it the container under a name that says the truth.
-            import tempfile
-
-            link_dir = Path(tempfile.mkdtemp(prefix="objtrack-bag-"))
-            link = link_dir / ("bag.bag" if ros1 else "bag")
-            link.symlink_to(path.resolve())
-            self._closers.append(lambda: (link.unlink(), link_dir.rmdir()))
-            path = link
+        if ros1:
+            from rosbags.rosbag1 import Reader
+            from rosbags.rosbag1 import ReaderError as OpenError
+        else:
+            from rosbags.rosbag2 import Reader
+            from rosbags.rosbag2 import ReaderError as OpenError
         try:
-            reader = AnyReader([path], default_typestore=store)
+            reader = Reader(self.path)
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 reader.open()
@@ -295,70 +320,104 @@ class Bag:
             raise BagError(
                 f"{self.path}: cannot open bag: it is damaged ({type(err).__name__}: {err})"
             ) from err
-        except AnyReaderError as err:
+        except OpenError as err:
             if ros1 and "index" in str(err).lower():
                 raise BagError(
                     f"{self.path}: the bag's index is missing or damaged ({err}); a ROS1 bag cut "
                     "short (recorder killed, disk full) has none: rebuild it with `rosbag reindex "
                     f"{self.path.name}` and run again"
                 ) from err
-            raise BagError(f"{path}: cannot open bag: {err}") from err
-        self.warnings.extend(str(w.message) for w in caught)
-        if ros1:
-            self._warn_bz2(reader)
+            raise BagError(f"{self.path}: cannot open bag: {err}") from err
+        for w in caught:
+            self.warn(str(w.message))
         self._closers.append(reader.close)
         self._reader = reader
-        self._store = reader.typestore if hasattr(reader, "typestore") else store
         if ros1:
-            _vision_msgs_types(self._store, True)
-        self._stores = {}
-        counts: dict[str, int] = {}
-        types: dict[str, str] = {}
-        for conn in reader.connections:
-            counts[conn.topic] = counts.get(conn.topic, 0) + conn.msgcount
-            types[conn.topic] = conn.msgtype
-        bundled = None
-        for topic, msgtype in types.items():
-            decodable, note = True, ""
-            if not _knows(self._store, msgtype):
-                # A ROS 2 bag recorded before Iron may store no definition for a type (often
-                # vision_msgs): decode it with the definitions objtrack ships, if it has one.
-                bundled = bundled or default_typestore(ros1)
-                if _knows(bundled, msgtype):
-                    self._stores[topic] = bundled
-                    note = BUNDLED_NOTE
-                else:
-                    decodable, note = False, "no message definition"
+            self._warn_bz2(reader)
+        conns = list(reader.connections)
+        self._store, self._stores, notes = self._typestores(conns, ros1)
+        by_topic: dict[str, dict[str, int]] = {}
+        for conn in conns:
+            counts = by_topic.setdefault(conn.topic, {})
+            counts[conn.msgtype] = counts.get(conn.msgtype, 0) + conn.msgcount
+        self._conns = []
+        for topic, counts in by_topic.items():
+            msgtype, note, types = next(iter(counts)), notes.get(topic, ""), ()
+            if len(counts) > 1:
+                msgtype, note, types = _several_types(topic, counts)
+                self.warn(f"{topic}: {note}")
+            self._conns += [c for c in conns if c.topic == topic and c.msgtype == msgtype]
+            decodable = not notes.get(topic) or notes[topic] == BUNDLED_NOTE
             self.topics[topic] = TopicInfo(
-                topic, msgtype, counts[topic], "ros1" if ros1 else "cdr", decodable, note
+                topic,
+                msgtype,
+                sum(counts.values()),
+                "ros1" if ros1 else "cdr",
+                decodable,
+                note,
+                types,
             )
-        self._conns = reader.connections
-        self.start_ns, self.end_ns = (
-            (reader.start_time, reader.end_time) if counts and sum(counts.values()) else (0, 0)
-        )
+        total = sum(c.msgcount for c in conns)
+        self.start_ns, self.end_ns = (reader.start_time, reader.end_time) if total else (0, 0)
+
+    def _typestores(self, conns, ros1: bool):
+        """The bag's own definitions as a typestore (as rosbags' AnyReader builds it, with no
+        definitions at all: objtrack's defaults), stores of their own for a type defined twice
+        differently, and a note per topic that cannot be decoded (or uses objtrack's
+        bundled definition)."""
+        from rosbags.interfaces import MessageDefinitionFormat
+        from rosbags.typesys import Stores, get_typestore
+
+        defined = [c for c in conns if c.msgdef.format != MessageDefinitionFormat.NONE]
+        store = get_typestore(Stores.EMPTY) if defined else default_typestore(ros1)
+        stores: dict[str, object] = {}
+        notes: dict[str, str] = {}
+        for conn in defined:
+            try:
+                types = _definition_types(conn)
+            except (*definition_errors(), ValueError, AssertionError) as err:
+                first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+                notes[conn.topic] = f"cannot parse its message definition ({first[:120]})"
+                continue
+            try:
+                store.register(types)
+            except definition_errors():  # another layout of a type seen before: its own store
+                own = get_typestore(Stores.EMPTY)
+                own.register(types)
+                stores[conn.topic] = own
+        if ros1:
+            _vision_msgs_types(store, True)
+        bundled = None
+        for conn in conns:
+            if conn.topic in notes or _knows(stores.get(conn.topic, store), conn.msgtype):
+                continue
+            # A ROS 2 bag recorded before Iron may store no definition for a type (often
+            # vision_msgs): decode it with the definitions objtrack ships, if it has one.
+            bundled = bundled or default_typestore(ros1)
+            if _knows(bundled, conn.msgtype):
+                stores[conn.topic] = bundled
+                notes[conn.topic] = BUNDLED_NOTE
+            else:
+                notes[conn.topic] = "no message definition"
+        return store, stores, notes
 
     def _warn_bz2(self, reader) -> None:
         import bz2
 
-        chunks = [
-            c for r in getattr(reader, "readers", []) for c in getattr(r, "chunks", {}).values()
-        ]
+        chunks = list(getattr(reader, "chunks", {}).values())
         slow = sum(getattr(c, "decompressor", None) is bz2.decompress for c in chunks)
         if slow:
-            self.warnings.append(
+            self.warn(
                 f"{slow} of {len(chunks)} chunks are bz2-compressed: reading is slow (about 10x "
                 "lz4); `rosbag compress --lz4` makes later runs faster"
             )
 
     def _open_db3(self) -> None:
-        """A bare .db3 with no metadata.yaml beside it: read the sqlite tables directly."""
-        if (self.path.parent / "metadata.yaml").exists():
-            self.path = self.path.parent
-            self.kind = "ros2-dir"
-            self._open_rosbags()
-            return
+        """A bare .db3 file: its sqlite tables read directly. Only this file, even where a
+        metadata.yaml beside it makes it one of several files of a bag (said so)."""
         from rosbags.typesys import get_types_from_msg
 
+        self._note_split_files()
         db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
         self._closers.append(db.close)
         self._db = db
@@ -372,63 +431,83 @@ class Bag:
             for typ, enc, text in db.execute(
                 "select topic_type, encoding, encoded_message_definition from message_definitions"
             ):
-                if enc == "ros2msg" and text:
+                if enc == "ros2msg" and isinstance(text, str) and text and isinstance(typ, str):
                     defs[typ] = text
+        bad_defs = {}
         for typ, text in defs.items():
-            with contextlib.suppress(*definition_errors()):
+            try:
                 self._store.register(get_types_from_msg(text, normalize_msgtype(typ)))
-        self._topic_ids = {}
+            except (*definition_errors(), ValueError, AssertionError) as err:
+                first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+                bad_defs[normalize_msgtype(typ)] = first[:120]
+        counts = dict(db.execute("select topic_id, count(*) from messages group by topic_id"))
+        rows: dict[str, list[tuple[int, str, object]]] = {}
         for tid, name, typ, fmt in db.execute(
             "select id, name, type, serialization_format from topics"
         ):
             if not isinstance(name, str) or not isinstance(typ, str):
-                self.warnings.append(f"topic row {tid} has no name or type: skipped")
+                self.warn(f"topic row {tid} has no name or type: skipped")
                 continue
-            count = db.execute("select count(*) from messages where topic_id=?", (tid,)).fetchone()[
-                0
-            ]
-            msgtype = normalize_msgtype(typ)
-            if _knows(self._store, msgtype):
-                decodable, note = fmt == "cdr", "" if fmt == "cdr" else f"serialization {fmt}"
+            rows.setdefault(name, []).append((tid, normalize_msgtype(typ), fmt))
+        self._topic_ids = {}
+        for name, entries in rows.items():
+            by_type: dict[str, int] = {}
+            for tid, msgtype, _ in entries:
+                by_type[msgtype] = by_type.get(msgtype, 0) + counts.get(tid, 0)
+            msgtype, note, types = next(iter(by_type)), "", ()
+            if len(by_type) > 1:
+                msgtype, note, types = _several_types(name, by_type)
+                self.warn(f"{name}: {note}")
+            fmt = next(f for _, t, f in entries if t == msgtype)
+            if msgtype in bad_defs:
+                decodable, why = False, f"cannot parse its message definition ({bad_defs[msgtype]})"
+            elif not _knows(self._store, msgtype):
+                decodable, why = False, "no message definition"
             else:
-                decodable, note = False, "no message definition"
-            self.topics[name] = TopicInfo(name, msgtype, count, fmt, decodable, note)
-            self._topic_ids[tid] = name
+                decodable, why = fmt == "cdr", "" if fmt == "cdr" else f"serialization {fmt}"
+            note = "; ".join(n for n in (why, note) if n)
+            self.topics[name] = TopicInfo(
+                name, msgtype, sum(by_type.values()), str(fmt), decodable, note, types
+            )
+            for tid, t, _ in entries:
+                if t == msgtype:
+                    self._topic_ids[tid] = name
         row = db.execute("select min(timestamp), max(timestamp) from messages").fetchone()
-        self.start_ns, self.end_ns = (row[0] or 0), (row[1] or 0)
+        self.start_ns, self.end_ns = _int_or_zero(row[0]), _int_or_zero(row[1])
+
+    def _note_split_files(self) -> None:
+        """Say when a .db3 given alone is one file of a bag split over several."""
+        meta = self.path.parent / "metadata.yaml"
+        others = sorted(p.name for p in self.path.parent.glob("*.db3") if p != self.path)
+        if not others:
+            return
+        listed = "(metadata.yaml beside it)" if meta.exists() else "(no metadata.yaml)"
+        self.warn(
+            f"only {self.path.name} is read: it is one of {len(others) + 1} .db3 files of "
+            f"{self.path.parent} {listed}; pass the folder to read the whole bag"
+        )
 
     def _open_mcap(self) -> None:
-        from mcap.reader import make_reader
         from rosbags.typesys import get_types_from_idl, get_types_from_msg
+
+        from objtrack_cli.io.mcapfile import McapFile
 
         f = self.path.open("rb")
         self._closers.append(f.close)
-        self._file = f
+        self._mcap = McapFile(self.path, f, self.warn, self.strict)
+        got = self._mcap.contents
+        self.start_ns, self.end_ns = got.start_ns, got.end_ns
         self._store = default_typestore(False)
         self._stores = {}
-        summary = None
-        try:
-            summary = make_reader(f).get_summary()
-        except read_errors() as err:
-            self.warnings.append(
-                f"no usable summary ({type(err).__name__}: {err}); scanning the file, it may "
-                "be truncated"
-            )
-        if summary is None:
-            schemas, channels, counts = self._scan_mcap()
-        else:
-            schemas, channels = summary.schemas, summary.channels
-            counts = dict(summary.statistics.channel_message_counts) if summary.statistics else {}
-            if summary.statistics:
-                self.start_ns = summary.statistics.message_start_time
-                self.end_ns = summary.statistics.message_end_time
-        self._channel_topic = {}
         ros1_store = None
-        for cid, ch in sorted(channels.items()):
-            schema = schemas.get(ch.schema_id)
+        by_topic: dict[str, dict[str, list[int]]] = {}
+        decodable: dict[int, tuple[bool, str]] = {}
+        for cid, ch in sorted(got.channels.items()):
+            schema = got.schemas.get(ch.schema_id)
             enc = ch.message_encoding
             msgtype = normalize_msgtype(schema.name) if schema else "(no schema)"
-            decodable, note = False, ""
+            by_topic.setdefault(ch.topic, {}).setdefault(msgtype, []).append(cid)
+            ok, note = False, ""
             if enc in ("cdr", "ros1") and schema is not None:
                 try:
                     text = schema.data.decode()
@@ -447,39 +526,31 @@ class Bag:
                         store = default_typestore(enc == "ros1")
                         store.register(types)
                     self._stores[ch.topic] = store
-                    decodable = True
-                except (*definition_errors(), UnicodeDecodeError) as err:
-                    note = f"cannot parse message definition: {err}"
+                    ok = True
+                except (*definition_errors(), UnicodeDecodeError, ValueError) as err:
+                    first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+                    note = f"cannot parse its message definition ({first[:120]})"
+            elif schema is None and ch.schema_id:
+                note = f"its schema (id {ch.schema_id}) is not in the file"
             else:
-                note = f"{enc} encoding is not decoded by objtrack"
-            prev = self.topics.get(ch.topic)
-            count = counts.get(cid, 0) + (prev.count if prev else 0)
-            self.topics[ch.topic] = TopicInfo(ch.topic, msgtype, count, enc, decodable, note)
-            self._channel_topic[cid] = ch.topic
-        self._mcap_summary = summary
-
-    def _scan_mcap(self):
-        from mcap.reader import NonSeekingReader
-
-        schemas, channels, counts = {}, {}, {}
-        self._file.seek(0)
-        reader = NonSeekingReader(self._file, validate_crcs=False)
-        start = end = None
-        try:
-            for schema, channel, message in reader.iter_messages():
-                if schema is not None:
-                    schemas[schema.id] = schema
-                channels[channel.id] = channel
-                counts[channel.id] = counts.get(channel.id, 0) + 1
-                t = message.log_time
-                start = t if start is None else min(start, t)
-                end = t if end is None else max(end, t)
-        except read_errors() as err:
-            self.warnings.append(
-                f"stopped reading at a damaged record ({type(err).__name__}): the rest is lost"
+                note = f"{enc or 'schemaless'} encoding is not decoded by objtrack"
+            decodable[cid] = (ok, note)
+        self._channel_topic = {}
+        for topic, types in by_topic.items():
+            counts = {t: sum(got.counts.get(c, 0) for c in cids) for t, cids in types.items()}
+            msgtype, several, listed = next(iter(counts)), "", ()
+            if len(counts) > 1:
+                msgtype, several, listed = _several_types(topic, counts)
+                self.warn(f"{topic}: {several}")
+            cids = types[msgtype]
+            ok, note = decodable[cids[0]]
+            encoding = got.channels[cids[0]].message_encoding
+            note = "; ".join(n for n in (note, several) if n)
+            self.topics[topic] = TopicInfo(
+                topic, msgtype, sum(counts.values()), encoding, ok, note, listed
             )
-        self.start_ns, self.end_ns = start or 0, end or 0
-        return schemas, channels, counts
+            for c in cids:
+                self._channel_topic[c] = topic
 
     def _messages(self, wanted: set[str]) -> Iterator[RawMessage]:
         if self.kind == "mcap":
@@ -487,33 +558,68 @@ class Bag:
         elif self.kind == "db3":
             ids = [tid for tid, name in self._topic_ids.items() if name in wanted]
             q = f"select topic_id, timestamp, data from messages where topic_id in ({','.join('?' * len(ids))}) order by timestamp, id"
+            skipped = 0
             try:
                 for tid, ts, data in self._db.execute(q, ids):
+                    # A damaged table may hold text or NULL where bytes and times belong.
+                    if not isinstance(data, bytes) or not isinstance(ts, int) or ts < 0:
+                        skipped += 1
+                        continue
                     yield RawMessage(self._topic_ids[tid], ts, data)
             except read_errors() as err:
-                self.warnings.append(f"stopped reading at damaged data ({err}): the rest is lost")
+                self.warn(f"stopped reading at damaged data ({err}): the rest is lost")
+            if skipped:
+                self.warn(f"{skipped} messages skipped: their row holds no bytes or no valid time")
         else:
             conns = [c for c in self._conns if c.topic in wanted]
             try:
                 for conn, ts, data in self._reader.messages(connections=conns):
                     yield RawMessage(conn.topic, ts, data)
             except (*read_errors(), *READER_QUIRKS, OSError) as err:
-                self.warnings.append(f"stopped reading at damaged data ({err}): the rest is lost")
+                self.warn(f"stopped reading at damaged data ({err}): the rest is lost")
 
     def _mcap_messages(self, wanted: set[str]) -> Iterator[RawMessage]:
-        from mcap.reader import NonSeekingReader, SeekingReader
-
-        self._file.seek(0)
-        topics = sorted(wanted)
-        if self._mcap_summary is not None:
-            reader = SeekingReader(self._file, validate_crcs=False)
-            it = reader.iter_messages(topics=topics, log_time_order=True)
-        else:
-            it = NonSeekingReader(self._file, validate_crcs=False).iter_messages(topics=topics)
-        try:
-            for _schema, channel, message in it:
-                yield RawMessage(channel.topic, message.log_time, message.data)
-        except (*read_errors(), *READER_QUIRKS, OSError) as err:
-            self.warnings.append(
-                f"stopped reading at a damaged record ({type(err).__name__}): the rest is lost"
+        ids = {cid for cid, topic in self._channel_topic.items() if topic in wanted}
+        m = self._mcap
+        for cid, log_time, data in m.messages(ids):
+            yield RawMessage(self._channel_topic[cid], log_time, data)
+        for cid, n in sorted(m.late.items()):
+            self.warn(
+                f"{self._channel_topic[cid]}: {n} messages with log times beyond 2^63 ns "
+                "(after the year 2262, not a ROS time) were skipped"
             )
+
+    def damaged_messages(self, topic: str) -> int:
+        """Messages of `topic` lost in MCAP chunks whose CRC did not match (read so far)."""
+        m = getattr(self, "_mcap", None)
+        if m is None:
+            return 0
+        return sum(
+            n
+            for lost in m.bad_chunks.values()
+            for cid, n in lost.items()
+            if self._channel_topic.get(cid) == topic
+        )
+
+
+def _int_or_zero(value) -> int:
+    return value if isinstance(value, int) and value >= 0 else 0
+
+
+def _definition_types(conn) -> dict:
+    """The types a connection's stored definition (msg or IDL) describes."""
+    from rosbags.interfaces import MessageDefinitionFormat
+    from rosbags.typesys import get_types_from_idl, get_types_from_msg
+
+    if conn.msgdef.format == MessageDefinitionFormat.MSG:
+        return get_types_from_msg(conn.msgdef.data, conn.msgtype)
+    types: dict = {}
+    sep = "=" * 80 + "\n"
+    data = conn.msgdef.data
+    if data.startswith(f"{sep}IDL: "):
+        for part in data.split(sep)[1:]:
+            _hdr, idl = part.split("\n", 1)
+            types.update(get_types_from_idl(idl))
+    else:
+        types.update(get_types_from_idl(data))
+    return types
