@@ -13,7 +13,20 @@ import numpy as np
 
 from objtrack_cli.errors import DecodeError
 
-COLOR_ENCODINGS = {"rgb8", "bgr8", "rgba8", "bgra8", "yuv422", "uyvy", "yuyv", "yuv422_yuy2"}
+COLOR_ENCODINGS = {
+    "rgb8",
+    "bgr8",
+    "rgba8",
+    "bgra8",
+    "rgb16",
+    "bgr16",
+    "rgba16",
+    "bgra16",
+    "yuv422",
+    "uyvy",
+    "yuyv",
+    "yuv422_yuy2",
+}
 BAYER = {
     "bayer_rggb8": cv2.COLOR_BayerBG2BGR,
     "bayer_bggr8": cv2.COLOR_BayerRG2BGR,
@@ -56,20 +69,70 @@ def image_kind(msgtype: str, msg) -> str:
     return f"unsupported:{msg.encoding}"
 
 
+MAX_SIDE = 1 << 16  # pixels; a width or height beyond this is a damaged message, not a camera
+
+
 def _raw_array(msg, dtype, channels: int) -> np.ndarray:
+    """The pixels of a raw Image, after checking that width, height and step fit the
+    payload (a zero-length or 2-byte payload, a 0x0 image, a step shorter than a row)."""
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     itemsize = np.dtype(dtype).itemsize
-    data = np.asarray(msg.data, dtype=np.uint8)
-    need = h * step if step else h * w * channels * itemsize
-    if h <= 0 or w <= 0 or data.size < need or (step and step < w * channels * itemsize):
+    data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
+    row = w * channels * itemsize
+    if not (0 < h <= MAX_SIDE and 0 < w <= MAX_SIDE):
+        raise DecodeError(f"image of {w}x{h} pixels {msg.encoding} holds no picture")
+    if step and step < row:
+        raise DecodeError(f"{msg.encoding} row step {step} is shorter than a {w}-pixel row ({row})")
+    need = h * step if step else h * row
+    if data.size < need:
         raise DecodeError(
-            f"image data size {data.size} does not fit {w}x{h} {msg.encoding} (step {step})"
+            f"image data size {data.size} does not fit {w}x{h} {msg.encoding} (step {step}, "
+            f"needs {need} bytes)"
         )
-    rows = data[:need].reshape(h, step or w * channels * itemsize)[:, : w * channels * itemsize]
+    rows = data[:need].reshape(h, step or row)[:, :row]
     arr = np.ascontiguousarray(rows).view(dtype)
     if itemsize > 1 and getattr(msg, "is_bigendian", 0):
         arr = arr.byteswap()
     return arr.reshape(h, w, channels) if channels > 1 else arr.reshape(h, w)
+
+
+def to_8bit(img: np.ndarray) -> np.ndarray:
+    """A 16-bit colour or grey image as 8 bits, its full range kept (the top byte), instead of
+    saturating every value above 255 to white."""
+    if img.dtype == np.uint8:
+        return img
+    if img.dtype == np.uint16:
+        return (img >> 8).astype(np.uint8)
+    raise DecodeError(f"colour image of {img.dtype} values; objtrack reads 8 or 16 bits")
+
+
+def compressed_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG or JPEG header without decoding the image (None when the
+    bytes are neither or the header is cut). Per frame, for images that are not decoded."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24 and data[12:16] == b"IHDR":
+        w, h = struct.unpack(">II", data[16:24])
+        return w, h
+    if data[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # markers without a length
+            i += 2
+            continue
+        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
+        # SOF0-SOF15 carry the size; C4 (DHT), C8 (JPG) and CC (DAC) share the range.
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            if i + 9 > len(data):
+                return None
+            h, w = struct.unpack(">HH", data[i + 5 : i + 9])
+            return w, h
+        if length < 2:
+            return None
+        i += 2 + length
+    return None
 
 
 def decode_color(msgtype: str, msg) -> np.ndarray:
@@ -83,12 +146,13 @@ def decode_color(msgtype: str, msg) -> np.ndarray:
         img = _imdecode(bytes(msg.data))
         if img is None:
             raise DecodeError(f"corrupt {msg.format or 'compressed'} image bytes")
+        img = to_8bit(img)  # a 16-bit PNG, colour or grey
         if img.ndim == 2:
-            img = cv2.cvtColor(
-                img if img.dtype == np.uint8 else (img >> 8).astype(np.uint8), cv2.COLOR_GRAY2BGR
-            )
+            img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
         elif img.shape[2] == 4:
             img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+        elif img.shape[2] != 3:
+            raise DecodeError(f"{msg.format!r} image with {img.shape[2]} channels")
         return img
     enc = msg.encoding.lower()
     if enc in ("rgb8", "bgr8"):
@@ -97,6 +161,12 @@ def decode_color(msgtype: str, msg) -> np.ndarray:
     if enc in ("rgba8", "bgra8"):
         img = _raw_array(msg, np.uint8, 4)
         return cv2.cvtColor(img, cv2.COLOR_RGBA2BGR if enc == "rgba8" else cv2.COLOR_BGRA2BGR)
+    if enc in ("rgb16", "bgr16"):
+        img = to_8bit(_raw_array(msg, np.uint16, 3))
+        return img[..., ::-1].copy() if enc == "rgb16" else img
+    if enc in ("rgba16", "bgra16"):
+        img = to_8bit(_raw_array(msg, np.uint16, 4))
+        return cv2.cvtColor(img, cv2.COLOR_RGBA2BGR if enc == "rgba16" else cv2.COLOR_BGRA2BGR)
     if enc in ("mono8", "8uc1"):
         return cv2.cvtColor(_raw_array(msg, np.uint8, 1), cv2.COLOR_GRAY2BGR)
     if enc in BAYER:
@@ -137,6 +207,8 @@ def decode_depth(msgtype: str, msg) -> np.ndarray:
             img = _imdecode(data[12:])
             if img is None:
                 raise DecodeError("corrupt compressedDepth PNG bytes")
+            if img.ndim != 2:
+                raise DecodeError(f"compressedDepth image with {img.shape[2]} channels")
             if fmt.startswith("32fc1"):
                 q = img.astype(np.float32)
                 with np.errstate(divide="ignore"):
