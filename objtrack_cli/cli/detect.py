@@ -44,7 +44,7 @@ def detect(
         opened(bag, settings) as (_, src, dets),
     ):
         n = 0
-        frames = frames_with_detections(src, dets, Counter(), need_depth=False)
+        frames = frames_with_detections(src, dets, Counter(), need_depth=False, undistort=False)
         with (
             closing(frames),
             tmp.open("w") as f,

@@ -4,10 +4,14 @@ Pass 1 reads header stamps (straight from the serialised bytes), camera info and
 pose/tf message; the streams are chosen (io/streams.py), K and the image size fixed, the
 stamps paired (core/sync.py) and the poses sampled. Pass 2 streams the image payloads and
 hands out frames whose RGB and depth are decoded only when asked for.
+
+What is kept for the whole bag is kept compact (int64 arrays of stamps, one (N, 4, 4) array
+of poses): on a long bag it is most of what grows with the number of frames.
 """
 
 from __future__ import annotations
 
+from array import array
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -17,10 +21,11 @@ import numpy as np
 from objtrack_cli.core.geometry import DepthRegistration, register_depth
 from objtrack_cli.core.poses import PoseSeries, TfTree, invert, make_transform
 from objtrack_cli.core.sync import pair_nearest
-from objtrack_cli.core.types import Camera
+from objtrack_cli.core.types import Camera, Detection
 from objtrack_cli.errors import DecodeError, StreamError
 from objtrack_cli.io.bags import Bag
-from objtrack_cli.io.images import decode_color, decode_depth
+from objtrack_cli.io.distortion import Undistortion, distortion_of
+from objtrack_cli.io.images import compressed_size, decode_color, decode_depth
 from objtrack_cli.io.streams import (
     INFO_TYPE,
     POSE_TYPES,
@@ -29,17 +34,21 @@ from objtrack_cli.io.streams import (
     StreamMap,
     StreamOptions,
     add_tf,
+    distortion_model,
     intrinsics_of,
     msg_stamp,
     pose_of,
     read_tf,
     topic_namespace,
+    usable_k,
 )
 
 
 @dataclass
 class Frame:
-    """One synchronised RGB-D-pose frame. `bgr` and `depth` decode on first access."""
+    """One synchronised RGB-D-pose frame. `bgr` and `depth` decode on first access; `depth`
+    is in the pinhole image of K (lens distortion removed, see io/distortion.py), and so are
+    detections after `undistorted()`. `bgr` is the image as recorded."""
 
     index: int
     stamp_ns: int
@@ -51,6 +60,7 @@ class Frame:
     T_world_cam: np.ndarray
     _bgr: object = None
     _depth: object = None
+    undistortion: Undistortion | None = None
 
     @property
     def bgr(self) -> np.ndarray:
@@ -68,6 +78,45 @@ class Frame:
     def camera(self) -> Camera:
         return Camera(self.K, self.width, self.height, self.T_world_cam)
 
+    def undistorted(self, detections: list[Detection]) -> list[Detection]:
+        """Detections of the recorded (distorted) image moved into the pinhole image that K
+        and `depth` describe; unchanged for a camera without distortion."""
+        if self.undistortion is None or not detections:
+            return detections
+        return self.undistortion.detections(detections)
+
+    def pinhole_bgr(self) -> np.ndarray:
+        """The colour image in the pinhole camera (as the undistorted detections see it)."""
+        return self.bgr if self.undistortion is None else self.undistortion.image(self.bgr)
+
+
+@dataclass
+class Plan:
+    """The frames to hand out, in stamp order: colour stamp, index of the colour and of the
+    depth message in their topics, depth stamp, and world <- camera pose."""
+
+    stamps: np.ndarray  # int64
+    rgb_index: np.ndarray  # int64
+    depth_index: np.ndarray  # int64
+    depth_stamps: np.ndarray  # int64
+    poses: np.ndarray  # (N, 4, 4)
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    def __getitem__(self, k: int) -> tuple[int, int, int, int, np.ndarray]:
+        return (
+            int(self.stamps[k]),
+            int(self.rgb_index[k]),
+            int(self.depth_index[k]),
+            int(self.depth_stamps[k]),
+            self.poses[k],
+        )
+
+
+def _int64(values) -> np.ndarray:
+    return np.array(values, dtype=np.int64)
+
 
 class FrameSource:
     """Streams chosen in a bag, and its synchronised frames."""
@@ -76,11 +125,13 @@ class FrameSource:
         self.bag = bag
         self.options = options or StreamOptions()
         self.drops: Counter[str] = Counter()
+        self.undistortion: Undistortion | None = None
         chooser = StreamChooser(bag, self.options)
         self.kinds = chooser.kinds
         self._first = chooser.first
         self._scan()
         self.streams = chooser.choose(self.tf)
+        self.streams.notes.extend(n for n in self._tf_notes if n not in self.streams.notes)
         self._plan()
 
     def _scan(self) -> None:
@@ -93,14 +144,18 @@ class FrameSource:
         pose_topics = set(bag.topics_of(*POSE_TYPES))
         images = {t for t, k in self.kinds.items() if k in ("color", "depth", "mono")}
         self.tf = TfTree()
-        self._stamps: dict[str, list[int]] = {t: [] for t in images}
+        self._tf_notes: list[str] = []
+        # One stamp per message, in bag order (pass 2 counts messages the same way); -1 for a
+        # payload too short to hold a header, left out of the pairing.
+        self._stamps: dict[str, array] = {t: array("q") for t in images}
         self._pose_raw: dict[str, list[tuple[int, bytes]]] = {t: [] for t in pose_topics}
         for raw in bag.messages(tf_topics | pose_topics | images):
             topic = raw.topic
             if topic in images:
-                self._stamps[topic].append(bag.header_stamp(topic, raw.data) or raw.log_ns)
+                stamp = bag.header_stamp(topic, raw.data)
+                self._stamps[topic].append(-1 if stamp is None else (stamp or raw.log_ns))
             elif topic in tf_topics:
-                add_tf(self.tf, bag, raw)
+                add_tf(self.tf, bag, raw, self._tf_notes)
             else:
                 self._pose_raw[topic].append((raw.log_ns, bytes(raw.data)))
 
@@ -121,44 +176,64 @@ class FrameSource:
         return stamps, ts, qs
 
     # ------------------------------------------------------------ pass 1
+    def _valid(self, topic: str, what: str) -> tuple[np.ndarray, np.ndarray]:
+        """A topic's stamps, and the indices of its messages that can be paired (a payload
+        too short for a header, or lost in a damaged MCAP chunk, is counted here)."""
+        stamps = _int64(self._stamps[topic])
+        ok = np.flatnonzero(stamps >= 0)
+        if len(ok) < len(stamps):
+            self.drops[f"{what} message too short to hold a header"] += len(stamps) - len(ok)
+        lost = self.bag.damaged_messages(topic)
+        if lost:
+            self.drops[f"{what} message in a damaged MCAP chunk (CRC mismatch)"] += lost
+        return stamps, ok
+
     def _plan(self) -> None:
         o, bag, s = self.options, self.bag, self.streams
         tol = int(o.sync_tolerance_ms * 1e6)
-        rgb_stamps, depth_stamps = self._stamps[s.rgb], self._stamps[s.depth]
+        rgb, rgb_ok = self._valid(s.rgb, "colour")
+        dep, dep_ok = self._valid(s.depth, "depth")
         first_depth = self._first.get(s.depth)
-        self.counts = {"rgb": len(rgb_stamps), "depth": len(depth_stamps)}
-        if not rgb_stamps or not depth_stamps:
+        self.counts = {"rgb": len(rgb), "depth": len(dep)}
+        if not len(rgb_ok) or not len(dep_ok):
             raise StreamError(
-                f"{bag.path}: {'no colour' if not rgb_stamps else 'no depth'} messages to pair"
+                f"{bag.path}: {'no colour' if not len(rgb_ok) else 'no depth'} messages to pair"
             )
         self._intrinsics()
         self._probe_size(self._first[s.rgb])
         self._depth_setup(first_depth)
 
-        rgb = np.asarray(rgb_stamps, dtype=np.int64)
-        dep = np.asarray(depth_stamps, dtype=np.int64)
-        pairing = pair_nearest(rgb, dep, tol)
+        pairing = pair_nearest(rgb[rgb_ok], dep[dep_ok], tol)
         if pairing.repeated:
             self.drops["repeated colour stamp"] += pairing.repeated
         if pairing.unmatched:
             self.drops[f"no depth within {o.sync_tolerance_ms:g} ms"] += pairing.unmatched
-        ok_rgb = pairing.rgb_index
+        ok_rgb = rgb_ok[pairing.rgb_index]
+        ok_depth = dep_ok[pairing.depth_index]
         stamps = rgb[ok_rgb]
         T, code = self._poses(stamps)
         self._pose_raw.clear()  # decoded where used; the bytes are not needed again
-        plan = []
-        for j, ri in enumerate(ok_rgb):
-            if code[j] == 1:
-                self.drops["no pose at stamp (outside the pose stream, no extrapolation)"] += 1
-            elif code[j] == 2:
-                self.drops[f"pose gap over {o.max_pose_gap_ms:g} ms"] += 1
-            elif not np.isfinite(T[j]).all():
-                self.drops["invalid pose"] += 1
-            else:
-                di = int(pairing.depth_index[j])
-                plan.append((int(stamps[j]), int(ri), di, int(dep[di]), T[j]))
-        plan.sort(key=lambda p: (p[0], p[1]))
-        self.plan = plan
+        for c, why in (
+            (1, "no pose at stamp (outside the pose stream, no extrapolation)"),
+            (2, f"pose gap over {o.max_pose_gap_ms:g} ms"),
+        ):
+            if (code == c).any():
+                self.drops[why] += int((code == c).sum())
+        finite = np.isfinite(T).all(axis=(1, 2))
+        bad = (code == 0) & ~finite
+        if bad.any():
+            self.drops["invalid pose"] += int(bad.sum())
+        keep = (code == 0) & finite
+        order = np.lexsort((ok_rgb[keep], stamps[keep]))  # by stamp, then message order
+        self.plan = Plan(
+            stamps[keep][order],
+            ok_rgb[keep][order],
+            ok_depth[keep][order],
+            dep[ok_depth[keep]][order],
+            np.ascontiguousarray(T[keep][order]),
+        )
+        # Pass 1's stamps are not needed again, except the chosen streams' (compact) counts.
+        self._stamps = {}
 
     def _poses(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         o, s = self.options, self.streams
@@ -189,8 +264,11 @@ class FrameSource:
     def _extrinsic(self, stamps, gap, slack) -> np.ndarray:
         o, s = self.options, self.streams
         if o.extrinsic is not None:
-            s.notes.append("camera extrinsic given by --extrinsic")
-            return make_transform(o.extrinsic[:3], o.extrinsic[3:])
+            q = np.asarray(o.extrinsic[3:], dtype=float)
+            norm = float(np.linalg.norm(q))  # not zero: the config refuses that
+            unit = "" if abs(norm - 1) < 1e-6 else f" (quaternion of norm {norm:g} normalised)"
+            s.notes.append(f"camera extrinsic given by --extrinsic{unit}")
+            return make_transform(o.extrinsic[:3], q / norm)
         if s.body_frame is None or s.body_frame == s.camera_frame:
             s.notes.append(
                 f"pose taken as the pose of camera frame {s.camera_frame!r} (no body frame known)"
@@ -206,39 +284,106 @@ class FrameSource:
         return got[0]
 
     def _intrinsics(self) -> None:
+        """K (and the lens distortion) from the first usable CameraInfo message; messages that
+        do not decode or hold no usable K are skipped and counted, not fatal."""
         o, s, bag = self.options, self.streams, self.bag
         self._size_checked = False
+        self._distortion = None
         if o.intrinsics is not None:
             fx, fy, cx, cy = o.intrinsics
             self.K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
             self.D = np.zeros(0)
             self.size = None
-        else:
-            for raw in bag.messages([s.camera_info]):
-                K, D, w, h, _ = intrinsics_of(bag.decode(raw.topic, raw.data))
-                if K[0, 0] > 0 and K[1, 1] > 0 and np.isfinite(K).all():
-                    self.K, self.D, self.size = K, D, (w, h)
-                    break
-            else:
-                raise StreamError(
-                    f"{s.camera_info}: camera info has an all-zero (or invalid) K; pass --intrinsics fx,fy,cx,cy"
+            return
+        seen, undecodable, unusable = 0, 0, 0
+        for raw in bag.messages([s.camera_info]):
+            seen += 1
+            try:
+                msg = bag.decode(raw.topic, raw.data)
+                K, D, w, h, _ = intrinsics_of(msg)
+            except (DecodeError, ValueError) as err:  # ValueError: a K that is not 3x3
+                undecodable += 1
+                last = err
+                continue
+            if not usable_k(K):
+                unusable += 1
+                continue
+            self.K, self.D = K, D
+            self.size = (w, h) if w > 0 and h > 0 else None
+            if self.size is None:
+                s.notes.append(
+                    f"{s.camera_info} gives no image size ({w}x{h}): K taken for the images' size"
                 )
-        if not (self.K[0, 0] > 0 and self.K[1, 1] > 0):
-            raise StreamError("intrinsics must have positive fx and fy")
+            self._distortion = (distortion_model(msg), D)
+            break
+        else:
+            flag = "pass --intrinsics fx,fy,cx,cy"
+            if not seen:
+                raise StreamError(f"{s.camera_info}: the CameraInfo topic has no messages; {flag}")
+            if undecodable == seen:
+                raise StreamError(
+                    f"{s.camera_info}: none of its {seen} CameraInfo messages decodes "
+                    f"({last}); {flag}"
+                )
+            raise StreamError(
+                f"{s.camera_info}: none of its {seen} CameraInfo messages has a usable K "
+                f"(zero, negative or not finite focal lengths); {flag}"
+            )
+        skipped = undecodable + unusable
+        if skipped:
+            s.notes.append(
+                f"{skipped} CameraInfo messages before the first usable one skipped "
+                f"({undecodable} undecodable, {unusable} with an unusable K)"
+            )
+
+    def _setup_distortion(self) -> None:
+        """Honour the CameraInfo's lens distortion (io/distortion.py), or say that it cannot."""
+        self.undistortion = None
+        if self._distortion is None or self.size is None:
+            return
+        model, D = self._distortion
+        try:
+            got = distortion_of(model, D)
+        except ValueError as err:
+            self.streams.notes.append(
+                f"warning: {self.streams.camera_info}: {err} is not supported: distortion "
+                "ignored, objects seen near the image edges may be placed off"
+            )
+            return
+        if got is None:
+            return
+        kind, coeffs = got
+        w, h = self.size
+        self.undistortion = Undistortion(self.K, coeffs, kind, w, h)
+        self.streams.notes.append(
+            f"lens distortion {model} (D = {', '.join(f'{v:.4g}' for v in D)}) honoured: "
+            "detection boxes and depth undistorted before the lift"
+        )
 
     def _probe_size(self, first_rgb) -> None:
         """Fix K and the image size before any frame, from the first colour image, so that
         `info` (which reads no frame) and `run` report the same intrinsics. An undecodable
         first image leaves the check to the first frame that decodes."""
-        bag, topic = self.bag, self.streams.rgb
         try:
-            msg = bag.decode(topic, first_rgb.data)
-            w, h = int(getattr(msg, "width", 0)), int(getattr(msg, "height", 0))
-            if not w:  # compressed: the size is in the image itself
-                h, w = decode_color(bag.topics[topic].msgtype, msg).shape[:2]
+            size = self._colour_size(first_rgb.data)
         except DecodeError:
             return
-        self._fit_intrinsics(w, h)
+        self._fit_intrinsics(*size)
+
+    def _colour_size(self, data) -> tuple[int, int]:
+        """(width, height) of a colour message: from the message (raw Image), else from the
+        PNG/JPEG header, else by decoding it."""
+        bag, topic = self.bag, self.streams.rgb
+        msg = bag.decode(topic, data)
+        w, h = int(getattr(msg, "width", 0)), int(getattr(msg, "height", 0))
+        if w > 0 and h > 0:
+            return w, h
+        if bag.topics[topic].msgtype.endswith("/CompressedImage"):
+            got = compressed_size(bytes(msg.data))
+            if got is not None and got[0] > 0 and got[1] > 0:
+                return got
+        h, w = decode_color(bag.topics[topic].msgtype, msg).shape[:2]
+        return w, h
 
     def _depth_setup(self, first_depth) -> None:
         """Note whether depth is registered to colour; keep what registration needs."""
@@ -254,9 +399,8 @@ class FrameSource:
                 for t in bag.topics_of(INFO_TYPE)
                 if topic_namespace(t.rsplit("/", 1)[0] + "/image") == topic_namespace(s.depth)
             ]
-            if path is not None and dinfo:
-                raw = next(iter(bag.messages([dinfo[0]])))
-                Kd, _, _wd, _hd, _ = intrinsics_of(bag.decode(raw.topic, raw.data))
+            Kd = self._depth_k(dinfo[0]) if path is not None and dinfo else None
+            if Kd is not None:
                 T = self.tf.lookup(
                     s.camera_frame, depth_frame, np.zeros(1, np.int64), 2**62, 2**62
                 )[0][0]
@@ -265,42 +409,61 @@ class FrameSource:
                     f"depth ({depth_frame}) registered into the colour camera ({s.camera_frame}) through tf"
                 )
             else:
-                s.notes.append(
-                    f"depth frame {depth_frame!r} differs from colour frame {s.camera_frame!r} and no transform "
-                    "or depth camera info is known: depth is assumed registered to colour"
+                why = (
+                    f"{dinfo[0]} has no usable CameraInfo"
+                    if path is not None and dinfo
+                    else "no transform or depth camera info is known"
                 )
+                s.notes.append(
+                    f"depth frame {depth_frame!r} differs from colour frame {s.camera_frame!r} and "
+                    f"{why}: depth is assumed registered to colour"
+                )
+
+    def _depth_k(self, topic: str) -> np.ndarray | None:
+        """The first usable K of the depth camera's CameraInfo topic (None: none)."""
+        for raw in self.bag.messages([topic]):
+            try:
+                Kd = intrinsics_of(self.bag.decode(raw.topic, raw.data))[0]
+            except (DecodeError, ValueError):
+                continue
+            if usable_k(Kd):
+                return Kd
+        return None
 
     # ------------------------------------------------------------ pass 2
     def __len__(self) -> int:
         return len(self.plan)
 
     def __iter__(self) -> Iterator[Frame]:
-        s, bag = self.streams, self.bag
+        s, bag, plan = self.streams, self.bag, self.plan
         rgb_type, depth_type = bag.topics[s.rgb].msgtype, bag.topics[s.depth].msgtype
-        want_rgb = {p[1]: k for k, p in enumerate(self.plan)}
-        want_depth = {p[2]: k for k, p in enumerate(self.plan)}
-        got_rgb: dict[int, object] = {}
-        got_depth: dict[int, object] = {}
+        # Message number in its topic -> frame number (-1: not used), as compact arrays.
+        want_rgb = np.full(self.counts["rgb"], -1, np.int64)
+        want_rgb[plan.rgb_index] = np.arange(len(plan))
+        want_depth = np.full(self.counts["depth"], -1, np.int64)
+        want_depth[plan.depth_index] = np.arange(len(plan))
+        got_rgb: dict[int, bytes] = {}
+        got_depth: dict[int, bytes] = {}
         ri = di = 0
         nxt = 0
         for raw in bag.messages([s.rgb, s.depth]):
             if raw.topic == s.rgb:
-                k = want_rgb.get(ri)
+                k = int(want_rgb[ri]) if ri < len(want_rgb) else -1
                 ri += 1
-                if k is not None:
+                if k >= 0:
                     got_rgb[k] = bytes(raw.data)
             else:
-                k = want_depth.get(di)
+                k = int(want_depth[di]) if di < len(want_depth) else -1
                 di += 1
-                if k is not None:
+                if k >= 0:
                     got_depth[k] = bytes(raw.data)
-            while nxt < len(self.plan) and nxt in got_rgb and nxt in got_depth:
+            while nxt < len(plan) and nxt in got_rgb and nxt in got_depth:
                 frame = self._frame(nxt, got_rgb.pop(nxt), got_depth.pop(nxt), rgb_type, depth_type)
                 nxt += 1
                 if frame is not None:
                     yield frame
-        if nxt < len(self.plan):
-            self.drops["image data missing (bag truncated?)"] += len(self.plan) - nxt
+        if nxt < len(plan):
+            self.drops["image data missing (bag truncated?)"] += len(plan) - nxt
 
     def _frame(
         self, k: int, rgb_raw: bytes, depth_raw: bytes, rgb_type: str, depth_type: str
@@ -311,18 +474,25 @@ class FrameSource:
         def rgb():
             return decode_color(rgb_type, bag.decode(s.rgb, rgb_raw))
 
-        if not self._size_checked:
-            try:
-                msg = bag.decode(s.rgb, rgb_raw)
-                w, h = int(getattr(msg, "width", 0)), int(getattr(msg, "height", 0))
-                if not w:  # compressed: the size is in the image itself
-                    h, w = rgb().shape[:2]
-                self._fit_intrinsics(w, h)
-            except DecodeError as err:
-                if self.size is None:  # nothing else says how big the images are
-                    self.drops[f"colour decode: {err}"] += 1
-                    return None
-                # trust the camera info for now, check again on the next frame
+        try:
+            size = self._colour_size(rgb_raw)
+        except DecodeError as err:
+            if self.size is None:  # nothing else says how big the images are
+                self.drops[f"colour decode: {err}"] += 1
+                return None
+            size = None  # trust the camera info for now; a decode later counts the drop
+        if size is not None:
+            if not self._size_checked:
+                self._fit_intrinsics(*size)
+            elif size != self.size:
+                # K was fixed for the first images: a frame of another size would be lifted
+                # with the wrong intrinsics.
+                w0, h0 = self.size
+                self.drops[
+                    f"colour image {size[0]}x{size[1]}, not {w0}x{h0} as the first images "
+                    "(resolution changed mid-bag; K holds for the first size)"
+                ] += 1
+                return None
         try:
             dmsg = bag.decode(s.depth, depth_raw)
         except DecodeError as err:
@@ -330,7 +500,7 @@ class FrameSource:
             return None
         w, h = self.size
         depth_fn = self._depth_loader(depth_type, dmsg, w, h)
-        return Frame(k, stamp, dstamp, self.K, self.D, w, h, T, rgb, depth_fn)
+        return Frame(k, stamp, dstamp, self.K, self.D, w, h, T, rgb, depth_fn, self.undistortion)
 
     def _fit_intrinsics(self, w: int, h: int) -> None:
         """Check the camera info against the real image size, once; scale K when only the
@@ -338,6 +508,7 @@ class FrameSource:
         self._size_checked = True
         if self.size is None or self.size == (w, h):
             self.size = (w, h)
+            self._setup_distortion()
             return
         iw, ih = self.size
         sx, sy = w / iw, h / ih
@@ -353,16 +524,21 @@ class FrameSource:
         self.streams.notes.append(
             f"camera info describes {iw}x{ih} but images are {w}x{h}: intrinsics scaled by {sx:g}"
         )
+        self._setup_distortion()
 
     def _depth_loader(self, depth_type: str, dmsg, w: int, h: int):
+        undistort = self.undistortion
+
         def load():
             d = decode_depth(depth_type, dmsg)
-            if self.register is not None:
+            if self.register is not None:  # registration projects into the pinhole image
                 return self._registration(d.shape, (h, w))(d)
             if d.shape != (h, w):
                 import cv2
 
                 d = cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST)
+            if undistort is not None:  # registered to the distorted colour image
+                d = undistort.image(d, nearest=True)
             return d
 
         return load
@@ -401,6 +577,7 @@ __all__ = [
     "INFO_TYPE",
     "Frame",
     "FrameSource",
+    "Plan",
     "StreamMap",
     "StreamOptions",
     "intrinsics_of",

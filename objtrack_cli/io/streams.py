@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from objtrack_cli.core.poses import TfTree
-from objtrack_cli.errors import DecodeError, StreamError
+from objtrack_cli.core.poses import TfTree, make_transform
+from objtrack_cli.errors import ConfigError, DecodeError, StreamError
 from objtrack_cli.io.bags import Bag
 from objtrack_cli.io.images import image_kind
 
@@ -139,21 +139,41 @@ def pose_of(msgtype: str, msg) -> tuple[str, str | None, tuple, tuple]:
     return parent, msg.child_frame_id.lstrip("/") or None, _vec(tr.translation), _quat(tr.rotation)
 
 
-def add_tf(tree: TfTree, bag: Bag, raw) -> None:
+def add_tf(tree: TfTree, bag: Bag, raw, notes: list[str] | None = None) -> None:
+    """The transforms of one tf message into `tree`. A static transform given again with
+    other values replaces the earlier one (tf_static is latched: the last one published
+    wins), said in `notes`; undecodable messages are skipped."""
     try:
         msg = bag.decode(raw.topic, raw.data)
     except DecodeError:
         return
     is_static = raw.topic.rstrip("/").endswith("tf_static")
     for tr in msg.transforms:
-        tree.add(
-            tr.header.frame_id,
-            tr.child_frame_id,
-            msg_stamp(tr, raw.log_ns),
-            _vec(tr.transform.translation),
-            _quat(tr.transform.rotation),
-            is_static,
-        )
+        t, q = _vec(tr.transform.translation), _quat(tr.transform.rotation)
+        parent, child = tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/")
+        if is_static and notes is not None and (parent, child) in tree.static:
+            before = tree.static[(parent, child)]
+            if not np.allclose(before, make_transform(t, q), atol=1e-6):
+                note = (
+                    f"tf_static gives {parent} -> {child} more than once with different values: "
+                    "the last one published is used for every frame"
+                )
+                if note not in notes:
+                    notes.append(note)
+        tree.add(parent, child, msg_stamp(tr, raw.log_ns), t, q, is_static)
+
+
+def several_parents(tree: TfTree) -> dict[str, list[str]]:
+    """Frames that tf gives more than one parent (a tree has one): frame -> parents."""
+    parents: dict[str, set[str]] = {}
+    for p, c in list(tree.static) + list(tree.dynamic):
+        parents.setdefault(c, set()).add(p)
+    return {c: sorted(ps) for c, ps in sorted(parents.items()) if len(ps) > 1}
+
+
+def _parents_text(tree: TfTree) -> str:
+    two = several_parents(tree)
+    return "; ".join(f"tf gives {c!r} {len(ps)} parents ({', '.join(ps)})" for c, ps in two.items())
 
 
 def read_tf(bag: Bag) -> TfTree:
@@ -165,8 +185,17 @@ def read_tf(bag: Bag) -> TfTree:
 
 def intrinsics_of(msg) -> tuple[np.ndarray, np.ndarray, int, int, str]:
     K = np.asarray(getattr(msg, "k", getattr(msg, "K", None)), dtype=float).reshape(3, 3)
-    D = np.asarray(getattr(msg, "d", getattr(msg, "D", [])), dtype=float)
+    D = np.asarray(getattr(msg, "d", getattr(msg, "D", [])), dtype=float).reshape(-1)
     return K, D, int(msg.width), int(msg.height), msg.header.frame_id.lstrip("/")
+
+
+def distortion_model(msg) -> str:
+    return str(getattr(msg, "distortion_model", "") or "").strip().lower()
+
+
+def usable_k(K: np.ndarray) -> bool:
+    """A K objtrack can project with: positive, finite focal lengths and a finite centre."""
+    return bool(np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0)
 
 
 class StreamChooser:
@@ -271,10 +300,16 @@ class StreamChooser:
             why["camera_info"] = "--intrinsics given"
 
         pose, world, body = self._choose_pose(camera_frame, why, notes)
+        two = _parents_text(self.tf)
+        if two:
+            notes.append(f"{two}: tf must be a tree; the chain objtrack follows may be wrong")
         return StreamMap(rgb, depth, info_topic, pose, world, camera_frame, body, why, notes)
 
     def _tf_split(self, camera_frame: str) -> str:
         """Where the tf tree breaks, for the error message ('' when tf says nothing useful)."""
+        two = _parents_text(self.tf)
+        if two:
+            return f" ({two}: tf must be a tree, fix the publishers or pass --pose-topic)"
         if not self.tf.dynamic:
             return ""
         moving = sorted({(self.tf.parents(p) or [p])[-1] for p, _ in self.tf.dynamic})
@@ -288,7 +323,10 @@ class StreamChooser:
 
     def _info_frame(self, topic: str) -> str:
         raw = next(iter(self.bag.messages([topic])), None)
-        return self.bag.decode(topic, raw.data).header.frame_id.lstrip("/") if raw else ""
+        try:
+            return self.bag.decode(topic, raw.data).header.frame_id.lstrip("/") if raw else ""
+        except DecodeError:
+            return ""
 
     def _choose_pose(
         self, camera_frame: str, why: dict, notes: list
@@ -321,6 +359,12 @@ class StreamChooser:
                 e in self.tf.dynamic for e, _ in self.tf.path(world, camera_frame) or []
             )
             if world is not None and dyn:
+                if o.extrinsic is not None:
+                    raise ConfigError(
+                        f"--extrinsic applies to a pose topic, but the pose comes from the tf "
+                        f"chain {world} -> {camera_frame}, which already holds the camera: drop "
+                        "--extrinsic, or pass --pose-topic to use a pose topic with it"
+                    )
                 why["pose"] = f"tf chain {world} -> {camera_frame}"
                 return "tf", world, None
         if o.pose_topic == "tf":
@@ -349,9 +393,11 @@ class StreamChooser:
         raw = next(iter(self.bag.messages([topic])), None)
         if raw is None:
             raise StreamError(f"{topic}: pose topic has no messages")
-        parent, child, _, _ = pose_of(
-            self.bag.topics[topic].msgtype, self.bag.decode(topic, raw.data)
-        )
+        try:
+            msg = self.bag.decode(topic, raw.data)
+        except DecodeError as err:
+            raise StreamError(f"{topic}: its first pose message does not decode ({err})") from err
+        parent, child, _, _ = pose_of(self.bag.topics[topic].msgtype, msg)
         world = (self.options.world_frame or parent or "world").lstrip("/")
         body = (self.options.base_frame or child or "").lstrip("/") or None
         return topic, world, body

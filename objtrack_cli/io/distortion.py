@@ -1,0 +1,112 @@
+"""Lens distortion from CameraInfo, removed at the I/O edge with OpenCV.
+
+The core works in an ideal pinhole camera (p = K [R|t] P). A camera whose CameraInfo gives
+plumb_bob, rational_polynomial or equidistant (fisheye) coefficients records images in which
+a box near the edge is up to tens of pixels away from where the pinhole model puts it (0.2-0.3
+m at 3 m). So before the lift: detection boxes (sampled along their outline, then their
+bounding box) and masks are moved into the undistorted image with the same K, and so is a
+depth image registered to the distorted colour image. Depth that objtrack registers itself
+(core DepthRegistration) is already in the pinhole image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from objtrack_cli.core.types import Detection
+
+STANDARD = ("plumb_bob", "rational_polynomial")  # OpenCV's model, 5 or 8 coefficients
+FISHEYE = ("equidistant", "fisheye")  # cv2.fisheye, 4 coefficients
+SAMPLES_PER_EDGE = 5  # points along each side of a box; distortion bends straight edges
+
+
+def distortion_of(model: str, D: np.ndarray) -> tuple[str, np.ndarray] | None:
+    """(model, coefficients) when they distort, None when D is empty or zero. Raises
+    ValueError for a model or a coefficient count OpenCV cannot take (said, not guessed)."""
+    D = np.asarray(D, dtype=np.float64).reshape(-1)
+    if not D.size or not np.any(D):
+        return None
+    if not np.isfinite(D).all():
+        raise ValueError(f"distortion coefficients are not finite ({D.tolist()})")
+    if model in STANDARD and D.size in (4, 5, 8, 12, 14):
+        return "standard", D
+    if model in FISHEYE and D.size >= 4:
+        return "fisheye", D[:4]
+    raise ValueError(f"distortion model {model or '(none)'!r} with {D.size} coefficients")
+
+
+@dataclass
+class Undistortion:
+    """Moves pixels of the distorted image to the pinhole image with the same K."""
+
+    K: np.ndarray
+    D: np.ndarray
+    kind: str  # standard | fisheye
+    width: int
+    height: int
+    _maps: tuple | None = None
+
+    def points(self, xy: np.ndarray) -> np.ndarray:
+        """(N, 2) distorted pixels to (N, 2) pinhole pixels."""
+        pts = np.asarray(xy, dtype=np.float64).reshape(-1, 1, 2)
+        if self.kind == "fisheye":
+            out = cv2.fisheye.undistortPoints(pts, self.K, self.D, P=self.K)
+        else:
+            out = cv2.undistortPoints(pts, self.K, self.D, P=self.K)
+        return out.reshape(-1, 2)
+
+    def box(self, box) -> tuple[float, float, float, float]:
+        x1, y1, x2, y2 = (float(v) for v in box)
+        s = np.linspace(0.0, 1.0, SAMPLES_PER_EDGE)
+        xs, ys = x1 + s * (x2 - x1), y1 + s * (y2 - y1)
+        outline = np.concatenate(
+            [
+                np.stack([xs, np.full_like(xs, y1)], 1),
+                np.stack([xs, np.full_like(xs, y2)], 1),
+                np.stack([np.full_like(ys, x1), ys], 1),
+                np.stack([np.full_like(ys, x2), ys], 1),
+            ]
+        )
+        p = self.points(outline)
+        if not np.isfinite(p).all():
+            return (x1, y1, x2, y2)
+        return (
+            float(p[:, 0].min()),
+            float(p[:, 1].min()),
+            float(p[:, 0].max()),
+            float(p[:, 1].max()),
+        )
+
+    def detections(self, dets: list[Detection]) -> list[Detection]:
+        out = []
+        for d in dets:
+            mask = d.mask
+            if mask is not None and mask.shape == (self.height, self.width):
+                mask = self.image(mask.astype(np.uint8), nearest=True).astype(bool)
+            out.append(replace(d, box=self.box(d.box), mask=mask))
+        return out
+
+    def image(self, img: np.ndarray, nearest: bool = False) -> np.ndarray:
+        """An image of the distorted camera as the pinhole camera sees it (depth: nearest
+        neighbour, NaN where nothing maps)."""
+        if self._maps is None:
+            size = (self.width, self.height)
+            if self.kind == "fisheye":
+                self._maps = cv2.fisheye.initUndistortRectifyMap(
+                    self.K, self.D, np.eye(3), self.K, size, cv2.CV_32FC1
+                )
+            else:
+                self._maps = cv2.initUndistortRectifyMap(
+                    self.K, self.D, None, self.K, size, cv2.CV_32FC1
+                )
+        border = np.nan if img.dtype.kind == "f" else 0
+        return cv2.remap(
+            img,
+            *self._maps,
+            cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=border,
+        )
