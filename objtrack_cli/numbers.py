@@ -79,10 +79,10 @@ def number(
     return value
 
 
-def stamp(value, what: str = "stamp_ns") -> int:
+def stamp(value, what: str = "stamp_ns", text: bool = False) -> int:
     """A time in nanoseconds: a whole number in [0, 2^63), as ROS, MCAP and numpy's int64
-    hold it."""
-    return int(number(value, what, integer=True, at_least=0))
+    hold it (`text`: also written as a string, as tools do for numbers beyond 2^53)."""
+    return int(number(value, what, integer=True, at_least=0, text=text))
 
 
 def milliseconds(value, what: str, *, positive: bool = True) -> float:

@@ -406,16 +406,24 @@ LAYOUTS = {
 }
 
 
-def _metadata_names(session) -> list[str] | None:
+def _metadata_names(session, path: Path) -> list[str] | None:
+    """Class names from the model's metadata (Ultralytics writes `names` as a Python dict
+    literal); None when it has none; DetectorError when they are there but unusable."""
     meta = session.get_modelmeta().custom_metadata_map
     raw = meta.get("names")
     if not raw:
         return None
     try:
         data = ast.literal_eval(raw)
-    except (ValueError, SyntaxError):
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
         return None
-    return names_from(data)
+    try:
+        return names_from(data) or None
+    except ValueError as err:  # BadNumber: ids that are not small whole numbers, names not text
+        raise DetectorError(
+            f"--model {path}: its metadata 'names' is not a list or an {{id: name}} mapping "
+            f"of class names ({err}); pass --labels FILE"
+        ) from err
 
 
 def _sniff_layout(session, probe_outputs) -> str:
@@ -502,7 +510,9 @@ def load_detector(
     if labels is not None:
         names = read_labels(labels)
     else:
-        names = _metadata_names(session) or (coco91() if model_format == "rcnn" else list(COCO80))
+        names = _metadata_names(session, path) or (
+            coco91() if model_format == "rcnn" else list(COCO80)
+        )
     if model_format == "picodet" and probe is not None:
         widths = {np.asarray(o).shape[-1] for o in probe}
         if len(names) not in widths:

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from objtrack_cli.errors import ConfigError
+from objtrack_cli.numbers import BadNumber, number
 
 COCO80 = (
     "person bicycle car motorcycle airplane bus train truck boat traffic_light fire_hydrant stop_sign "
@@ -29,35 +30,71 @@ def coco91() -> list[str]:
     return names
 
 
+MAX_CLASS_ID = 1 << 20  # an {id: name} mapping beyond this is a damaged file, not a model
+
+
+def read_text(p: Path, what: str) -> str:
+    """A text file in UTF-8 (with or without a byte order mark) or UTF-16 (with one), as
+    Windows editors save it."""
+    try:
+        raw = p.read_bytes()
+    except OSError as err:
+        raise ConfigError(f"{what} {p}: cannot read ({err.strerror or err})") from err
+    encoding = "utf-16" if raw[:2] in (b"\xff\xfe", b"\xfe\xff") else "utf-8-sig"
+    try:
+        return raw.decode(encoding)
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{what} {p}: not UTF-8 or UTF-16 text ({err.reason})") from err
+
+
 def read_labels(path: str | Path) -> list[str]:
     """One name per line, or a JSON list, or a JSON {id: name} object."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as err:
-        raise ConfigError(f"--labels {p}: cannot read ({err.strerror})") from err
+    text = read_text(p, "--labels")
     text_s = text.strip()
     if text_s.startswith(("[", "{")):
         try:
             data = json.loads(text_s)
-        except json.JSONDecodeError as err:
+        except (json.JSONDecodeError, RecursionError) as err:
             raise ConfigError(f"--labels {p}: invalid JSON ({err})") from err
-        return names_from(data)
-    names = [line.strip() for line in text.splitlines() if line.strip()]
+        try:
+            names = names_from(data)
+        except ValueError as err:
+            raise ConfigError(f"--labels {p}: {err}") from err
+    else:
+        names = [line.strip() for line in text.splitlines() if line.strip()]
     if not names:
         raise ConfigError(f"--labels {p}: no class names in file")
     return names
 
 
 def names_from(data) -> list[str]:
-    """Class names from a JSON/metadata list, or an {id: name} mapping (gaps named class_<id>)."""
+    """Class names from a JSON/metadata list, or an {id: name} mapping (gaps named class_<id>).
+    Raises ValueError (BadNumber) for anything else: ids that are not whole numbers in
+    [0, 2^20), names that are not text."""
     if isinstance(data, dict):
-        size = max(int(k) for k in data) + 1 if data else 0
-        names = [f"class_{i}" for i in range(size)]
+        by_id = {}
         for k, v in data.items():
-            names[int(k)] = str(v)
+            key = int(
+                number(
+                    k, f"class id {k!r}", integer=True, at_least=0, below=MAX_CLASS_ID, text=True
+                )
+            )
+            if not isinstance(v, str) or not v.strip():
+                raise BadNumber(f"the name of class {key} must be text, got {v!r}")
+            by_id[key] = v
+        names = [f"class_{i}" for i in range(max(by_id) + 1 if by_id else 0)]
+        for k, v in by_id.items():
+            names[k] = v
         return names
-    return [str(v) for v in data]
+    if isinstance(data, list):
+        bad = [v for v in data if not isinstance(v, str) or not v.strip()]
+        if bad:
+            raise BadNumber(f"class names must be text, got {bad[0]!r}")
+        return list(data)
+    raise BadNumber(
+        f"expected a list of names or an {{id: name}} object, got {type(data).__name__}"
+    )
 
 
 def name_of(names: list[str], class_id: int) -> str:

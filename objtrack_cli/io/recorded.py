@@ -9,7 +9,7 @@ JSON Lines schema (one object per line, one line per frame):
 from __future__ import annotations
 
 import json
-import math
+from array import array
 from collections import Counter
 from pathlib import Path
 
@@ -19,37 +19,70 @@ from objtrack_cli.core.types import Detection
 from objtrack_cli.errors import DecodeError, DetectorError
 from objtrack_cli.io.bags import BUNDLED_NOTE, Bag
 from objtrack_cli.io.labels import COCO80, name_of
+from objtrack_cli.numbers import number, numbers
+from objtrack_cli.numbers import stamp as numbers_stamp
 
 DETECTION_TYPE = "vision_msgs/msg/Detection2DArray"
 LABELINFO_TYPE = "vision_msgs/msg/LabelInfo"
 
 
 class RecordedDetections:
-    """Detections by stamp; `for_stamp` matches a frame's colour stamp (exact, else nearest)."""
+    """Detections by stamp; `for_stamp` matches a frame's colour stamp (exact, else nearest).
+
+    Held as an index, not as objects: the sorted stamps and, for each, where its detections
+    are (a line of the JSON Lines file, read again when asked; or a message's bytes, kept in
+    one buffer). A 200 MB detections file costs 24 bytes a line instead of its parsed objects
+    (several GB). Problems are counted once, when the index is built."""
 
     def __init__(
-        self, by_stamp: dict[int, list[Detection]], source: str, problems: Counter | None = None
+        self,
+        stamps,
+        starts,
+        lengths,
+        read,
+        source: str,
+        problems: Counter | None = None,
     ) -> None:
-        self.by_stamp = by_stamp
+        order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")  # keeps file order
+        self._stamps = np.asarray(stamps, dtype=np.int64)[order]
+        self._starts = np.asarray(starts, dtype=np.int64)[order]
+        self._lengths = np.asarray(lengths, dtype=np.int64)[order]
+        self._read = read  # (start, length) -> list[Detection]
         self.source = source
         self.problems = problems or Counter()
-        self._stamps = np.array(sorted(by_stamp), dtype=np.int64)
+        self._cache: dict[int, list[Detection]] = {}
 
     def __len__(self) -> int:
-        return len(self.by_stamp)
+        """How many distinct stamps have detections."""
+        return len(np.unique(self._stamps))
+
+    def _at(self, stamp: int) -> list[Detection]:
+        """Every detection recorded at exactly `stamp` (several lines or messages joined)."""
+        got = self._cache.get(stamp)
+        if got is None:
+            lo = int(np.searchsorted(self._stamps, stamp, side="left"))
+            hi = int(np.searchsorted(self._stamps, stamp, side="right"))
+            got = []
+            for k in range(lo, hi):
+                got.extend(self._read(int(self._starts[k]), int(self._lengths[k])))
+            if len(self._cache) >= 8:  # a frame asks once; keep only the last few
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[stamp] = got
+        return got
 
     def for_stamp(self, stamp_ns: int, tolerance_ns: int = 25_000_000) -> list[Detection] | None:
-        got = self.by_stamp.get(stamp_ns)
-        if got is not None or not len(self._stamps):
-            return got
+        if not len(self._stamps):
+            return None
         i = int(np.searchsorted(self._stamps, stamp_ns))
+        if i < len(self._stamps) and int(self._stamps[i]) == stamp_ns:
+            return self._at(stamp_ns)
         best = None
         for j in (i - 1, i):
             if 0 <= j < len(self._stamps):
                 dt = abs(int(self._stamps[j]) - stamp_ns)
                 if dt <= tolerance_ns and (best is None or dt < best[0]):
                     best = (dt, int(self._stamps[j]))
-        return self.by_stamp[best[1]] if best else None
+        return self._at(best[1]) if best else None
 
 
 def detection_topics(bag: Bag) -> list[str]:
@@ -89,8 +122,9 @@ def from_topic(bag: Bag, topic: str, labels: list[str] | None = None) -> Recorde
         )
     names_by_id = _label_map(bag)
     names = labels or list(COCO80)
-    by_stamp: dict[int, list[Detection]] = {}
     problems: Counter = Counter()
+    blob = bytearray()  # the messages' bytes, decoded again when a frame asks
+    stamps, starts, lengths = array("q"), array("q"), array("q")
     seen, failed = 0, None
     for raw in bag.messages([topic]):
         seen += 1
@@ -100,31 +134,49 @@ def from_topic(bag: Bag, topic: str, labels: list[str] | None = None) -> Recorde
             problems["undecodable detections message"] += 1
             failed = failed or err
             continue
-        stamp = (
-            int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec) or raw.log_ns
-        )
-        dets = []
-        for d in msg.detections:
-            if not d.results:
-                problems["detection without hypothesis"] += 1
-                continue
-            best = max(d.results, key=lambda r: _hypothesis(r)[1])
-            cls, score = _hypothesis(best)
-            if cls.lstrip("-").isdigit():
-                cid = int(cls)
-                name = names_by_id.get(cid) or name_of(names, cid)
-            else:
-                name = cls
-                cid = names.index(cls) if cls in names else -1
-            cx, cy = _centre(d.bbox)
-            sx, sy = float(d.bbox.size_x), float(d.bbox.size_y)
-            dets.append(
-                Detection((cx - sx / 2, cy - sy / 2, cx + sx / 2, cy + sy / 2), cid, name, score)
-            )
-        by_stamp.setdefault(stamp, []).extend(dets)
+        _message_detections(msg, names_by_id, names, problems)
+        stamps.append(_stamp_of(msg, raw.log_ns))
+        starts.append(len(blob))
+        lengths.append(len(raw.data))
+        blob += raw.data
     if seen and problems["undecodable detections message"] == seen:
         raise DetectorError(_undecodable(bag, topic, seen, failed))
-    return RecordedDetections(by_stamp, f"topic {topic}", problems)
+    data = bytes(blob)
+
+    def read(start: int, length: int) -> list[Detection]:
+        msg = bag.decode(topic, data[start : start + length])
+        return _message_detections(msg, names_by_id, names, Counter())
+
+    return RecordedDetections(stamps, starts, lengths, read, f"topic {topic}", problems)
+
+
+def _stamp_of(msg, log_ns: int) -> int:
+    """A detections message's header.stamp (its receive time where the header has none)."""
+    st = msg.header.stamp
+    ns = int(st.sec) * 1_000_000_000 + int(getattr(st, "nanosec", getattr(st, "nsec", 0)))
+    return ns if ns > 0 else log_ns
+
+
+def _message_detections(msg, names_by_id: dict, names: list[str], problems: Counter) -> list:
+    dets = []
+    for d in msg.detections:
+        if not d.results:
+            problems["detection without hypothesis"] += 1
+            continue
+        best = max(d.results, key=lambda r: _hypothesis(r)[1])
+        cls, score = _hypothesis(best)
+        if cls.lstrip("-").isdigit():
+            cid = int(cls)
+            name = names_by_id.get(cid) or name_of(names, cid)
+        else:
+            name = cls
+            cid = names.index(cls) if cls in names else -1
+        cx, cy = _centre(d.bbox)
+        sx, sy = float(d.bbox.size_x), float(d.bbox.size_y)
+        dets.append(
+            Detection((cx - sx / 2, cy - sy / 2, cx + sx / 2, cy + sy / 2), cid, name, score)
+        )
+    return dets
 
 
 def _undecodable(bag: Bag, topic: str, n: int, err: DecodeError | None) -> str:
@@ -152,58 +204,86 @@ def detection_to_json(det: Detection, probs: bool = True) -> dict:
 
 
 def parse_detection(obj, names: list[str]) -> Detection:
-    """One detection from JSON; raises ValueError with what is wrong."""
+    """One detection from JSON; raises ValueError (BadNumber) with what is wrong."""
     if not isinstance(obj, dict):
         raise ValueError("detection is not an object")
-    box = obj.get("box")
-    if not isinstance(box, list) or len(box) != 4:
-        raise ValueError("'box' must be [x1, y1, x2, y2]")
-    box = tuple(float(v) for v in box)
-    score = float(obj.get("score", float("nan")))
-    if not all(map(math.isfinite, box)) or not math.isfinite(score):
-        raise ValueError("box and score must be finite numbers")
-    cid = int(obj.get("class_id", -1))
+    box = numbers(obj.get("box"), 4, "'box' [x1, y1, x2, y2]", text=True)
+    score = float(number(obj.get("score"), "'score'", text=True))
+    cid = int(number(obj.get("class_id", -1), "'class_id'", integer=True, text=True))
     name = obj.get("class")
     if not isinstance(name, str) or not name:
         name = name_of(names, cid)
     probs = obj.get("probs")
-    return Detection(
-        box, cid, name, score, np.asarray(probs, np.float32) if probs is not None else None
-    )
+    if probs is not None:
+        probs = np.asarray(numbers(probs, None, "'probs'"), np.float32)
+    return Detection(box, cid, name, score, probs)
+
+
+BOMS = {b"\xef\xbb\xbf": "UTF-8", b"\xff\xfe": "UTF-16", b"\xfe\xff": "UTF-16"}
+
+
+def _jsonl_line(line: bytes, names: list[str], problems: Counter) -> tuple[int, list] | None:
+    """(stamp, detections) of one line, or None for a broken line (counted)."""
+    try:
+        row = json.loads(line)
+        if not isinstance(row, dict):
+            raise ValueError("a line is not an object")
+        stamp = numbers_stamp(row.get("stamp_ns"), text=True)
+        dets_in = row.get("detections", [])
+        if not isinstance(dets_in, list):
+            raise ValueError("'detections' is not a list")
+    except (ValueError, UnicodeDecodeError, RecursionError):  # BadNumber is a ValueError
+        problems["broken line in detections file"] += 1
+        return None
+    dets = []
+    for obj in dets_in:
+        try:
+            dets.append(parse_detection(obj, names))
+        except ValueError:
+            problems["broken detection in detections file"] += 1
+    return stamp, dets
 
 
 def from_jsonl(path: str | Path, labels: list[str] | None = None) -> RecordedDetections:
-    """Read a detections file; broken lines and detections are counted, not fatal."""
+    """Index a detections file in one pass (broken lines and detections counted, not fatal);
+    a frame's line is read and parsed again when it asks (RecordedDetections)."""
     path = Path(path)
     names = labels or list(COCO80)
+    problems: Counter = Counter()
+    stamps, starts, lengths = array("q"), array("q"), array("q")
+    lines = 0
     try:
-        text = path.read_text()
+        with path.open("rb") as f:
+            head = f.read(3)
+            for bom, enc in BOMS.items():
+                if head.startswith(bom) and enc != "UTF-8":
+                    raise DetectorError(
+                        f"--detections {path}: the file is {enc} text; objtrack reads JSON "
+                        "Lines in UTF-8: convert it (iconv -f UTF-16 -t UTF-8)"
+                    )
+            offset = 3 if head == b"\xef\xbb\xbf" else 0  # a UTF-8 byte order mark
+            f.seek(offset)
+            for line in f:
+                start, offset = offset, offset + len(line)
+                if not line.strip():
+                    continue
+                lines += 1
+                got = _jsonl_line(line, names, problems)
+                if got is not None:
+                    stamps.append(got[0])
+                    starts.append(start)
+                    lengths.append(len(line))
     except OSError as err:
         raise DetectorError(f"--detections {path}: cannot read ({err.strerror or err})") from err
-    except UnicodeDecodeError as err:
-        raise DetectorError(f"--detections {path}: not a text (JSON Lines) file") from err
-    by_stamp: dict[int, list[Detection]] = {}
-    problems: Counter = Counter()
-    lines = [line for line in text.splitlines() if line.strip()]
-    for line in lines:
-        try:
-            row = json.loads(line)
-            stamp = int(row["stamp_ns"])
-            dets_in = row.get("detections", [])
-            if not isinstance(dets_in, list):
-                raise ValueError("'detections' is not a list")
-        except (ValueError, KeyError, TypeError, AttributeError):
-            problems["broken line in detections file"] += 1
-            continue
-        dets = []
-        for obj in dets_in:
-            try:
-                dets.append(parse_detection(obj, names))
-            except (ValueError, TypeError):
-                problems["broken detection in detections file"] += 1
-        by_stamp.setdefault(stamp, []).extend(dets)
-    if lines and not by_stamp:
+    if lines and not len(stamps):
         raise DetectorError(
             f"--detections {path}: no readable line (expected JSON Lines with stamp_ns and detections)"
         )
-    return RecordedDetections(by_stamp, f"file {path}", problems)
+
+    def read(start: int, length: int) -> list[Detection]:
+        with path.open("rb") as f:
+            f.seek(start)
+            got = _jsonl_line(f.read(length), names, Counter())
+        return got[1] if got else []
+
+    return RecordedDetections(stamps, starts, lengths, read, f"file {path}", problems)
