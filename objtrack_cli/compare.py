@@ -26,20 +26,50 @@ from objtrack_cli.evaluation import entry_from_object, find_gt, load_gt
 from objtrack_cli.pipeline import frames_with_detections, opened, settle_up
 
 
+def _range(text: str) -> tuple[float, float, float, int]:
+    """start, stop, step and the number of values of 'start:stop:step' (stop included)."""
+    from objtrack_cli.numbers import BadNumber, number
+
+    parts = text.split(":")
+    if len(parts) != 3:
+        raise ConfigError(f"cannot read sweep {text!r}: use start:stop:step or a,b,c")
+    try:
+        a, b, step = (float(number(v, f"sweep {text!r}", text=True)) for v in parts)
+    except BadNumber as err:
+        raise ConfigError(f"{err}: use finite numbers in start:stop:step") from None
+    if step <= 0 or b < a:
+        raise ConfigError(
+            f"cannot read sweep {text!r}: the step must be positive and stop >= start"
+        )
+    return a, b, step, int(np.floor((b - a) / step + 1e-9)) + 1
+
+
+def sweep_count(text: str | None) -> int:
+    """How many values a sweep gives, without making them (a guard can refuse first)."""
+    if text is None:
+        return 0
+    if ":" in text:
+        return _range(text)[3]
+    return len(parse_sweep(text))
+
+
 def parse_sweep(text: str | None, cast=float) -> list | None:
     """'0:1:0.1' (start:stop:step, stop included) or '0.2,0.4' or a single value."""
+    from objtrack_cli.numbers import BadNumber, number
+
     if text is None:
         return None
+    if ":" in text:
+        a, _, s, n = _range(text)
+        return [cast(round(a + i * s, 10)) for i in range(n)]
     try:
-        if ":" in text:
-            a, b, s = (float(v) for v in text.split(":"))
-            if s <= 0 or b < a:
-                raise ValueError
-            n = int(np.floor((b - a) / s + 1e-9)) + 1
-            return [cast(round(a + i * s, 10)) for i in range(n)]
-        return [cast(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise ConfigError(f"cannot read sweep {text!r}: use start:stop:step or a,b,c") from None
+        return [
+            cast(number(v, f"sweep value {v.strip()!r}", text=True))
+            for v in text.split(",")
+            if v.strip()
+        ]
+    except BadNumber as err:
+        raise ConfigError(f"cannot read sweep {text!r}: {err}") from None
 
 
 DEPTH_THUMB = 4  # the cached depth is this many times smaller (visibility checks only)

@@ -71,14 +71,17 @@ class ObjtrackCommand(_PlainHelp, TyperCommand):
 
 # ---------------------------------------------------------------- the error edge
 def error_message(err: BaseException) -> str:
-    """What went wrong, in one line: the user's to fix, the system's, or objtrack's bug."""
+    """What went wrong, in one line: the user's to fix, the system's, or objtrack's bug
+    (a library's multi-line message, a definition it quotes, collapsed by cli/term.py)."""
+    from objtrack_cli.cli.term import one_line
+
     if isinstance(err, ObjtrackError):
-        return str(err)
+        return one_line(str(err))
     if isinstance(err, OSError):  # an edge that should have named it did not: say what we know
         where = f"{err.filename}: " if err.filename else ""
-        return f"{where}{err.strerror or err}"
+        return one_line(f"{where}{err.strerror or err}")
     return (
-        f"internal error ({type(err).__name__}: {err}), please report it; "
+        f"internal error ({type(err).__name__}: {one_line(str(err), 300)}), please report it; "
         "rerun with --debug for the traceback"
     )
 
@@ -89,7 +92,9 @@ def is_bug(err: BaseException) -> bool:
 
 def format_error(message: str, bug: bool, where: str = "") -> str:
     """`objtrack: error: ...` (or `objtrack: internal error ...`), as printed on stderr."""
-    return ("objtrack: " if bug else "objtrack: error: ") + where + message
+    from objtrack_cli.cli.term import one_line
+
+    return ("objtrack: " if bug else "objtrack: error: ") + one_line(where + message, 800)
 
 
 def error_line(err: BaseException, where: str = "") -> str:

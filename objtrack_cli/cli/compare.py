@@ -24,6 +24,7 @@ from objtrack_cli.cli.options import (
 from objtrack_cli.core.params import ASSOCIATIONS, LABEL_POLICIES, PRESETS
 
 _sweep = "Sweep"
+MAX_SETTINGS = 1000  # a 0:1:0.1 alpha sweep x 5 label policies x 4 associations x 2 presets is 440
 
 
 def _swept(flag: str, help: str):
@@ -83,6 +84,15 @@ def compare(
         option("--jobs", "-j", metavar="N", help="Settings evaluated in parallel processes."),
     ] = 1,
     json_out: Annotated[bool, option("--json", help="Print the rows as JSON.")] = False,
+    max_settings: Annotated[
+        int,
+        option(
+            "--max-settings",
+            metavar="N",
+            help=f"Refuse a sweep of more settings than this (default: {MAX_SETTINGS}), saying "
+            "how long one takes.",
+        ),
+    ] = MAX_SETTINGS,
     config: Config = None,
     *,
     detector: DetectorFlags,
@@ -94,21 +104,17 @@ def compare(
     from objtrack_cli import compare as cmp
     from objtrack_cli.errors import ConfigError
     from objtrack_cli.io.outdir import atomic_output
+    from objtrack_cli.numbers import BadNumber, number
 
-    if gate <= 0:
-        raise ConfigError("--gate must be positive")
+    try:
+        number(gate, "--gate", above=0.0)
+        number(max_settings, "--max-settings", integer=True, at_least=1)
+    except BadNumber as err:
+        raise ConfigError(str(err)) from None
     names = [v.strip() for v in (preset or "").split(",") if v.strip()]
     settings = settings_from(config, names[0] if names else None, detector, recorded, streams)
     grid = {}
-    for key, text, cast in (
-        ("alpha", alpha, float),
-        ("iou", iou, float),
-        ("dmin", dmin, float),
-        ("dmax", dmax, float),
-    ):
-        values = cmp.parse_sweep(text, cast)
-        if values:
-            grid[key] = values
+    numeric = {"alpha": alpha, "iou": iou, "dmin": dmin, "dmax": dmax}
     for key, text in (("label_policy", label_policy), ("association", association)):
         if text:
             grid[key] = [v.strip() for v in text.split(",") if v.strip()]
@@ -116,7 +122,15 @@ def compare(
     bases = {settings.preset: settings.params}
     for name in names[1:]:
         bases.setdefault(name, settings_from(config, name).params)
-    settings_count = len(bases) * math.prod(len(v) for v in grid.values())
+    # Counted before any sweep is made: 0:1:1e-6 is a million settings (hours of work).
+    counts = [cmp.sweep_count(t) for t in numeric.values() if t is not None]
+    settings_count = len(bases) * math.prod(counts) * math.prod(len(v) for v in grid.values())
+    if settings_count > max_settings:
+        _refuse_grid(settings_count, max_settings, bags, settings, bases, numeric, grid, gt, gate)
+    for key, text in numeric.items():
+        values = cmp.parse_sweep(text, float)
+        if values:
+            grid[key] = values
     jobs = jobs_for(jobs, settings_count)
     d = settings.detection
     inputs = [*bags, gt, config, *(Path(p) for p in (d.model, d.labels, d.detections) if p)]
@@ -130,6 +144,43 @@ def compare(
         return
     swept = ["bag"] * (len(bags) > 1) + ["preset"] * (len(bases) > 1) + sorted(grid)
     _print_compare(rows, best, cmp.best_metric(rows), out, swept)
+
+
+def _duration(seconds: float) -> str:
+    for unit, size in (("days", 86400), ("h", 3600), ("min", 60)):
+        if seconds >= size:
+            return f"{seconds / size:.1f} {unit}"
+    return f"{seconds:.1f} s"
+
+
+def _refuse_grid(n, limit, bags, settings, bases, numeric, grid, gt, gate) -> None:
+    """Refuse a sweep over the limit, saying how long one setting takes: the first bag is
+    read and lifted once (as compare would) and the grid's first setting timed on it."""
+    import time
+
+    from objtrack_cli import compare as cmp
+    from objtrack_cli.errors import ConfigError
+
+    # The grid's first setting (the sweeps were checked by sweep_count).
+    first = {
+        k: float(t.split(":")[0]) if ":" in t else cmp.parse_sweep(t)[0]
+        for k, t in numeric.items()
+        if t is not None
+    }
+    first.update({k: v[0] for k, v in grid.items()})
+    params = next(iter(bases.values())).with_(**first)
+    frames, names, info = cmp.collect(bags[0], settings, [params])
+    gt_path = cmp.gt_for(bags[:1], gt)[0]
+    truth = cmp.load_gt(gt_path) if gt_path else None
+    t0 = time.perf_counter()
+    cmp.run_setting(frames, params, names, truth, gate, info["up"])
+    one = time.perf_counter() - t0
+    raise ConfigError(
+        f"the sweep has {n:,} settings, more than --max-settings {limit}: one setting took "
+        f"{one:.3g} s on {bags[0].name} ({len(frames)} frames, measured after reading it once), "
+        f"so all would take about {_duration(one * n * len(bags))}; sweep with a coarser step, "
+        f"or pass --max-settings {n} to run them all"
+    )
 
 
 # Short headers keep the table inside 80 columns; compare.csv has the full names.
@@ -159,6 +210,8 @@ def _print_compare(rows: list[dict], best: dict, metric: str, out: Path, swept: 
     from rich.console import Console
     from rich.table import Table
 
+    from objtrack_cli.cli.term import esc
+
     order = ("bag", "preset", "alpha", "label_policy", "association", "iou", "dmin", "dmax")
     varies = [k for k in order if k in swept]
     cols = [*varies, "objects", "self_duplicates", "label_flips"]
@@ -176,10 +229,10 @@ def _print_compare(rows: list[dict], best: dict, metric: str, out: Path, swept: 
     def cell(r: dict, c: str) -> str:
         v = r.get(c, "")
         if c == "bag":
-            return Path(str(v)).name
+            return esc(Path(str(v)).name)
         if isinstance(v, float):
             return f"{v:.2f}" if c not in ("alpha", "iou", "dmin", "dmax") else f"{v:g}"
-        return str(v)
+        return esc(v)
 
     for r in rows:
         table.add_row(*[cell(r, c) for c in cols], style="bold green" if r.get("best") else None)
@@ -188,5 +241,5 @@ def _print_compare(rows: list[dict], best: dict, metric: str, out: Path, swept: 
     setting = ", ".join(f"{_COMPARE_COLUMNS[k]} {cell(best, k)}" for k in varies if k != "bag")
     con.print(
         f"best by {metric}: {setting or 'the only setting'} ({best.get(metric)}); "
-        f"all metrics in {out}/compare.csv"
+        f"all metrics in {esc(out)}/compare.csv"
     )

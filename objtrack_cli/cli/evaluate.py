@@ -41,9 +41,12 @@ def eval_cmd(
     """
     from objtrack_cli.core.evaluate import evaluate
     from objtrack_cli.evaluation import load_gt, load_map
+    from objtrack_cli.numbers import BadNumber, number
 
-    if gate <= 0:
-        raise ConfigError("--gate must be positive")
+    try:
+        number(gate, "--gate", above=0.0)
+    except BadNumber as err:
+        raise ConfigError(str(err)) from None
     metrics = evaluate(load_map(map_path), load_gt(gt), gate)
     if json_out:
         typer.echo(json.dumps(metrics, indent=2))
@@ -53,8 +56,10 @@ def eval_cmd(
 
 def _object(row: dict) -> str:
     """An objtrack object as its id (`#12`); older metrics name only its place in the map."""
+    from objtrack_cli.cli.term import esc
+
     if row.get("object_id") is not None:
-        return f"#{row['object_id']}"
+        return f"#{esc(row['object_id'])}"
     if row.get("map_index") is not None:
         return f"map[{row['map_index']}]"
     return "-"
@@ -63,6 +68,8 @@ def _object(row: dict) -> str:
 def print_metrics(metrics: dict, gate: float) -> None:
     from rich.console import Console
     from rich.table import Table
+
+    from objtrack_cli.cli.term import esc  # ids and classes come from the files as written
 
     con = Console()
     table = Table(title="ground-truth objects", show_edge=False)
@@ -73,15 +80,15 @@ def print_metrics(metrics: dict, gate: float) -> None:
     for r in metrics["per_object"]:
         matched = r.get("map_class") is not None
         row = [
-            str(r["gt_id"]),
-            r["gt_class"] + (" (difficult)" if r.get("difficult") else ""),
+            esc(r["gt_id"]),
+            esc(r["gt_class"]) + (" (difficult)" if r.get("difficult") else ""),
             _object(r) if matched else "missed",
-            r["map_class"] or "",
+            esc(r["map_class"] or ""),
             "" if r["distance"] is None else f"{r['distance']:.2f}",
         ]
         if omq_pairs:  # OMQ pairs by quality, not by distance: its partner may differ
             pair = r.get("omq_object_id")
-            row.append("" if pair is None else f"#{pair}")
+            row.append("" if pair is None else f"#{esc(pair)}")
         table.add_row(*row, f"{r['quality']:.2f}")
     con.print(table)
     false_positives = metrics.get("false_positives")
@@ -92,8 +99,8 @@ def print_metrics(metrics: dict, gate: float) -> None:
         for r in false_positives:
             fp.add_row(
                 _object(r),
-                str(r.get("class", "")),
-                "" if r.get("nearest_gt") is None else str(r["nearest_gt"]),
+                esc(r.get("class", "")),
+                "" if r.get("nearest_gt") is None else esc(r["nearest_gt"]),
                 "" if r.get("distance") is None else f"{r['distance']:.2f}",
             )
         con.print(fp)

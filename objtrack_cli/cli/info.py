@@ -46,6 +46,7 @@ def info(
                     "encoding": i.encoding,
                     "decodable": i.decodable,
                     "note": i.note,
+                    **({"types": dict(i.types)} if i.types else {}),
                 }
             )
         out = {
@@ -75,11 +76,15 @@ def info(
 
 
 def _print_info(out: dict) -> None:
+    """The report for a terminal. Everything the bag, a file name or a flag spelled goes
+    through esc() (cli/term.py): `[red]` in a path or a topic prints as written."""
     from rich.console import Console
     from rich.table import Table
 
+    from objtrack_cli.cli.term import esc
+
     con = Console()
-    con.print(f"[bold]{out['path']}[/] ({out['kind']}), {out['duration_s']} s")
+    con.print(f"[bold]{esc(out['path'])}[/] ({esc(out['kind'])}), {out['duration_s']} s")
     # Topic names are what the flags take: they keep their width, the other columns give way.
     table = Table(show_edge=False)
     longest = max((len(t["topic"]) for t in out["topics"]), default=5)
@@ -91,30 +96,34 @@ def _print_info(out: dict) -> None:
     if any(notes):
         table.add_column("note", overflow="fold")
     for t, note in zip(out["topics"], notes, strict=True):
-        kind = t["type"].replace("/msg/", "/", 1)  # sensor_msgs/Image, as ROS tools print it
-        row = [t["topic"], kind, str(t["count"]), str(t["rate_hz"] or "")]
-        table.add_row(*row, *([note] if any(notes) else []))
+        types = list(t.get("types") or {t["type"]: t["count"]})
+        kind = ", ".join(k.replace("/msg/", "/", 1) for k in types)  # as ROS tools print them
+        row = [esc(t["topic"]), esc(kind), str(t["count"]), str(t["rate_hz"] or "")]
+        table.add_row(*row, *([esc(note)] if any(notes) else []))
     con.print(table)
     ot = out["objtrack"]
     if "error" in ot:
-        con.print(f"[yellow]objtrack cannot use this bag as is:[/] {ot['error']}")
+        con.print(f"[yellow]objtrack cannot use this bag as is:[/] {esc(ot['error'])}")
     else:
         s = ot["streams"]
         con.print("[bold]Streams objtrack would use[/]")
         for key in ("rgb", "depth", "camera_info", "pose"):
-            con.print(f"  {key:12s} {s[key]}  [dim]({s['why'].get(key, '')})[/]")
-        con.print(f"  world frame  {s['world_frame']}, camera frame {s['camera_frame']}")
+            why = esc(s["why"].get(key, ""))
+            con.print(f"  {key:12s} {esc(s[key])}  [dim]({why})[/]")
+        con.print(f"  world frame  {esc(s['world_frame'])}, camera frame {esc(s['camera_frame'])}")
         for note in s["notes"]:
-            con.print(f"  [dim]note: {note}[/]")
+            con.print(f"  [dim]note: {esc(note)}[/]")
         unsupported = {t: k for t, k in ot["image_topics"].items() if k.startswith("unsupported")}
         for t, k in unsupported.items():
-            con.print(f"  [yellow]warning:[/] {t}: unsupported encoding {k.split(':', 1)[1]!r}")
+            con.print(
+                f"  [yellow]warning:[/] {esc(t)}: unsupported encoding {esc(repr(k.split(':', 1)[1]))}"
+            )
         con.print(
             f"[bold]Synchronisation[/] {ot['messages']['rgb']} colour, "
             f"{ot['messages']['depth']} depth -> {ot['frames']} frames"
         )
         for why, n in ot["dropped"].items():
-            con.print(f"  dropped {n}: {why}")
-        con.print(f"  detections recorded: {', '.join(ot['detection_topics']) or 'none'}")
+            con.print(f"  dropped {n}: {esc(why)}")
+        con.print(f"  detections recorded: {esc(', '.join(ot['detection_topics']) or 'none')}")
     for w in out["warnings"]:
-        con.print(f"[yellow]warning:[/] {w}")
+        con.print(f"[yellow]warning:[/] {esc(w)}")

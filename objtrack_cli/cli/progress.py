@@ -37,7 +37,10 @@ class ProgressBar:
             transient=True,
         )
         self.bar.start()
-        self.task = self.bar.add_task(self.what, total=None, rate="-", extra="")
+        from objtrack_cli.cli.term import esc
+
+        # The description is markup: a bag named cam[red].mcap must print as named.
+        self.task = self.bar.add_task(esc(self.what), total=None, rate="-", extra="")
         t0 = None
 
         def tick(done: int, total: int | None, count: int | None = None) -> None:
