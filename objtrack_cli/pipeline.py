@@ -12,7 +12,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import closing, contextmanager
+from contextlib import ExitStack, closing, contextmanager
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -272,11 +272,14 @@ def frames_with_detections(
     timing: Counter,
     need_rgb: bool = False,
     need_depth: bool = True,
+    undistort: bool = True,
 ) -> Iterator[tuple[Frame, list[Detection]]]:
     """Synchronised, decoded frames with their detections (colour decoded when the detector
     or `need_rgb` asks for it). Reading, decoding and the detector's preprocessing run ahead
     in a thread, so `read_s` in `timing` counts only the waits for a frame that the network
-    did not hide, and `detect_s` the network and its decoding."""
+    did not hide, and `detect_s` the network and its decoding. `undistort`: detections moved
+    into the pinhole image the depth and K describe (io/distortion.py), as the lift needs
+    them; `detect` saves them as the detector gave them."""
     frames = decoded(source, dets.needs_rgb or need_rgb, need_depth)
     prepare = dets.prepare
     staged = ((f, prepare(f) if prepare else None) for f in frames)
@@ -292,6 +295,8 @@ def frames_with_detections(
             if got is None:
                 dets.problems["frames without a detections message"] += 1
                 got = []
+            if undistort:
+                got = frame.undistorted(got)
             t2 = time.perf_counter()
             timing["read_s"] += t1 - t0
             timing["detect_s"] += t2 - t1
@@ -385,6 +390,7 @@ def _run_bag(
         if progress:
             progress(0, total, 0)
         frames = frames_with_detections(source, dets, timing, need_rgb=outputs.with_images)
+        failed = True
         try:
             up, stream = settle_up(settings.params, frames)
             omap = ObjectMap(settings.params, dets.class_names, up=up.vector)
@@ -428,10 +434,12 @@ def _run_bag(
                     progress(done, total, len(reported))
             if trajectory:
                 mcap.write_camera_path(first_ns, trajectory)
+            failed = False
         finally:
             frames.close()  # stops the read-ahead thread before the bag closes
-            log.close()
-            mcap.close()
+            with ExitStack() as closing_all:  # each closed even when another fails (disk full)
+                closing_all.callback(mcap.close, failed)
+                closing_all.callback(log.close)
         t0 = time.perf_counter()
         objects = omap.snapshot()
         write_json(
@@ -515,7 +523,8 @@ def ground_truth_boxes(bag_path: Path) -> list[dict] | None:
 def _jpeg(frame: Frame) -> bytes:
     import cv2
 
-    ok, buf = cv2.imencode(".jpg", frame.bgr, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    # The pinhole image: the annotations drawn over it are in the undistorted image.
+    ok, buf = cv2.imencode(".jpg", frame.pinhole_bgr(), [cv2.IMWRITE_JPEG_QUALITY, 85])
     return buf.tobytes() if ok else b""
 
 

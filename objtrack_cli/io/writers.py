@@ -7,7 +7,9 @@ is `io/outdir.py`.
 from __future__ import annotations
 
 import json
+import logging
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -136,6 +138,23 @@ def benchbot_map(
     }
 
 
+class _WriteErrors(logging.Handler):
+    """What foxglove's MCAP writer reports while writing. Its log() does not raise: a full
+    disk or a file size limit arrives as a warning on the `foxglove` logger (one per later
+    message), and only close() raises, a RuntimeError. Kept here, and turned into one
+    OutputError (exit 6) by McapSink instead of a flood of warnings and an internal error."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.first: str | None = None
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if self.first is None:
+            text = record.getMessage()
+            found = re.search(r'message: "([^"]+)"', text)  # the OS error inside Rust's Debug
+            self.first = found.group(1) if found else text
+
+
 class McapSink:
     """objtrack.mcap for Foxglove: SceneUpdate (objects, camera path), ImageAnnotations,
     FrameTransforms, decisions (JSON)."""
@@ -166,8 +185,17 @@ class McapSink:
         )
 
         self.m = messages
+        self.file = path
+        self._errors = _WriteErrors()
+        self._logger = logging.getLogger("foxglove")
+        self._logger.addHandler(self._errors)
+        self._propagate, self._logger.propagate = self._logger.propagate, False
         self.ctx = foxglove.Context()
-        self.writer = foxglove.open_mcap(str(path), context=self.ctx)
+        try:
+            self.writer = foxglove.open_mcap(str(path), context=self.ctx)
+        except RuntimeError as err:
+            self._detach()
+            raise self._failed(err) from err
         self.world, self.cam = world_frame, f"objtrack/{camera_frame or 'camera'}"
         if about:
             about = {
@@ -300,6 +328,8 @@ class McapSink:
         for r in rows:
             self.decisions.log(r, log_time=stamp_ns)
         self._scene(ts, stamp_ns, objects)
+        if self._errors.first is not None:  # stop at the first frame the disk refused
+            raise self._failed()
 
     def _box(self, box, rgba, ts, thickness):
         m = self.m
@@ -402,5 +432,23 @@ class McapSink:
         entity = m.SceneEntity(timestamp=ts, frame_id=self.world, id="camera-path", lines=[line])
         self.path.log(m.SceneUpdate(entities=[entity]), log_time=first_ns)
 
-    def close(self) -> None:
-        self.writer.close()
+    def _failed(self, err: BaseException | None = None):
+        from objtrack_cli.errors import OutputError
+
+        why = self._errors.first or str(err or "write failed").removeprefix("FoxgloveError: ")
+        return OutputError(f"cannot write {self.file.name}: {why}; no partial results were left")
+
+    def _detach(self) -> None:
+        self._logger.removeHandler(self._errors)
+        self._logger.propagate = self._propagate
+
+    def close(self, after_failure: bool = False) -> None:
+        """Finish the file. `after_failure`: the run already failed (its error is the one to
+        tell), so a file that cannot be finished is not a second error."""
+        try:
+            self.writer.close()
+        except RuntimeError as err:  # foxglove's FoxgloveError: the file could not be finished
+            if not after_failure:
+                raise self._failed(err) from err
+        finally:
+            self._detach()
