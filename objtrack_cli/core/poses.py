@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from array import array
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -150,10 +151,23 @@ class PoseSeries:
 
 
 @dataclass
+class TfSamples:
+    """One dynamic edge's samples as packed arrays (64 bytes a sample instead of ~400 as
+    tuples of Python floats: on a long bag with tf at 100 Hz, most of what a run keeps)."""
+
+    stamps: array = field(default_factory=lambda: array("q"))
+    t: array = field(default_factory=lambda: array("d"))
+    q: array = field(default_factory=lambda: array("d"))
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+
+@dataclass
 class TfTree:
     """A tf buffer over a whole bag: dynamic and static edges, parent <- child."""
 
-    dynamic: dict[tuple[str, str], list] = field(default_factory=dict)
+    dynamic: dict[tuple[str, str], TfSamples] = field(default_factory=dict)
     static: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)
     _series: dict[tuple[str, str], PoseSeries] = field(default_factory=dict)
 
@@ -164,7 +178,10 @@ class TfTree:
                 make_transform(t, q) if np.linalg.norm(q) > 1e-6 else np.eye(4)
             )
         else:
-            self.dynamic.setdefault((parent, child), []).append((stamp_ns, tuple(t), tuple(q)))
+            rows = self.dynamic.setdefault((parent, child), TfSamples())
+            rows.stamps.append(int(stamp_ns))
+            rows.t.extend(float(v) for v in t)
+            rows.q.extend(float(v) for v in q)
             self._series.pop((parent, child), None)
 
     def series(self, edge: tuple[str, str]) -> PoseSeries:
@@ -172,7 +189,9 @@ class TfTree:
         if s is None:
             rows = self.dynamic[edge]
             s = PoseSeries.from_samples(
-                [r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]
+                np.frombuffer(rows.stamps, dtype=np.int64),
+                np.frombuffer(rows.t, dtype=np.float64),
+                np.frombuffer(rows.q, dtype=np.float64),
             )
             self._series[edge] = s
         return s

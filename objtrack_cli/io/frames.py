@@ -11,6 +11,7 @@ of poses): on a long bag it is most of what grows with the number of frames.
 
 from __future__ import annotations
 
+import math
 from array import array
 from collections import Counter
 from collections.abc import Iterator
@@ -118,6 +119,25 @@ def _int64(values) -> np.ndarray:
     return np.array(values, dtype=np.int64)
 
 
+class _PoseSamples:
+    """One pose topic's samples as packed arrays, in bag order."""
+
+    def __init__(self) -> None:
+        self.stamps, self.t, self.q = array("q"), array("d"), array("d")
+        self.undecodable = 0
+
+    def add(self, bag: Bag, raw) -> None:
+        try:
+            msg = bag.decode(raw.topic, raw.data)
+        except DecodeError:
+            self.undecodable += 1
+            return
+        _, _, t, q = pose_of(bag.topics[raw.topic].msgtype, msg)
+        self.stamps.append(msg_stamp(msg, raw.log_ns))
+        self.t.extend(t)
+        self.q.extend(q)
+
+
 class FrameSource:
     """Streams chosen in a bag, and its synchronised frames."""
 
@@ -148,7 +168,10 @@ class FrameSource:
         # One stamp per message, in bag order (pass 2 counts messages the same way); -1 for a
         # payload too short to hold a header, left out of the pairing.
         self._stamps: dict[str, array] = {t: array("q") for t in images}
-        self._pose_raw: dict[str, list[tuple[int, bytes]]] = {t: [] for t in pose_topics}
+        # Each pose topic's samples, decoded as they come (a few microseconds a message) into
+        # packed arrays: 64 bytes a sample, where keeping the messages' bytes until the pose
+        # source is chosen cost ~850 (an Odometry carries two 6x6 covariances).
+        self._pose: dict[str, _PoseSamples] = {t: _PoseSamples() for t in pose_topics}
         for raw in bag.messages(tf_topics | pose_topics | images):
             topic = raw.topic
             if topic in images:
@@ -157,23 +180,18 @@ class FrameSource:
             elif topic in tf_topics:
                 add_tf(self.tf, bag, raw, self._tf_notes)
             else:
-                self._pose_raw[topic].append((raw.log_ns, bytes(raw.data)))
+                self._pose[topic].add(bag, raw)
 
-    def _pose_samples(self, topic: str) -> tuple[list[int], list[tuple], list[tuple]]:
+    def _pose_samples(self, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Stamps, translations and quaternions of one pose topic, in bag order."""
-        bag, msgtype = self.bag, self.bag.topics[topic].msgtype
-        stamps, ts, qs = [], [], []
-        for log_ns, data in self._pose_raw[topic]:
-            try:
-                msg = bag.decode(topic, data)
-            except DecodeError:
-                self.drops["undecodable pose message"] += 1
-                continue
-            _, _, t, q = pose_of(msgtype, msg)
-            stamps.append(msg_stamp(msg, log_ns))
-            ts.append(t)
-            qs.append(q)
-        return stamps, ts, qs
+        got = self._pose[topic]
+        if got.undecodable:
+            self.drops["undecodable pose message"] += got.undecodable
+        return (
+            np.frombuffer(got.stamps, dtype=np.int64).copy(),
+            np.frombuffer(got.t, dtype=np.float64).reshape(-1, 3).copy(),
+            np.frombuffer(got.q, dtype=np.float64).reshape(-1, 4).copy(),
+        )
 
     # ------------------------------------------------------------ pass 1
     def _valid(self, topic: str, what: str) -> tuple[np.ndarray, np.ndarray]:
@@ -212,7 +230,7 @@ class FrameSource:
         ok_depth = dep_ok[pairing.depth_index]
         stamps = rgb[ok_rgb]
         T, code = self._poses(stamps)
-        self._pose_raw.clear()  # decoded where used; the bytes are not needed again
+        self._pose.clear()
         for c, why in (
             (1, "no pose at stamp (outside the pose stream, no extrapolation)"),
             (2, f"pose gap over {o.max_pose_gap_ms:g} ms"),
@@ -232,8 +250,9 @@ class FrameSource:
             dep[ok_depth[keep]][order],
             np.ascontiguousarray(T[keep][order]),
         )
-        # Pass 1's stamps are not needed again, except the chosen streams' (compact) counts.
+        # Pass 1's stamps and tf samples are not needed again: the plan holds the poses.
         self._stamps = {}
+        self.tf = TfTree()
 
     def _poses(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         o, s = self.options, self.streams
@@ -243,8 +262,9 @@ class FrameSource:
             assert got is not None
             return got
         st, ts, qs = self._pose_samples(s.pose)
+        self._pose.clear()  # the samples are in the series now
         series = PoseSeries.from_samples(st, ts, qs)
-        if st and not len(series):
+        if len(st) and not len(series):
             raise StreamError(
                 f"{s.pose}: none of its {len(st)} poses is usable (NaN values or zero "
                 "quaternions); pick another source with --pose-topic"
@@ -265,7 +285,7 @@ class FrameSource:
         o, s = self.options, self.streams
         if o.extrinsic is not None:
             q = np.asarray(o.extrinsic[3:], dtype=float)
-            norm = float(np.linalg.norm(q))  # not zero: the config refuses that
+            norm = math.hypot(*q)  # not zero (the config refuses that); hypot: no overflow
             unit = "" if abs(norm - 1) < 1e-6 else f" (quaternion of norm {norm:g} normalised)"
             s.notes.append(f"camera extrinsic given by --extrinsic{unit}")
             return make_transform(o.extrinsic[:3], q / norm)

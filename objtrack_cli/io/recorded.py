@@ -19,7 +19,7 @@ from objtrack_cli.core.types import Detection
 from objtrack_cli.errors import DecodeError, DetectorError
 from objtrack_cli.io.bags import BUNDLED_NOTE, Bag
 from objtrack_cli.io.labels import COCO80, name_of
-from objtrack_cli.numbers import number, numbers
+from objtrack_cli.numbers import INT64_MAX, INT64_MIN, number, numbers
 from objtrack_cli.numbers import stamp as numbers_stamp
 
 DETECTION_TYPE = "vision_msgs/msg/Detection2DArray"
@@ -123,7 +123,7 @@ def from_topic(bag: Bag, topic: str, labels: list[str] | None = None) -> Recorde
     names_by_id = _label_map(bag)
     names = labels or list(COCO80)
     problems: Counter = Counter()
-    blob = bytearray()  # the messages' bytes, decoded again when a frame asks
+    packed = _Packed()  # the detections as flat arrays, made into objects when a frame asks
     stamps, starts, lengths = array("q"), array("q"), array("q")
     seen, failed = 0, None
     for raw in bag.messages([topic]):
@@ -134,20 +134,50 @@ def from_topic(bag: Bag, topic: str, labels: list[str] | None = None) -> Recorde
             problems["undecodable detections message"] += 1
             failed = failed or err
             continue
-        _message_detections(msg, names_by_id, names, problems)
         stamps.append(_stamp_of(msg, raw.log_ns))
-        starts.append(len(blob))
-        lengths.append(len(raw.data))
-        blob += raw.data
+        starts.append(len(packed))
+        lengths.append(packed.add(_message_detections(msg, names_by_id, names, problems)))
     if seen and problems["undecodable detections message"] == seen:
         raise DetectorError(_undecodable(bag, topic, seen, failed))
-    data = bytes(blob)
+    return RecordedDetections(stamps, starts, lengths, packed.get, f"topic {topic}", problems)
 
-    def read(start: int, length: int) -> list[Detection]:
-        msg = bag.decode(topic, data[start : start + length])
-        return _message_detections(msg, names_by_id, names, Counter())
 
-    return RecordedDetections(stamps, starts, lengths, read, f"topic {topic}", problems)
+class _Packed:
+    """Detections without probabilities or masks (a Detection2DArray's) as flat arrays:
+    about 60 bytes each instead of a message's bytes (its covariance alone is 288) or an
+    object (~450)."""
+
+    def __init__(self) -> None:
+        self.boxes, self.scores = array("d"), array("d")
+        self.class_ids, self.name_index = array("q"), array("q")
+        self.names: list[str] = []
+        self._index: dict[str, int] = {}
+
+    def __len__(self) -> int:
+        return len(self.scores)
+
+    def add(self, dets: list[Detection]) -> int:
+        for d in dets:
+            self.boxes.extend(d.box)
+            self.scores.append(d.score)
+            self.class_ids.append(d.class_id)
+            if d.class_name not in self._index:
+                self._index[d.class_name] = len(self.names)
+                self.names.append(d.class_name)
+            self.name_index.append(self._index[d.class_name])
+        return len(dets)
+
+    def get(self, start: int, n: int) -> list[Detection]:
+        b = self.boxes
+        return [
+            Detection(
+                (b[4 * i], b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]),
+                self.class_ids[i],
+                self.names[self.name_index[i]],
+                self.scores[i],
+            )
+            for i in range(start, start + n)
+        ]
 
 
 def _stamp_of(msg, log_ns: int) -> int:
@@ -167,6 +197,9 @@ def _message_detections(msg, names_by_id: dict, names: list[str], problems: Coun
         cls, score = _hypothesis(best)
         if cls.lstrip("-").isdigit():
             cid = int(cls)
+            if not INT64_MIN <= cid <= INT64_MAX:
+                problems["class id beyond 64 bits"] += 1
+                continue
             name = names_by_id.get(cid) or name_of(names, cid)
         else:
             name = cls
