@@ -9,6 +9,7 @@ import platform
 import queue
 import threading
 import time
+from array import array
 from collections import Counter
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -137,11 +138,12 @@ def open_detections(bag: Bag, opts: DetectionOptions, model=None) -> DetectionSo
 
 @contextmanager
 def opened(
-    bag_path: Path, settings: RunSettings
+    bag_path: Path, settings: RunSettings, strict: bool = False
 ) -> Iterator[tuple[Bag, FrameSource, DetectionSource]]:
-    """The bag, its synchronised frames and their detections; a model loads meanwhile."""
+    """The bag, its synchronised frames and their detections; a model loads meanwhile.
+    `strict`: a damaged MCAP chunk stops the run (exit 3) instead of being dropped."""
     model = in_background(load_model, settings.detection) if settings.detection.model else None
-    with Bag(bag_path) as bag:
+    with Bag(bag_path, strict=strict) as bag:
         if model is not None and model.done():
             model.result()  # a model that failed to load stops the run before pass 1
         source = FrameSource(bag, settings.streams)
@@ -160,19 +162,27 @@ def file_digest(path: Path) -> dict:
         size += n
         with p.open("rb") as f:
             if n <= 64 << 20:
-                for block in iter(lambda: f.read(1 << 20), b""):
-                    h.update(block)
-            else:
+                _hash_blocks(h, f, n)
+            else:  # in 1 MiB blocks: not 16 MiB at once in memory
                 partial = True
-                h.update(f.read(16 << 20))
+                _hash_blocks(h, f, 16 << 20)
                 f.seek(n - (16 << 20))
-                h.update(f.read())
+                _hash_blocks(h, f, 16 << 20)
     return {
         "path": str(path),
         "bytes": size,
         "sha256": h.hexdigest(),
         "digest_of": "first and last 16 MiB of large files" if partial else "all bytes",
     }
+
+
+def _hash_blocks(h, f, size: int) -> None:
+    while size > 0:
+        block = f.read(min(size, 1 << 20))
+        if not block:
+            return
+        h.update(block)
+        size -= len(block)
 
 
 def versions() -> dict:
@@ -327,6 +337,7 @@ class OutputOptions:
     with_images: bool = False
     plot: bool = True
     benchbot: bool = False
+    strict: bool = False  # damaged MCAP chunks are an error (exit 3), not dropped frames
 
 
 def run_bag(
@@ -366,7 +377,7 @@ def _run_bag(
     marker = {"written_by": "objtrack", "version": __version__, "command": "run"}
     with (
         atomic_output(out, outputs.force, inputs, marker=marker) as tmp,
-        opened(bag_path, settings) as (bag, source, dets),
+        opened(bag_path, settings, outputs.strict) as (bag, source, dets),
     ):
         log = DecisionLog(tmp / "decisions.jsonl")
         s = source.streams
@@ -381,7 +392,7 @@ def _run_bag(
             tmp / "objtrack.mcap", s.world_frame, s.camera_frame, outputs.with_images, about
         )
         actions: Counter = Counter()
-        trajectory: list[list[float]] = []  # camera positions, frame by frame
+        path = array("d")  # camera positions, x y z per frame (24 bytes a frame on long bags)
         first_ns = 0
         n_det = 0
         total = len(source)
@@ -426,12 +437,13 @@ def _run_bag(
                 timing["write_s"] += t2 - t1
                 actions.update(d.action for d in decisions)
                 n_det += len(detections)
-                trajectory.append([float(v) for v in camera.T_world_cam[:3, 3]])
+                path.extend(camera.T_world_cam[:3, 3].tolist())
                 if not done:
                     first_ns = frame.stamp_ns
                 done += 1
                 if progress:
                     progress(done, total, len(reported))
+            trajectory = np.frombuffer(path, dtype=np.float64).reshape(-1, 3).tolist()
             if trajectory:
                 mcap.write_camera_path(first_ns, trajectory)
             failed = False
@@ -478,6 +490,14 @@ def _run_bag(
             "frames_per_second": round(done / elapsed, 2) if elapsed > 0 else None,
             "detections_source": dets.describe,
             "detection_problems": dict(sorted(dets.problems.items())),
+            # What the reader met (damaged chunks, a bare .db3 of a split bag) and what the
+            # streams could not honour (a distortion model): said on the summary line too.
+            "warnings": bag.warnings
+            + [
+                n.removeprefix("warning: ")
+                for n in source.streams.notes
+                if n.startswith("warning:")
+            ],
         }
         run = {
             "summary": summary,
@@ -556,6 +576,8 @@ def summary_line(summary: dict, prefix: str = "", width: int = 80) -> str:
     problems = summary.get("detection_problems") or {}
     if problems:
         text += "; warning: " + ", ".join(f"{n} x {why}" for why, n in problems.items())
+    for warning in summary.get("warnings") or []:
+        text += f"; warning: {warning}"
     return textwrap.fill(
         text, width, subsequent_indent="  ", break_long_words=False, break_on_hyphens=False
     )

@@ -81,7 +81,11 @@ def run(
         ),
     ] = None,
     strict: Annotated[
-        bool, option("--strict", help=f"Exit {EXIT_DROPPED} when frames were dropped.")
+        bool,
+        option(
+            "--strict",
+            help=f"Exit {EXIT_DROPPED} when frames were dropped, 3 at a damaged MCAP chunk.",
+        ),
     ] = False,
     config: Config = None,
     *,
@@ -103,7 +107,11 @@ def run(
     jobs = jobs_for(jobs, len(bags))
     settings = settings_from(config, map_flags.preset, map_flags, detector, recorded, streams)
     outputs = OutputOptions(
-        force=force, with_images=with_images, plot=not no_plot, benchbot="benchbot" in fmt
+        force=force,
+        with_images=with_images,
+        plot=not no_plot,
+        benchbot="benchbot" in fmt,
+        strict=strict,
     )
     paths = [Path(b) for b in bags]
     work = list(zip(bags, paths, out_dirs(paths, out), strict=True))

@@ -25,6 +25,7 @@ POSE_TYPES = (
 )
 TF_TYPE = "tf2_msgs/msg/TFMessage"
 WORLD_FRAME_PREFERENCE = ("map", "odom", "world")
+CLASSIFY_TRIES = 20  # messages of an image topic tried before it is called unsupported
 
 
 @dataclass(frozen=True)
@@ -214,17 +215,27 @@ class StreamChooser:
         return self._choose()
 
     def _classify_images(self) -> None:
-        """Each image topic's kind, from its first message (kept: depth setup reads it again)."""
+        """Each image topic's kind, from its first message that decodes (kept: depth setup
+        reads it again); a few broken ones first (a zero-length payload) do not condemn the
+        topic, a topic none of whose first CLASSIFY_TRIES messages decodes is unsupported."""
         self.first: dict[str, object] = {}
         for topic in self.bag.topics_of(*IMAGE_TYPES):
             info = self.bag.topics[topic]
-            try:
-                raw = self.first[topic] = next(iter(self.bag.messages([topic])))
-                self.kinds[topic] = image_kind(info.msgtype, self.bag.decode(topic, raw.data))
-            except StopIteration:
-                self.kinds[topic] = "empty"
-            except DecodeError as err:
-                self.kinds[topic] = f"unsupported:{err}"
+            self.kinds[topic] = "empty"
+            failed = None
+            for n, raw in enumerate(self.bag.messages([topic])):
+                try:
+                    msg = self.bag.decode(topic, raw.data)
+                except DecodeError as err:
+                    failed = failed or err
+                    if n + 1 >= CLASSIFY_TRIES:
+                        break
+                    continue
+                self.first[topic] = raw
+                self.kinds[topic] = image_kind(info.msgtype, msg)
+                break
+            if topic not in self.first and failed is not None:
+                self.kinds[topic] = f"unsupported:{failed}"
 
     def _pick(
         self, what: str, flag: str, given: str | None, kind: str, prefer: tuple[str, ...]
