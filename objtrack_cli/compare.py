@@ -41,7 +41,10 @@ def _range(text: str) -> tuple[float, float, float, int]:
         raise ConfigError(
             f"cannot read sweep {text!r}: the step must be positive and stop >= start"
         )
-    return a, b, step, int(np.floor((b - a) / step + 1e-9)) + 1
+    span = (b - a) / step
+    if not span < 1e15:  # inf too: (1e300 - -1e300) / 1e-15 is no sweep anyone can run
+        raise ConfigError(f"sweep {text!r} gives {span:.3g} values; use a coarser step")
+    return a, b, step, int(np.floor(span + 1e-9)) + 1
 
 
 def sweep_count(text: str | None) -> int:
