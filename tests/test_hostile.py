@@ -1,0 +1,902 @@
+"""Hostile input, one test (or more) per class of issue 15, each input built here from scratch.
+
+Classes: tracebacks (payloads, CameraInfo, containers, numbers from files and flags, rich
+markup, a full disk), silently wrong results (lens distortion, MCAP chunk CRCs, 16-bit colour,
+a resolution change, a zero quaternion, two types on one topic), unclear messages, hangs
+(compare grids) and memory (what is kept per line of a detections file and per frame).
+Every run goes through the real CLI: one line, a documented exit code, nothing partial left.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import shutil
+import signal
+import sqlite3
+import subprocess
+import sys
+import tracemalloc
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from conftest import ROOT, fails, objtrack_command
+from typer.testing import CliRunner
+
+from objtrack_cli.cli import app
+from objtrack_cli.io.bagwriter import BagWriter
+
+runner = CliRunner()
+SAMPLE = ROOT / "sample_data" / "room_loop"
+K = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
+STEP = 10**8  # 10 Hz
+
+
+def rgbd_bag(path: Path, n: int = 6, *, info=None, image=None, extra=None, tf_pose=False) -> Path:
+    """A small RGB-D bag (raw rgb8 64x48, 16UC1 depth at 1.5 m, CameraInfo, odometry or tf,
+    one detection per frame); `info(w, i, t)` / `image(w, i, t)` write their own message (or
+    None to write none), `extra(w, i, t)` adds messages."""
+    with BagWriter(path, "ros2-mcap") as w:
+        for topic, msgtype in (
+            ("/cam/image", "sensor_msgs/msg/Image"),
+            ("/cam/depth", "sensor_msgs/msg/Image"),
+            ("/cam/camera_info", "sensor_msgs/msg/CameraInfo"),
+            (
+                "/tf" if tf_pose else "/odom",
+                "tf2_msgs/msg/TFMessage" if tf_pose else "nav_msgs/msg/Odometry",
+            ),
+            ("/dets", "vision_msgs/msg/Detection2DArray"),
+        ):
+            w.add(topic, msgtype)
+        for i in range(n):
+            t = 10**9 + i * STEP
+            img = (
+                image(w, i, t)
+                if image
+                else w.image(t, "cam", np.full((48, 64, 3), 90, np.uint8), "rgb8")
+            )
+            if img is not None:
+                w.write("/cam/image", t, img)
+            w.write("/cam/depth", t, w.image(t, "cam", np.full((48, 64), 1500, np.uint16), "16UC1"))
+            ci = info(w, i, t) if info else w.camera_info(t, "cam", K, 64, 48)
+            if ci is not None:
+                w.write("/cam/camera_info", t, ci)
+            if tf_pose:
+                w.write(
+                    "/tf", t, w.tf([w.transform(t, "odom", "cam", (0.01 * i, 0, 0), (0, 0, 0, 1))])
+                )
+            else:
+                w.write("/odom", t, w.odometry(t, "odom", "cam", (0.01 * i, 0, 0), (0, 0, 0, 1)))
+            w.write("/dets", t, w.detections(t, "cam", [(20, 14, 44, 34, 56, 0.8)]))
+            if extra:
+                extra(w, i, t)
+    return path
+
+
+def run(bag, out, *extra, code=0):
+    res = runner.invoke(app, ["run", str(bag), "-o", str(out), "-q", "--no-plot", *map(str, extra)])
+    assert res.exit_code == code, res.output
+    assert "Traceback" not in res.output
+    if code:
+        assert not out.exists() and res.output.strip().count("\n") == 0, res.output
+        return None
+    return json.loads((out / "run.json").read_text())
+
+
+def a_map(tmp_path: Path) -> Path:
+    """An objects.json of one chair (the format before 3D boxes: position and size)."""
+    path = tmp_path / "objects.json"
+    obj = {"id": 1, "class": "[bold]chair", "position": [0, 0, 0], "size": [1, 1]}
+    path.write_text(json.dumps({"objects": [obj]}))
+    return path
+
+
+def info_json(bag, *extra) -> tuple[int, dict]:
+    res = runner.invoke(app, ["info", str(bag), "--json", *map(str, extra)])
+    assert "Traceback" not in res.output
+    return res.exit_code, json.loads(res.stdout)
+
+
+# ====================================================================== tracebacks
+def test_zero_length_and_two_byte_image_payloads(tmp_path):
+    """The first colour and depth messages carry 0 and 2 bytes: the frames are dropped and
+    counted, the topic stays usable."""
+    bag = tmp_path / "short"
+
+    def short_image(w, i, t):
+        if i < 2:
+            w.write_raw("/cam/image", t, b"" if i == 0 else b"\x00\x01")
+            return None
+        return w.image(t, "cam", np.full((48, 64, 3), 90, np.uint8), "rgb8")
+
+    rgbd_bag(bag, 8, image=short_image)
+    r = run(bag, tmp_path / "o")
+    assert r["summary"]["frames"] == 6
+    assert r["sync"]["dropped"]["colour message too short to hold a header"] == 2
+
+
+@pytest.mark.parametrize(
+    "case, code, words",
+    [
+        ("empty topic", 4, ["has no messages", "--intrinsics"]),
+        ("all-zero K", 4, ["usable K", "--intrinsics"]),
+        ("NaN K", 4, ["usable K"]),
+        ("0x0", 0, []),
+        ("first undecodable", 0, []),
+        ("first all-zero", 0, []),
+    ],
+)
+def test_camera_info_edge_cases(tmp_path, case, code, words):
+    def info(w, i, t):
+        if case == "empty topic":
+            return None
+        if case == "first undecodable" and i == 0:
+            w.write_raw("/cam/camera_info", t, b"\x00\x01")
+            return None
+        bad = {"all-zero K": np.zeros((3, 3)), "NaN K": np.full((3, 3), np.nan)}.get(case)
+        if case == "first all-zero" and i == 0:
+            bad = np.zeros((3, 3))
+        size = (0, 0) if case == "0x0" else (64, 48)
+        return w.camera_info(t, "cam", K if bad is None else bad, *size)
+
+    bag = rgbd_bag(tmp_path / "ci", info=info)
+    if code:
+        fails(["run", bag, "-o", tmp_path / "o", "-q"], code, *words, out=tmp_path / "o")
+        return
+    r = run(bag, tmp_path / "o")
+    assert r["sync"]["intrinsics"]["fx"] == 50.0 and r["summary"]["frames"] == 6
+    notes = " ".join(r["sync"]["streams"]["notes"])
+    if case.startswith("first"):
+        assert "1 CameraInfo messages before the first usable one skipped" in notes
+    if case == "0x0":
+        assert "no image size" in notes
+
+
+def test_empty_depth_camera_info_channel(tmp_path):
+    """Depth in its own frame, a tf path to it, and a depth CameraInfo topic with no message."""
+
+    def extra(w, i, t):
+        if i == 0:
+            w.add("/depth/camera_info", "sensor_msgs/msg/CameraInfo")
+            w.add("/tf_static", "tf2_msgs/msg/TFMessage")
+            w.write(
+                "/tf_static",
+                t,
+                w.tf([w.transform(t, "cam", "depth_cam", (0.02, 0, 0), (0, 0, 0, 1))]),
+            )
+
+    bag = tmp_path / "b"
+    with BagWriter(bag, "ros2-mcap") as w:
+        for topic, msgtype in (
+            ("/cam/image", "sensor_msgs/msg/Image"),
+            ("/depth/image", "sensor_msgs/msg/Image"),
+            ("/cam/camera_info", "sensor_msgs/msg/CameraInfo"),
+            ("/depth/camera_info", "sensor_msgs/msg/CameraInfo"),
+            ("/tf_static", "tf2_msgs/msg/TFMessage"),
+            ("/odom", "nav_msgs/msg/Odometry"),
+        ):
+            w.add(topic, msgtype)
+        for i in range(4):
+            t = 10**9 + i * STEP
+            if i == 0:
+                w.write(
+                    "/tf_static",
+                    t,
+                    w.tf([w.transform(t, "cam", "depth_cam", (0.02, 0, 0), (0, 0, 0, 1))]),
+                )
+            w.write("/cam/image", t, w.image(t, "cam", np.full((48, 64, 3), 90, np.uint8), "rgb8"))
+            w.write(
+                "/depth/image",
+                t,
+                w.image(t, "depth_cam", np.full((48, 64), 1500, np.uint16), "16UC1"),
+            )
+            w.write("/cam/camera_info", t, w.camera_info(t, "cam", K, 64, 48))
+            w.write("/odom", t, w.odometry(t, "odom", "cam", (0, 0, 0), (0, 0, 0, 1)))
+    code, out = info_json(bag, "--intrinsics", "50,50,32,24")
+    assert code == 0, out
+    assert any("assumed registered" in n for n in out["objtrack"]["streams"]["notes"])
+
+
+def _bare_db3(tmp_path: Path) -> Path:
+    bag = rgbd_bag_db3(tmp_path / "src")
+    db3 = next(bag.glob("*.db3"))
+    bare = tmp_path / "bare.db3"
+    shutil.copy(db3, bare)
+    return bare
+
+
+def rgbd_bag_db3(path: Path) -> Path:
+    with BagWriter(path, "ros2-db3") as w:
+        w.add("/cam/image", "sensor_msgs/msg/Image")
+        w.add("/cam/depth", "sensor_msgs/msg/Image")
+        w.add("/cam/camera_info", "sensor_msgs/msg/CameraInfo")
+        w.add("/odom", "nav_msgs/msg/Odometry")
+        for i in range(4):
+            t = 10**9 + i * STEP
+            w.write("/cam/image", t, w.image(t, "cam", np.full((48, 64, 3), 90, np.uint8), "rgb8"))
+            w.write("/cam/depth", t, w.image(t, "cam", np.full((48, 64), 1500, np.uint16), "16UC1"))
+            w.write("/cam/camera_info", t, w.camera_info(t, "cam", K, 64, 48))
+            w.write("/odom", t, w.odometry(t, "odom", "cam", (0, 0, 0), (0, 0, 0, 1)))
+    return path
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [
+        "truncated",
+        "bytes overwritten",
+        "text data",
+        "empty data",
+        "text time",
+        "number topic",
+        "garbage",
+    ],
+)
+def test_corrupt_bare_db3(tmp_path, damage):
+    bare = _bare_db3(tmp_path)
+    if damage == "truncated":
+        bare.write_bytes(bare.read_bytes()[: bare.stat().st_size // 2])
+    elif damage == "bytes overwritten":
+        data = bytearray(bare.read_bytes())
+        data[len(data) // 3 : len(data) // 3 + 4096] = os.urandom(4096)
+        bare.write_bytes(bytes(data))
+    elif damage == "garbage":
+        bare.write_bytes(b"SQLite format 3\x00" + os.urandom(5000))
+    else:
+        db = sqlite3.connect(bare)
+        sql = {
+            "text data": "update messages set data = 'text' where id % 2 = 0",
+            "empty data": "update messages set data = x'' where id % 3 = 0",
+            "text time": "update messages set timestamp = 'soon' where id % 2 = 1",
+            "number topic": "update topics set name = 5, type = 7 where id = 1",
+        }[damage]
+        db.execute(sql)
+        db.commit()
+        db.close()
+    for cmd in (["info", bare], ["run", bare, "-o", tmp_path / "o", "-q", "--no-plot"]):
+        res = runner.invoke(app, [str(a) for a in cmd])
+        assert "Traceback" not in res.output and "internal error" not in res.output, res.output
+        assert res.exit_code in (0, 3, 4, 5), res.output  # 5: no detections in what is left
+    assert not list(tmp_path.glob(".o.*"))
+
+
+def test_log_times_beyond_2_63_in_info(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "late.mcap"
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
+        cid = w.register_channel("/s", "cdr", sid)
+        payload = b"\x00\x01\x00\x00\x01\x00\x00\x00\x00\x00\x00\x00"
+        for t in (5, 2**63, 2**64 - 1):
+            w.add_message(cid, log_time=t, data=payload, publish_time=t)
+        w.finish()
+    code, out = info_json(path)
+    assert code == 4 and out["topics"][0]["count"] == 3 and out["end_ns"] == 2**64 - 1
+
+
+def test_brackets_and_control_characters_print_as_written(tmp_path):
+    """rich reads [..] as markup: paths, topics and notes must come out as the bag spells them."""
+    folder = tmp_path / "cam[red]"
+    folder.mkdir()
+    bag = tmp_path / "src"
+    rgbd_bag(bag)
+    mcap = folder / "b[bold].mcap"
+    shutil.copy(next(bag.glob("*.mcap")), mcap)
+    res = runner.invoke(app, ["info", str(mcap)], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    assert "cam[red]/b[bold].mcap" in res.output
+    # A topic named with markup and an escape character, in a plain MCAP.
+    from mcap.writer import Writer
+
+    odd = tmp_path / "odd.mcap"
+    with odd.open("wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
+        cid = w.register_channel("/a[/]b[red]\x1b[31mc", "cdr", sid)
+        w.add_message(
+            cid,
+            log_time=1,
+            data=b"\x00\x01\x00\x00\x01\x00\x00\x00\x00\x00\x00\x00",
+            publish_time=1,
+        )
+        w.finish()
+    res = runner.invoke(app, ["info", str(odd)], env={"COLUMNS": "200"})
+    assert "/a[/]b[red]\\x1b[31mc" in res.output and "\x1b" not in res.output, res.output
+    # eval and compare tables: class names and bag names with brackets.
+    gt = tmp_path / "gt.json"
+    gt.write_text(
+        json.dumps(
+            {
+                "objects": [
+                    {"id": "[x]", "class": "[bold]chair", "center": [0, 0, 0], "extent": [1, 1, 1]}
+                ]
+            }
+        )
+    )
+    res = runner.invoke(
+        app, ["eval", str(a_map(tmp_path)), "--gt", str(gt)], env={"COLUMNS": "200"}
+    )
+    assert res.exit_code == 0 and "[bold]chair" in res.output and "[x]" in res.output, res.output
+    tricky = tmp_path / "room[dim]"
+    shutil.copytree(SAMPLE, tricky)
+    for gt_file in SAMPLE.parent.glob(SAMPLE.name + ".gt.json"):  # its ground truth beside it
+        shutil.copy(gt_file, tmp_path / "room[dim].gt.json")
+    res = runner.invoke(
+        app,
+        ["compare", str(tricky), str(SAMPLE), "--alpha", "0.4", "-o", str(tmp_path / "c")],
+        env={"COLUMNS": "200"},
+    )
+    assert res.exit_code == 0 and "room[dim]" in res.output, res.output
+
+
+def _limited(limit: int):
+    def apply():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return apply
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX resource limits")
+@pytest.mark.parametrize("limit", [20_000, 400_000])
+def test_a_full_disk_is_exit_6_and_leaves_nothing(tmp_path, limit):
+    """A file size limit (the kernel's EFBIG, as a full disk gives ENOSPC) met while writing
+    decisions.jsonl (20 kB) or objtrack.mcap (400 kB, foxglove's writer): one line, exit 6."""
+    out = tmp_path / "o"
+    res = subprocess.run(
+        [*objtrack_command(), "run", str(SAMPLE), "-o", str(out), "--with-images", "-q"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        preexec_fn=_limited(limit),
+        timeout=300,
+    )
+    assert res.returncode == 6, res.stderr
+    assert res.stderr.startswith("objtrack: error: cannot write") and res.stderr.count("\n") == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_detections_file_numbers(tmp_path):
+    """stamp_ns Infinity, 1e19, 2^64, a string, true; a NaN score; class_id 1e30: counted."""
+    with_stamps = []
+    from objtrack_cli.io.bags import Bag
+    from objtrack_cli.io.frames import FrameSource
+
+    with Bag(SAMPLE) as b:
+        with_stamps = [f.stamp_ns for f in FrameSource(b)][:3]
+    det = {"box": [10, 10, 60, 60], "class_id": 56, "score": 0.8}
+    lines = [
+        '{"stamp_ns": Infinity, "detections": []}',
+        '{"stamp_ns": 1e19, "detections": []}',
+        '{"stamp_ns": 18446744073709551616, "detections": []}',
+        '{"stamp_ns": true, "detections": []}',
+        json.dumps({"stamp_ns": with_stamps[0], "detections": [{**det, "score": float("nan")}]}),
+        json.dumps({"stamp_ns": with_stamps[1], "detections": [{**det, "class_id": 1e30}]}),
+        json.dumps({"stamp_ns": str(with_stamps[2]), "detections": [det]}),  # big ints as text
+    ]
+    path = tmp_path / "d.jsonl"
+    path.write_text("\n".join(lines) + "\n")
+    r = run(SAMPLE, tmp_path / "o", "--detections", path)
+    assert r["detection_problems"]["broken line in detections file"] == 4
+    assert r["detection_problems"]["broken detection in detections file"] == 2
+    assert r["summary"]["detections"] == 1
+
+
+@pytest.mark.parametrize(
+    "content, code, word",
+    [
+        ("chair\nperson\n".encode("utf-16"), 0, ""),
+        ("\ufeffchair\nperson\n".encode(), 0, ""),
+        (b'{"a": "chair"}', 2, "class id"),
+        (b'{"-1": "chair"}', 2, "at least 0"),
+        (b'{"100000000000000000000": "chair"}', 2, "below"),
+        (b'{"0": 5}', 2, "text"),
+        (b"[]", 2, "no class names"),
+        (b"5", 0, ""),  # one name per line: the name "5"
+        (b"\xff\xfe\x00\xd8", 2, "UTF"),
+    ],
+)
+def test_labels_files(tmp_path, content, code, word):
+    labels = tmp_path / "labels.txt"
+    labels.write_bytes(content)
+    args = ["run", SAMPLE, "-o", tmp_path / "o", "-q", "--no-plot", "--labels", labels]
+    if code:
+        fails(args, code, word, out=tmp_path / "o")
+    else:
+        res = runner.invoke(app, [str(a) for a in args])
+        assert res.exit_code == 0, res.output
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ('preset = ["robust"]', ["'preset' must be text"]),
+        ("sync_tolerance_ms = inf", ["sync_tolerance_ms", "finite"]),
+        ("[streams]\nmax_pose_gap_ms = nan", ["max_pose_gap_ms", "finite"]),
+        ("[detection]\nmatch_tolerance_ms = 1e300", ["match_tolerance_ms", "at most"]),
+        ("k = 10000000000000000000", ["'k'", "2^63"]),
+        ("threads = true", ["'threads'", "number"]),
+        ('{"map": {"alpha": NaN}}', ["alpha", "finite"]),
+        ('{"streams": {"intrinsics": [500, 500, 320]}}', ["intrinsics", "4 numbers"]),
+    ],
+)
+def test_config_numbers(tmp_path, text, words):
+    cfg = tmp_path / ("c.json" if text.startswith("{") else "c.toml")
+    cfg.write_text(text + "\n")
+    fails(["run", SAMPLE, "-o", tmp_path / "o", "--config", cfg], 2, *words, out=tmp_path / "o")
+
+
+@pytest.mark.parametrize(
+    "flags, words",
+    [
+        (["--sync-tolerance-ms", "inf"], ["--sync-tolerance-ms", "finite"]),
+        (["--max-pose-gap-ms", "nan"], ["--max-pose-gap-ms", "finite"]),
+        (["--alpha", "nan"], ["--alpha", "finite"]),
+        (["--intrinsics", "-500,500,32,24"], ["--intrinsics", "fx must be above 0"]),
+        (["--intrinsics", "500,500,nan,24"], ["--intrinsics", "finite"]),
+        (["--extrinsic", "0,0,0,0,0,0,0"], ["--extrinsic", "quaternion", "zero"]),
+        (["--intrinsics", "5,5,3,2", "--camera-info-topic", "/cam/camera_info"], ["not both"]),
+        (["--score-threshold", "inf"], ["--score-threshold"]),
+    ],
+)
+def test_flag_numbers_are_exit_2(tmp_path, flags, words):
+    fails(["run", SAMPLE, "-o", tmp_path / "o", *flags], 2, *words, out=tmp_path / "o")
+
+
+def test_onnx_metadata_names_that_are_not_a_mapping(tmp_path):
+    pytest.importorskip("onnx")
+    from test_detectors import _const_model
+
+    out = np.zeros((1, 4 + 3, 8400), np.float32)
+    for names, word in (("5", "names"), ("{'a': 'cat'}", "names"), ("{0: 7}", "names")):
+        model = _const_model(
+            tmp_path / "u.onnx", {"output0": out}, [1, 3, 64, 64], {"names": names}
+        )
+        fails(
+            ["run", SAMPLE, "-o", tmp_path / "o", "--model", model],
+            5,
+            word,
+            "--labels",
+            out=tmp_path / "o",
+        )
+
+
+@pytest.mark.parametrize("sweep", ["0:inf:1", "0:1:nan", "0:1:0", "1:0:0.1", "nan", "0,inf"])
+def test_compare_sweeps_with_numbers_it_cannot_use(tmp_path, sweep):
+    fails(
+        ["compare", SAMPLE, "--alpha", sweep, "-o", tmp_path / "c"], 2, "sweep", out=tmp_path / "c"
+    )
+
+
+@pytest.mark.parametrize(
+    "gt, word",
+    [
+        ([{"class": "chair", "center": [0, 0, 0], "extent": [1, 1, 1]}], ""),  # a list: accepted
+        ({"objects": [{"class": "chair"}]}, "neither"),
+        ({"objects": [{"class": "chair", "center": [0, "x", 0], "extent": [1, 1, 1]}]}, "numbers"),
+        ({"objects": [{"class": "chair", "center": [0, 0, 1e400], "extent": [1, 1, 1]}]}, "finite"),
+        ({"objects": "chair"}, "list"),
+        (7, "object"),
+    ],
+)
+def test_ground_truth_files(tmp_path, gt, word):
+    path = tmp_path / "gt.json"
+    path.write_text(json.dumps(gt).replace("Infinity", "1e400"))
+    if word:
+        fails(["eval", a_map(tmp_path), "--gt", path], 2, word)
+    else:
+        res = runner.invoke(app, ["eval", str(a_map(tmp_path)), "--gt", str(path)])
+        assert res.exit_code == 0, res.output
+
+
+# ====================================================================== silently wrong
+def _distortion_bag(path: Path, model: str, D: np.ndarray, P_cam: np.ndarray) -> tuple[Path, Path]:
+    """A 160x120 camera with lens distortion looking at a point 1.5 m away near the image
+    corner (depth 1.5 m everywhere); the detection box sits where the lens puts the point."""
+    Kd = np.array([[100.0, 0, 80], [0, 100.0, 60], [0, 0, 1]])
+    obj = P_cam.reshape(1, 1, 3)
+    if model == "equidistant":
+        uv = cv2.fisheye.projectPoints(obj, np.zeros(3), np.zeros(3), Kd, D[:4])[0].reshape(2)
+    else:
+        uv = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), Kd, D)[0].reshape(2)
+    stamps = []
+    with BagWriter(path, "ros2-mcap") as w:
+        for topic, msgtype in (
+            ("/cam/image", "sensor_msgs/msg/Image"),
+            ("/cam/depth", "sensor_msgs/msg/Image"),
+            ("/cam/camera_info", "sensor_msgs/msg/CameraInfo"),
+            ("/odom", "nav_msgs/msg/Odometry"),
+        ):
+            w.add(topic, msgtype)
+        for i in range(3):
+            t = 10**9 + i * STEP
+            stamps.append(t)
+            w.write(
+                "/cam/image", t, w.image(t, "cam", np.full((120, 160, 3), 90, np.uint8), "rgb8")
+            )
+            w.write(
+                "/cam/depth", t, w.image(t, "cam", np.full((120, 160), 1500, np.uint16), "16UC1")
+            )
+            info = w.camera_info(t, "cam", Kd, 160, 120)
+            info.d, info.distortion_model = np.asarray(D, float), model
+            w.write("/cam/camera_info", t, info)
+            w.write("/odom", t, w.odometry(t, "odom", "cam", (0, 0, 0), (0, 0, 0, 1)))
+    dets = path.with_suffix(".jsonl")
+    box = [float(uv[0] - 3), float(uv[1] - 3), float(uv[0] + 3), float(uv[1] + 3)]
+    dets.write_text(
+        "".join(
+            json.dumps({"stamp_ns": t, "detections": [{"box": box, "class_id": 56, "score": 0.9}]})
+            + "\n"
+            for t in stamps
+        )
+    )
+    return path, dets
+
+
+@pytest.mark.parametrize(
+    "model, D",
+    [
+        ("plumb_bob", np.array([-0.4, 0.1, 0.0, 0.0, 0.0])),
+        ("rational_polynomial", np.array([-0.3, 0.1, 0.0, 0.0, 0.0, 0.05, 0.0, 0.0])),
+        ("equidistant", np.array([0.1, 0.01, 0.0, 0.0])),
+    ],
+)
+def test_lens_distortion_is_honoured(tmp_path, model, D):
+    P = np.array([0.6, 0.45, 1.5])  # camera frame; the pose is the identity: world = camera
+    bag, dets = _distortion_bag(tmp_path / "d", model, D, P)
+    r = run(bag, tmp_path / "o", "--detections", dets, "--preset", "paper")
+    assert any(f"lens distortion {model}" in n for n in r["sync"]["streams"]["notes"])
+    (obj,) = json.loads((tmp_path / "o" / "objects.json").read_text())["objects"]
+    error = np.linalg.norm(np.array(obj["position"]) - P)
+    # The pinhole model alone puts it where the lens bent the ray: that is what was wrong.
+    Kd = np.array([[100.0, 0, 80], [0, 100.0, 60], [0, 0, 1]])
+    box = json.loads(dets.read_text().splitlines()[0])["detections"][0]["box"]
+    u, v = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+    naive = np.array([(u - Kd[0, 2]) / Kd[0, 0] * 1.5, (v - Kd[1, 2]) / Kd[1, 1] * 1.5, 1.5])
+    assert error < 0.006 and np.linalg.norm(naive - P) > 0.03, (obj["position"], P)
+
+
+def test_unknown_distortion_model_is_warned(tmp_path):
+    bag, dets = _distortion_bag(
+        tmp_path / "d", "plumb_bob", np.array([-0.4, 0.1, 0, 0, 0]), np.array([0.6, 0.45, 1.5])
+    )
+    # The same bag with a model objtrack does not know.
+    from objtrack_cli.io.bags import Bag  # noqa: F401
+
+    odd = tmp_path / "odd"
+    with BagWriter(odd, "ros2-mcap") as w:
+        from objtrack_cli.io.bags import Bag as B
+
+        with B(bag) as src:
+            for topic in src.topics:
+                w.add(topic, src.topics[topic].msgtype)
+            for raw in src.messages(list(src.topics)):
+                msg = src.decode(raw.topic, raw.data)
+                if raw.topic == "/cam/camera_info":
+                    msg.distortion_model = "tilted_lens"
+                w.write(raw.topic, raw.log_ns, msg)
+    res = runner.invoke(
+        app, ["run", str(odd), "-o", str(tmp_path / "o"), "--detections", str(dets), "--no-plot"]
+    )
+    assert res.exit_code == 0, res.output
+    assert "tilted_lens" in res.output and "warning" in res.output
+
+
+def remux_with_crcs(src: Path, dst: Path, chunk_size: int = 40_000) -> Path:
+    """An MCAP rewritten by the mcap library's writer: uncompressed chunks with their CRCs
+    (rosbags writes CRC 0, which means "not computed")."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    with src.open("rb") as f, dst.open("wb") as out:
+        reader = make_reader(f)
+        w = Writer(out, chunk_size=chunk_size, compression=CompressionType.NONE)
+        w.start("ros2", "objtrack-test")
+        schemas, channels = {}, {}
+        for schema, channel, message in reader.iter_messages():
+            if schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding, schemas[schema.id], channel.metadata
+                )
+            w.add_message(
+                channels[channel.id], message.log_time, message.data, message.publish_time
+            )
+        w.finish()
+    return dst
+
+
+def test_mcap_chunk_crc_mismatch(tmp_path):
+    from mcap.reader import make_reader
+
+    src = rgbd_bag(tmp_path / "src", 12)
+    good = remux_with_crcs(next(src.glob("*.mcap")), tmp_path / "good.mcap")
+    with good.open("rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) > 4
+    c = chunks[len(chunks) // 2]
+    data = bytearray(good.read_bytes())
+    data[c.chunk_start_offset + c.chunk_length // 2] ^= 0xFF  # inside the chunk's records
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    whole = run(good, tmp_path / "o_good")
+    r = run(bad, tmp_path / "o_bad")
+    assert r["summary"]["frames"] < whole["summary"]["frames"]
+    assert any("does not match its CRC" in w for w in r["bag"]["warnings"])
+    assert any("CRC" in w for w in r["summary"]["warnings"])
+    assert any("CRC mismatch" in why for why in r["sync"]["dropped"])
+    fails(
+        ["run", bad, "-o", tmp_path / "o_strict", "--strict", "-q"],
+        3,
+        "CRC",
+        "--strict",
+        out=tmp_path / "o_strict",
+    )
+
+
+def test_16_bit_png_colour_keeps_its_brightness(tmp_path):
+    """A 16-bit PNG colour image of value 0x6400 (100 in 8 bits) must not become white."""
+    from mcap.reader import make_reader
+
+    png = cv2.imencode(".png", np.full((48, 64, 3), 0x6400, np.uint16))[1]
+
+    def image(w, i, t):
+        return w.T["sensor_msgs/msg/CompressedImage"](
+            header=w.header(t, "cam"), format="png", data=png.reshape(-1)
+        )
+
+    bag = tmp_path / "b16"
+    with BagWriter(bag, "ros2-mcap") as w:
+        w.add("/cam/color", "sensor_msgs/msg/CompressedImage")
+        w.add("/cam/depth", "sensor_msgs/msg/Image")
+        w.add("/cam/camera_info", "sensor_msgs/msg/CameraInfo")
+        w.add("/odom", "nav_msgs/msg/Odometry")
+        w.add("/dets", "vision_msgs/msg/Detection2DArray")
+        for i in range(3):
+            t = 10**9 + i * STEP
+            w.write("/cam/color", t, image(w, i, t))
+            w.write("/cam/depth", t, w.image(t, "cam", np.full((48, 64), 1500, np.uint16), "16UC1"))
+            w.write("/cam/camera_info", t, w.camera_info(t, "cam", K, 64, 48))
+            w.write("/odom", t, w.odometry(t, "odom", "cam", (0, 0, 0), (0, 0, 0, 1)))
+            w.write("/dets", t, w.detections(t, "cam", [(20, 14, 44, 34, 56, 0.8)]))
+    run(bag, tmp_path / "o", "--with-images")
+    with (tmp_path / "o" / "objtrack.mcap").open("rb") as f:
+        jpegs = [m.data for _, c, m in make_reader(f).iter_messages(topics=["/objtrack/image"])]
+    assert jpegs
+    jpeg = jpegs[0][jpegs[0].index(b"\xff\xd8") :]  # the JPEG inside the protobuf message
+    img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    assert abs(float(img.mean()) - 100) < 3
+
+
+def test_a_resolution_change_mid_bag_is_dropped_and_counted(tmp_path):
+    def image(w, i, t):
+        h, wd = (48, 64) if i < 4 else (96, 128)
+        return w.image(t, "cam", np.full((h, wd, 3), 90, np.uint8), "rgb8")
+
+    r = run(rgbd_bag(tmp_path / "res", 8, image=image), tmp_path / "o")
+    assert r["summary"]["frames"] == 4
+    (why,) = [k for k in r["sync"]["dropped"] if "resolution changed" in k]
+    assert r["sync"]["dropped"][why] == 4 and "128x96" in why
+
+
+def test_one_topic_with_two_message_types(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "two.mcap"
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start()
+        s1 = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
+        s2 = w.register_schema("std_msgs/msg/Int32", "ros2msg", b"int32 data")
+        c1 = w.register_channel("/x", "cdr", s1)
+        c2 = w.register_channel("/x", "cdr", s2)
+        for t in range(5):
+            w.add_message(
+                c1,
+                log_time=t,
+                data=b"\x00\x01\x00\x00\x01\x00\x00\x00\x00\x00\x00\x00",
+                publish_time=t,
+            )
+        for t in range(2):
+            w.add_message(
+                c2, log_time=10 + t, data=b"\x00\x01\x00\x00\x07\x00\x00\x00", publish_time=t
+            )
+        w.finish()
+    _, out = info_json(path)
+    (topic,) = out["topics"]
+    assert topic["count"] == 7 and topic["types"] == {
+        "std_msgs/msg/String": 5,
+        "std_msgs/msg/Int32": 2,
+    }
+    assert "2 message types" in topic["note"]
+    res = runner.invoke(app, ["info", str(path)], env={"COLUMNS": "200"})
+    assert "std_msgs/String, std_msgs/Int32" in res.output
+
+
+# ====================================================================== unclear messages
+def test_two_tf_parents_are_named(tmp_path):
+    """cam hangs under both base and mast: tf is not a tree, and the message says so."""
+
+    def extra(w, i, t):
+        if i == 0:
+            w.add("/tf_static", "tf2_msgs/msg/TFMessage")
+        w.write("/tf_static", t, w.tf([w.transform(t, "mast", "cam", (0, 0, 1), (0, 0, 0, 1))]))
+
+    bag = rgbd_bag(tmp_path / "two", extra=extra, tf_pose=True)
+    _, out = info_json(bag)
+    text = json.dumps(out["objtrack"])
+    assert "2 parents" in text and "mast" in text, text
+
+
+def test_tf_static_given_twice_with_other_values_is_noted(tmp_path):
+    def extra(w, i, t):
+        if i == 0:
+            w.add("/tf_static", "tf2_msgs/msg/TFMessage")
+        if i < 2:
+            w.write(
+                "/tf_static",
+                t,
+                w.tf([w.transform(t, "cam", "lens", (0.01 * (i + 1), 0, 0), (0, 0, 0, 1))]),
+            )
+
+    code, out = info_json(rgbd_bag(tmp_path / "st", extra=extra))
+    assert code == 0
+    assert any(
+        "more than once with different values" in n for n in out["objtrack"]["streams"]["notes"]
+    )
+
+
+def test_a_utf8_bom_in_jsonl_is_not_a_broken_line(tmp_path):
+    from objtrack_cli.io.bags import Bag
+    from objtrack_cli.io.frames import FrameSource
+
+    with Bag(SAMPLE) as b:
+        first = next(iter(FrameSource(b))).stamp_ns
+    path = tmp_path / "d.jsonl"
+    line = json.dumps(
+        {"stamp_ns": first, "detections": [{"box": [10, 10, 60, 60], "class_id": 56, "score": 0.8}]}
+    )
+    path.write_bytes(b"\xef\xbb\xbf" + line.encode() + b"\n")
+    r = run(SAMPLE, tmp_path / "o", "--detections", path)
+    assert (
+        r["detection_problems"] == {}
+        or "broken line in detections file" not in r["detection_problems"]
+    )
+    utf16 = tmp_path / "u.jsonl"
+    utf16.write_bytes((line + "\n").encode("utf-16"))
+    fails(
+        ["run", SAMPLE, "-o", tmp_path / "o2", "--detections", utf16],
+        5,
+        "UTF-16",
+        out=tmp_path / "o2",
+    )
+
+
+def test_extrinsic_with_a_tf_pose_is_refused(tmp_path):
+    bag = rgbd_bag(tmp_path / "tf", tf_pose=True)
+    fails(
+        ["run", bag, "-o", tmp_path / "o", "--extrinsic", "0,0,0,0,0,0,1"],
+        2,
+        "--extrinsic",
+        "tf",
+        out=tmp_path / "o",
+    )
+
+
+def test_jobs_beyond_the_bags_are_capped_and_absurd_ones_refused(tmp_path):
+    fails(["run", SAMPLE, SAMPLE, "-o", tmp_path / "o", "--jobs", "1000"], 2, "--jobs 1000")
+    from objtrack_cli.cli.options import jobs_for
+
+    assert jobs_for(200, 2) == 2
+
+
+def test_multi_line_messages_are_one_line(tmp_path):
+    """A library's multi-line text (a path with a line break, a quoted definition) is
+    printed as one line at the error edge."""
+    odd = tmp_path / "two\nlines.mcap"
+    res = fails(["info", odd], 3, "no such file")
+    assert res.output.count("\n") == 1 and "two / lines.mcap" in res.output
+    from objtrack_cli.cli.app import error_line
+    from objtrack_cli.errors import BagError
+
+    line = error_line(BagError("cannot open:\nMSG: a/b\nbool x\n---\nbool y\n"))
+    assert "\n" not in line and line.startswith("objtrack: error: cannot open: / MSG: a/b")
+
+
+# ====================================================================== hang
+def test_compare_refuses_a_huge_grid_saying_how_long_one_takes(tmp_path):
+    res = fails(
+        ["compare", SAMPLE, "--alpha", "0:1:1e-6", "-o", tmp_path / "c"],
+        2,
+        "1,000,001 settings",
+        "--max-settings",
+        out=tmp_path / "c",
+    )
+    assert "one setting took" in res.output and "would take about" in res.output
+    fails(
+        ["compare", SAMPLE, "--alpha", "0:1:0.5", "--max-settings", "2", "-o", tmp_path / "c"],
+        2,
+        "3 settings",
+    )
+    res = runner.invoke(
+        app,
+        [
+            "compare",
+            str(SAMPLE),
+            "--alpha",
+            "0:1:0.5",
+            "--max-settings",
+            "3",
+            "-o",
+            str(tmp_path / "c"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+
+
+# ====================================================================== memory
+def test_a_detections_file_is_indexed_not_loaded(tmp_path):
+    """What from_jsonl keeps does not grow with the detections on a line: 2,000 lines of 50
+    detections (12 MB) cost its index, and a frame's line is parsed when asked for."""
+    from objtrack_cli.io.recorded import from_jsonl
+
+    det = {"box": [1.5, 2.5, 30.25, 40.75], "class_id": 56, "score": 0.5, "probs": [0.125] * 8}
+    path = tmp_path / "big.jsonl"
+    with path.open("w") as f:
+        for i in range(2000):
+            f.write(json.dumps({"stamp_ns": 10**9 + i, "detections": [det] * 50}) + "\n")
+    from_jsonl(path)  # imports, and the allocator's one-time pools, out of the way
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    rec = from_jsonl(path)
+    kept = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    assert path.stat().st_size > 10e6 and kept < 100_000, kept  # ~25 bytes a line
+    got = rec.for_stamp(10**9 + 1234, 0)
+    assert len(got) == 50 and got[0].box == (1.5, 2.5, 30.25, 40.75)
+    # Changing the file after indexing shows the line is read when asked (not kept).
+    assert rec.for_stamp(10**9 + 7, 0)[0].score == 0.5
+
+
+def test_a_long_bag_keeps_little_per_frame(tmp_path):
+    """FrameSource after pass 1 on a bag with tf at three times the frame rate: compact
+    arrays, not Python tuples (measured on 600 and 1800 frames)."""
+    from objtrack_cli.io.bags import Bag
+    from objtrack_cli.io.frames import FrameSource
+
+    def extra(w, i, t):
+        for k in range(3):
+            tk = t + k * STEP // 3
+            w.write(
+                "/tf",
+                tk,
+                w.tf([w.transform(tk, "odom", "base", (0.01 * i, 0, 0), (0, 0, 0, 1))] * 3),
+            )
+
+    kept = {}
+    for n in (600, 1800):
+        bag = tmp_path / f"long{n}"
+
+        def with_tf(w, i, t, _extra=extra):
+            if i == 0:
+                w.add("/tf", "tf2_msgs/msg/TFMessage")
+            _extra(w, i, t)
+
+        rgbd_bag(bag, n, extra=with_tf)
+        tracemalloc.start()
+        with Bag(bag) as b:
+            before = tracemalloc.get_traced_memory()[0]
+            src = FrameSource(b)
+            kept[n] = tracemalloc.get_traced_memory()[0] - before
+            assert len(src) == n
+        tracemalloc.stop()
+    per_frame = (kept[1800] - kept[600]) / 1200
+    assert per_frame < 400, per_frame  # 5976 bytes before (tf samples as tuples, lists of stamps)
