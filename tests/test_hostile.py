@@ -263,6 +263,32 @@ def test_corrupt_bare_db3(tmp_path, damage):
     assert not list(tmp_path.glob(".o.*"))
 
 
+def test_a_bare_db3_runs_as_its_folder(tmp_path):
+    """The .db3 of a one-file bag, given alone, gives the same map as the folder (its rows
+    are read by the run's read-ahead thread)."""
+    folder = rgbd_bag_db3(tmp_path / "f")
+    bare = tmp_path / "alone.db3"
+    shutil.copy(next(folder.glob("*.db3")), bare)
+    dets = tmp_path / "d.jsonl"
+    dets.write_text(
+        "".join(
+            json.dumps(
+                {
+                    "stamp_ns": 10**9 + i * STEP,
+                    "detections": [{"box": [20, 14, 44, 34], "class_id": 56, "score": 0.8}],
+                }
+            )
+            + "\n"
+            for i in range(4)
+        )
+    )
+    a = run(folder, tmp_path / "oa", "--detections", dets, "--preset", "paper")
+    b = run(bare, tmp_path / "ob", "--detections", dets, "--preset", "paper")
+    assert a["summary"]["frames"] == b["summary"]["frames"] == 4 and not b["bag"]["warnings"]
+    for name in ("decisions.jsonl", "objects.json"):
+        assert (tmp_path / "oa" / name).read_bytes() == (tmp_path / "ob" / name).read_bytes()
+
+
 def test_log_times_beyond_2_63_in_info(tmp_path):
     from mcap.writer import Writer
 

@@ -413,79 +413,14 @@ class Bag:
             )
 
     def _open_db3(self) -> None:
-        """A bare .db3 file: its sqlite tables read directly. Only this file, even where a
-        metadata.yaml beside it makes it one of several files of a bag (said so)."""
-        from rosbags.typesys import get_types_from_msg
+        from objtrack_cli.io.db3file import Db3File
 
-        self._note_split_files()
-        db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
+        db = Db3File(self.path, self.warn)
         self._closers.append(db.close)
-        self._db = db
-        self._store = default_typestore(False)
-        self._stores = {}
-        tables = {r[0] for r in db.execute("select name from sqlite_master where type='table'")}
-        if "topics" not in tables or "messages" not in tables:
-            raise BagError(f"{self.path}: sqlite file without rosbag2 'topics'/'messages' tables")
-        defs = {}
-        if "message_definitions" in tables:
-            for typ, enc, text in db.execute(
-                "select topic_type, encoding, encoded_message_definition from message_definitions"
-            ):
-                if enc == "ros2msg" and isinstance(text, str) and text and isinstance(typ, str):
-                    defs[typ] = text
-        bad_defs = {}
-        for typ, text in defs.items():
-            try:
-                self._store.register(get_types_from_msg(text, normalize_msgtype(typ)))
-            except (*definition_errors(), ValueError, AssertionError) as err:
-                first = str(err).strip().splitlines()[0] if str(err).strip() else ""
-                bad_defs[normalize_msgtype(typ)] = first[:120]
-        counts = dict(db.execute("select topic_id, count(*) from messages group by topic_id"))
-        rows: dict[str, list[tuple[int, str, object]]] = {}
-        for tid, name, typ, fmt in db.execute(
-            "select id, name, type, serialization_format from topics"
-        ):
-            if not isinstance(name, str) or not isinstance(typ, str):
-                self.warn(f"topic row {tid} has no name or type: skipped")
-                continue
-            rows.setdefault(name, []).append((tid, normalize_msgtype(typ), fmt))
-        self._topic_ids = {}
-        for name, entries in rows.items():
-            by_type: dict[str, int] = {}
-            for tid, msgtype, _ in entries:
-                by_type[msgtype] = by_type.get(msgtype, 0) + counts.get(tid, 0)
-            msgtype, note, types = next(iter(by_type)), "", ()
-            if len(by_type) > 1:
-                msgtype, note, types = _several_types(name, by_type)
-                self.warn(f"{name}: {note}")
-            fmt = next(f for _, t, f in entries if t == msgtype)
-            if msgtype in bad_defs:
-                decodable, why = False, f"cannot parse its message definition ({bad_defs[msgtype]})"
-            elif not _knows(self._store, msgtype):
-                decodable, why = False, "no message definition"
-            else:
-                decodable, why = fmt == "cdr", "" if fmt == "cdr" else f"serialization {fmt}"
-            note = "; ".join(n for n in (why, note) if n)
-            self.topics[name] = TopicInfo(
-                name, msgtype, sum(by_type.values()), str(fmt), decodable, note, types
-            )
-            for tid, t, _ in entries:
-                if t == msgtype:
-                    self._topic_ids[tid] = name
-        row = db.execute("select min(timestamp), max(timestamp) from messages").fetchone()
-        self.start_ns, self.end_ns = _int_or_zero(row[0]), _int_or_zero(row[1])
-
-    def _note_split_files(self) -> None:
-        """Say when a .db3 given alone is one file of a bag split over several."""
-        meta = self.path.parent / "metadata.yaml"
-        others = sorted(p.name for p in self.path.parent.glob("*.db3") if p != self.path)
-        if not others:
-            return
-        listed = "(metadata.yaml beside it)" if meta.exists() else "(no metadata.yaml)"
-        self.warn(
-            f"only {self.path.name} is read: it is one of {len(others) + 1} .db3 files of "
-            f"{self.path.parent} {listed}; pass the folder to read the whole bag"
-        )
+        self._db3 = db
+        self._store, self._stores = db.store, {}
+        self.topics.update(db.topics)
+        self.start_ns, self.end_ns = db.start_ns, db.end_ns
 
     def _open_mcap(self) -> None:
         from rosbags.typesys import get_types_from_idl, get_types_from_msg
@@ -556,20 +491,8 @@ class Bag:
         if self.kind == "mcap":
             yield from self._mcap_messages(wanted)
         elif self.kind == "db3":
-            ids = [tid for tid, name in self._topic_ids.items() if name in wanted]
-            q = f"select topic_id, timestamp, data from messages where topic_id in ({','.join('?' * len(ids))}) order by timestamp, id"
-            skipped = 0
-            try:
-                for tid, ts, data in self._db.execute(q, ids):
-                    # A damaged table may hold text or NULL where bytes and times belong.
-                    if not isinstance(data, bytes) or not isinstance(ts, int) or ts < 0:
-                        skipped += 1
-                        continue
-                    yield RawMessage(self._topic_ids[tid], ts, data)
-            except read_errors() as err:
-                self.warn(f"stopped reading at damaged data ({err}): the rest is lost")
-            if skipped:
-                self.warn(f"{skipped} messages skipped: their row holds no bytes or no valid time")
+            for topic, ts, data in self._db3.messages(wanted):
+                yield RawMessage(topic, ts, data)
         else:
             conns = [c for c in self._conns if c.topic in wanted]
             try:
@@ -600,10 +523,6 @@ class Bag:
             for cid, n in lost.items()
             if self._channel_topic.get(cid) == topic
         )
-
-
-def _int_or_zero(value) -> int:
-    return value if isinstance(value, int) and value >= 0 else 0
 
 
 def _definition_types(conn) -> dict:
