@@ -13,6 +13,10 @@ from __future__ import annotations
 
 import math
 import numbers as _abc
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
 
 INT64_MIN = -(2**63)
 INT64_MAX = 2**63 - 1
@@ -42,6 +46,13 @@ def number(
 
     `text`: a string is parsed first (flags such as `--intrinsics 1,2,3,4`); otherwise a
     string is refused, as TOML `alpha = "0.4"` or JSON `"stamp_ns": "12"` should be."""
+    bounded = at_least is not None or above is not None or at_most is not None or below is not None
+    if not bounded:  # what JSON and TOML give most (a detection's box and score): checked first
+        kind = type(value)
+        if kind is float and not integer and math.isfinite(value):
+            return value
+        if kind is int and INT64_MIN <= value <= INT64_MAX:
+            return value
     if isinstance(value, bool) or value is None:
         raise BadNumber(f"{what} must be a number, got {_show(value)}")
     if isinstance(value, str):
@@ -90,6 +101,21 @@ def milliseconds(value, what: str, *, positive: bool = True) -> float:
     fits int64 nanoseconds."""
     bound = {"above": 0.0} if positive else {"at_least": 0.0}
     return float(number(value, what, at_most=INT64_MAX / 1e6, **bound))
+
+
+def finite_array(values, what: str) -> np.ndarray:
+    """A list of finite numbers as float64, checked in one numpy pass (80 class
+    probabilities a detection); what numpy cannot take as numbers goes through number()
+    one by one, which says what is wrong."""
+    import numpy as np
+
+    arr = np.asarray(values) if isinstance(values, (list, tuple)) else None
+    if arr is None or arr.ndim != 1 or arr.dtype.kind not in "iuf":
+        return np.asarray(numbers(values, None, what), dtype=np.float64)
+    arr = arr.astype(np.float64)
+    if not np.isfinite(arr).all():
+        raise BadNumber(f"{what} must be finite numbers, got {_show(arr[~np.isfinite(arr)][0])}")
+    return arr
 
 
 def numbers(values, n: int | None, what: str, *, text: bool = False) -> tuple[float, ...]:

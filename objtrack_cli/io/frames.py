@@ -119,23 +119,24 @@ def _int64(values) -> np.ndarray:
     return np.array(values, dtype=np.int64)
 
 
-class _PoseSamples:
-    """One pose topic's samples as packed arrays, in bag order."""
+class _PoseBytes:
+    """One pose topic's messages, in bag order: their bytes in one buffer (an object and a
+    tuple per message cost ~150 bytes more each)."""
 
     def __init__(self) -> None:
-        self.stamps, self.t, self.q = array("q"), array("d"), array("d")
-        self.undecodable = 0
+        self.blob = bytearray()
+        self.log_ns, self.ends = array("q"), array("q")
 
-    def add(self, bag: Bag, raw) -> None:
-        try:
-            msg = bag.decode(raw.topic, raw.data)
-        except DecodeError:
-            self.undecodable += 1
-            return
-        _, _, t, q = pose_of(bag.topics[raw.topic].msgtype, msg)
-        self.stamps.append(msg_stamp(msg, raw.log_ns))
-        self.t.extend(t)
-        self.q.extend(q)
+    def add(self, raw) -> None:
+        self.blob += raw.data
+        self.log_ns.append(raw.log_ns)
+        self.ends.append(len(self.blob))
+
+    def __iter__(self) -> Iterator[tuple[int, memoryview]]:
+        view, start = memoryview(self.blob), 0
+        for log_ns, end in zip(self.log_ns, self.ends, strict=True):
+            yield log_ns, view[start:end]
+            start = end
 
 
 class FrameSource:
@@ -168,10 +169,10 @@ class FrameSource:
         # One stamp per message, in bag order (pass 2 counts messages the same way); -1 for a
         # payload too short to hold a header, left out of the pairing.
         self._stamps: dict[str, array] = {t: array("q") for t in images}
-        # Each pose topic's samples, decoded as they come (a few microseconds a message) into
-        # packed arrays: 64 bytes a sample, where keeping the messages' bytes until the pose
-        # source is chosen cost ~850 (an Odometry carries two 6x6 covariances).
-        self._pose: dict[str, _PoseSamples] = {t: _PoseSamples() for t in pose_topics}
+        # Each pose topic's messages as bytes in one buffer (streams are chosen after this
+        # pass, and only the chosen topic is decoded: decoding every Odometry here cost 5 %
+        # of pass 1 on a rendered bag); one buffer, not an object per message.
+        self._pose: dict[str, _PoseBytes] = {t: _PoseBytes() for t in pose_topics}
         for raw in bag.messages(tf_topics | pose_topics | images):
             topic = raw.topic
             if topic in images:
@@ -180,18 +181,23 @@ class FrameSource:
             elif topic in tf_topics:
                 add_tf(self.tf, bag, raw, self._tf_notes)
             else:
-                self._pose[topic].add(bag, raw)
+                self._pose[topic].add(raw)
 
-    def _pose_samples(self, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _pose_samples(self, topic: str) -> tuple[list[int], list[tuple], list[tuple]]:
         """Stamps, translations and quaternions of one pose topic, in bag order."""
-        got = self._pose[topic]
-        if got.undecodable:
-            self.drops["undecodable pose message"] += got.undecodable
-        return (
-            np.frombuffer(got.stamps, dtype=np.int64).copy(),
-            np.frombuffer(got.t, dtype=np.float64).reshape(-1, 3).copy(),
-            np.frombuffer(got.q, dtype=np.float64).reshape(-1, 4).copy(),
-        )
+        bag, msgtype = self.bag, self.bag.topics[topic].msgtype
+        stamps, ts, qs = [], [], []
+        for log_ns, data in self._pose[topic]:
+            try:
+                msg = bag.decode(topic, data)
+            except DecodeError:
+                self.drops["undecodable pose message"] += 1
+                continue
+            _, _, t, q = pose_of(msgtype, msg)
+            stamps.append(msg_stamp(msg, log_ns))
+            ts.append(t)
+            qs.append(q)
+        return stamps, ts, qs
 
     # ------------------------------------------------------------ pass 1
     def _valid(self, topic: str, what: str) -> tuple[np.ndarray, np.ndarray]:
@@ -264,7 +270,7 @@ class FrameSource:
         st, ts, qs = self._pose_samples(s.pose)
         self._pose.clear()  # the samples are in the series now
         series = PoseSeries.from_samples(st, ts, qs)
-        if len(st) and not len(series):
+        if st and not len(series):
             raise StreamError(
                 f"{s.pose}: none of its {len(st)} poses is usable (NaN values or zero "
                 "quaternions); pick another source with --pose-topic"
@@ -385,21 +391,20 @@ class FrameSource:
         `info` (which reads no frame) and `run` report the same intrinsics. An undecodable
         first image leaves the check to the first frame that decodes."""
         try:
-            size = self._colour_size(first_rgb.data)
+            size = self._colour_size(self.bag.decode(self.streams.rgb, first_rgb.data))
         except DecodeError:
             return
         self._fit_intrinsics(*size)
 
-    def _colour_size(self, data) -> tuple[int, int]:
-        """(width, height) of a colour message: from the message (raw Image), else from the
-        PNG/JPEG header, else by decoding it."""
+    def _colour_size(self, msg) -> tuple[int, int]:
+        """(width, height) of a decoded colour message: from the message (raw Image), else
+        from the PNG/JPEG header, else by decoding the image."""
         bag, topic = self.bag, self.streams.rgb
-        msg = bag.decode(topic, data)
         w, h = int(getattr(msg, "width", 0)), int(getattr(msg, "height", 0))
         if w > 0 and h > 0:
             return w, h
         if bag.topics[topic].msgtype.endswith("/CompressedImage"):
-            got = compressed_size(bytes(msg.data))
+            got = compressed_size(memoryview(msg.data))  # no copy of the image
             if got is not None and got[0] > 0 and got[1] > 0:
                 return got
         h, w = decode_color(bag.topics[topic].msgtype, msg).shape[:2]
@@ -491,12 +496,11 @@ class FrameSource:
         stamp, _ri, _di, dstamp, T = self.plan[k]
         bag, s = self.bag, self.streams
 
-        def rgb():
-            return decode_color(rgb_type, bag.decode(s.rgb, rgb_raw))
-
         try:
-            size = self._colour_size(rgb_raw)
+            msg = bag.decode(s.rgb, rgb_raw)
+            size = self._colour_size(msg)
         except DecodeError as err:
+            msg = None
             if self.size is None:  # nothing else says how big the images are
                 self.drops[f"colour decode: {err}"] += 1
                 return None
@@ -518,6 +522,10 @@ class FrameSource:
         except DecodeError as err:
             self.drops[f"depth decode: {err}"] += 1
             return None
+
+        def rgb():  # the message decoded once, for its size and for its pixels
+            return decode_color(rgb_type, msg if msg is not None else bag.decode(s.rgb, rgb_raw))
+
         w, h = self.size
         depth_fn = self._depth_loader(depth_type, dmsg, w, h)
         return Frame(k, stamp, dstamp, self.K, self.D, w, h, T, rgb, depth_fn, self.undistortion)

@@ -106,13 +106,17 @@ def to_8bit(img: np.ndarray) -> np.ndarray:
     raise DecodeError(f"colour image of {img.dtype} values; objtrack reads 8 or 16 bits")
 
 
-def compressed_size(data: bytes) -> tuple[int, int] | None:
+def compressed_size(data: bytes | memoryview) -> tuple[int, int] | None:
     """(width, height) from a PNG or JPEG header without decoding the image (None when the
     bytes are neither or the header is cut). Per frame, for images that are not decoded."""
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24 and data[12:16] == b"IHDR":
+    if (
+        bytes(data[:8]) == b"\x89PNG\r\n\x1a\n"
+        and len(data) >= 24
+        and bytes(data[12:16]) == b"IHDR"
+    ):
         w, h = struct.unpack(">II", data[16:24])
         return w, h
-    if data[:2] != b"\xff\xd8":
+    if bytes(data[:2]) != b"\xff\xd8":
         return None
     i = 2
     while i + 4 <= len(data):

@@ -50,6 +50,7 @@ class McapFile:
 
         self.path, self.f, self.warn, self.strict = path, f, warn, strict
         self.bad_chunks: dict[int, Counter] = {}  # chunk offset -> messages lost per channel
+        self._good: set[int] = set()  # chunks whose CRC matched: read again without checking
         self.late: Counter = Counter()  # messages with log times beyond int64 ns, per channel
         self.summary = None
         try:
@@ -194,8 +195,12 @@ class McapFile:
         from mcap.records import Message
         from mcap.stream_reader import CRCValidationError, breakup_chunk
 
+        if offset in self._good:  # checked when the first pass read it (3.5 GB/s here)
+            return breakup_chunk(chunk, validate_crc=False)
         try:
-            return breakup_chunk(chunk, validate_crc=True)
+            records = breakup_chunk(chunk, validate_crc=True)
+            self._good.add(offset)
+            return records
         except CRCValidationError as err:
             if offset not in self.bad_chunks:
                 lost: Counter = Counter()

@@ -19,7 +19,7 @@ from objtrack_cli.core.types import Detection
 from objtrack_cli.errors import DecodeError, DetectorError
 from objtrack_cli.io.bags import BUNDLED_NOTE, Bag
 from objtrack_cli.io.labels import COCO80, name_of
-from objtrack_cli.numbers import INT64_MAX, INT64_MIN, number, numbers
+from objtrack_cli.numbers import INT64_MAX, INT64_MIN, finite_array, number, numbers
 from objtrack_cli.numbers import stamp as numbers_stamp
 
 DETECTION_TYPE = "vision_msgs/msg/Detection2DArray"
@@ -248,7 +248,7 @@ def parse_detection(obj, names: list[str]) -> Detection:
         name = name_of(names, cid)
     probs = obj.get("probs")
     if probs is not None:
-        probs = np.asarray(numbers(probs, None, "'probs'"), np.float32)
+        probs = finite_array(probs, "'probs'").astype(np.float32)
     return Detection(box, cid, name, score, probs)
 
 
