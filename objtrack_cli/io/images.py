@@ -6,6 +6,7 @@ wrong. Depth comes out as float32 metres with invalid readings as NaN.
 
 from __future__ import annotations
 
+import re
 import struct
 
 import cv2
@@ -139,6 +140,19 @@ def compressed_size(data: bytes | memoryview) -> tuple[int, int] | None:
     return None
 
 
+def _convert(img: np.ndarray, code: int) -> np.ndarray:
+    """cv2.cvtColor, its refusals (an odd width for YUV 4:2:2) as DecodeError: the message's
+    sizes, not objtrack, are wrong."""
+    try:
+        return cv2.cvtColor(img, code)
+    except cv2.error as err:
+        h, w = img.shape[:2]
+        why = re.search(r"\(-\d+:[^)]*\) (.*?) in function", str(err))
+        raise DecodeError(
+            f"a {w}x{h} image cannot be converted (OpenCV: {why.group(1) if why else err})"
+        ) from err
+
+
 def decode_color(msgtype: str, msg) -> np.ndarray:
     """HxWx3 uint8 BGR."""
     if msgtype.endswith("/CompressedImage"):
@@ -152,9 +166,9 @@ def decode_color(msgtype: str, msg) -> np.ndarray:
             raise DecodeError(f"corrupt {msg.format or 'compressed'} image bytes")
         img = to_8bit(img)  # a 16-bit PNG, colour or grey
         if img.ndim == 2:
-            img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+            img = _convert(img, cv2.COLOR_GRAY2BGR)
         elif img.shape[2] == 4:
-            img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+            img = _convert(img, cv2.COLOR_BGRA2BGR)
         elif img.shape[2] != 3:
             raise DecodeError(f"{msg.format!r} image with {img.shape[2]} channels")
         return img
@@ -164,21 +178,21 @@ def decode_color(msgtype: str, msg) -> np.ndarray:
         return img[..., ::-1].copy() if enc == "rgb8" else img
     if enc in ("rgba8", "bgra8"):
         img = _raw_array(msg, np.uint8, 4)
-        return cv2.cvtColor(img, cv2.COLOR_RGBA2BGR if enc == "rgba8" else cv2.COLOR_BGRA2BGR)
+        return _convert(img, cv2.COLOR_RGBA2BGR if enc == "rgba8" else cv2.COLOR_BGRA2BGR)
     if enc in ("rgb16", "bgr16"):
         img = to_8bit(_raw_array(msg, np.uint16, 3))
         return img[..., ::-1].copy() if enc == "rgb16" else img
     if enc in ("rgba16", "bgra16"):
         img = to_8bit(_raw_array(msg, np.uint16, 4))
-        return cv2.cvtColor(img, cv2.COLOR_RGBA2BGR if enc == "rgba16" else cv2.COLOR_BGRA2BGR)
+        return _convert(img, cv2.COLOR_RGBA2BGR if enc == "rgba16" else cv2.COLOR_BGRA2BGR)
     if enc in ("mono8", "8uc1"):
-        return cv2.cvtColor(_raw_array(msg, np.uint8, 1), cv2.COLOR_GRAY2BGR)
+        return _convert(_raw_array(msg, np.uint8, 1), cv2.COLOR_GRAY2BGR)
     if enc in BAYER:
-        return cv2.cvtColor(_raw_array(msg, np.uint8, 1), BAYER[enc])
+        return _convert(_raw_array(msg, np.uint8, 1), BAYER[enc])
     if enc in ("yuv422", "uyvy"):
-        return cv2.cvtColor(_raw_array(msg, np.uint8, 2), cv2.COLOR_YUV2BGR_UYVY)
+        return _convert(_raw_array(msg, np.uint8, 2), cv2.COLOR_YUV2BGR_UYVY)
     if enc in ("yuyv", "yuv422_yuy2"):
-        return cv2.cvtColor(_raw_array(msg, np.uint8, 2), cv2.COLOR_YUV2BGR_YUYV)
+        return _convert(_raw_array(msg, np.uint8, 2), cv2.COLOR_YUV2BGR_YUYV)
     raise DecodeError(f"unsupported colour encoding {msg.encoding!r}")
 
 
