@@ -18,7 +18,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from conftest import ROOT
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from objtrack_cli.errors import ConfigError, DecodeError, DetectorError, ObjtrackError
@@ -355,6 +355,8 @@ def test_short_payloads_of_every_topic(sample_bag, payload):
     d=st.lists(numbers_, min_size=0, max_size=6),
     model=st.sampled_from(["plumb_bob", "equidistant", "rational_polynomial", "", "weird"]),
 )
+# found in a CI run: a positive focal length OpenCV calls singular when undistorting
+@example(fx=8.3e-185, size=(0, 0), d=[0, 0, 0, -1], model="plumb_bob")
 def test_camera_info_values(tmp_path_factory, fx, size, d, model):
     """CameraInfo with any focal length, size and distortion in a real bag: frames with a
     usable K, or a StreamError that says what to pass."""

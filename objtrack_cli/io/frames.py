@@ -353,7 +353,7 @@ class FrameSource:
                 )
             raise StreamError(
                 f"{s.camera_info}: none of its {seen} CameraInfo messages has a usable K "
-                f"(zero, negative or not finite focal lengths); {flag}"
+                f"(focal lengths below a pixel or not finite); {flag}"
             )
         skipped = undecodable + unusable
         if skipped:

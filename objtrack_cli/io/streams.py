@@ -194,9 +194,12 @@ def distortion_model(msg) -> str:
     return str(getattr(msg, "distortion_model", "") or "").strip().lower()
 
 
+MIN_FOCAL_PX = 1.0  # below a pixel no lens exists, and OpenCV calls the matrix singular
+
+
 def usable_k(K: np.ndarray) -> bool:
-    """A K objtrack can project with: positive, finite focal lengths and a finite centre."""
-    return bool(np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0)
+    """A K objtrack can project with: finite focal lengths of at least a pixel, a finite centre."""
+    return bool(np.isfinite(K).all() and K[0, 0] >= MIN_FOCAL_PX and K[1, 1] >= MIN_FOCAL_PX)
 
 
 class StreamChooser:
