@@ -68,6 +68,7 @@ VARIANTS = {
     "  size ratio 3": D.with_(max_size_ratio=3.0),
     "  any class": D.with_(class_compatible=False),
     "  merge duplicates": D.with_(merge_duplicates=True),
+    "  one to one": D.with_(one_to_one=True),
     "  reported once seen": D.with_(min_observations=1),
     "  label bayes": D.with_(label_policy="bayes"),
     "  label objectness": D.with_(label_policy="objectness"),

@@ -377,28 +377,12 @@ def upright_box(points: np.ndarray, up, quantile: float = 0.02) -> UprightBox | 
 
 
 def box_overlaps(lo, hi, others: Sequence[tuple[np.ndarray, np.ndarray]]) -> list:
-    """`box_overlap` of one box with several (the k candidates of a detection), in one numpy
-    pass: a list of (3D IoU, containment, gap) tuples of plain floats."""
-    if not others:
-        return []
-    a0, a1 = _thick(np.asarray(lo, float)[None, :], np.asarray(hi, float)[None, :])
-    b0, b1 = _thick(
-        np.array([o[0] for o in others], float), np.array([o[1] for o in others], float)
-    )
-    e = np.minimum(a1, b1) - np.maximum(a0, b0)
-    apart = (e <= 0).any(axis=1)
-    gap = np.sqrt((np.minimum(e, 0.0) ** 2).sum(axis=1))
-    inter = np.where(apart, 0.0, np.prod(np.maximum(e, 0.0), axis=1))
-    va, vb = np.prod(a1 - a0, axis=1), np.prod(b1 - b0, axis=1)
-    iou = inter / (va + vb - inter)
-    cont = inter / np.minimum(va, vb)
-    return list(zip(iou.tolist(), cont.tolist(), np.where(apart, gap, 0.0).tolist(), strict=True))
+    """`box_overlap` of one box with several (the k candidates of a detection).
 
-
-def _thick(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Boxes at least MIN_SIDE thick along every axis (grown about their middle)."""
-    mid, half = (lo + hi) / 2, np.maximum((hi - lo) / 2, MIN_SIDE / 2)
-    return mid - half, mid + half
+    Plain float arithmetic, not one numpy pass: for the few boxes of one detection numpy's
+    per-call cost dominates (5 boxes: 29 us in numpy, 11 us this way)."""
+    a0, a1 = np.asarray(lo, float).tolist(), np.asarray(hi, float).tolist()
+    return [box_overlap(a0, a1, b0, b1) for b0, b1 in others]
 
 
 def box_size(lo, hi) -> float:

@@ -49,6 +49,13 @@ def lift_key(params: MapParams) -> tuple:
     )
 
 
+def _reach(position, lo, hi) -> float:
+    """How far a box (thickened as the 3D overlaps count it) reaches from a point."""
+    c = [float(v) for v in position]
+    far = [max(abs(c[i] - float(lo[i])), abs(float(hi[i]) - c[i])) + geo.MIN_SIDE for i in range(3)]
+    return math.sqrt(far[0] ** 2 + far[1] ** 2 + far[2] ** 2)
+
+
 def surface_params(params: MapParams) -> SurfaceParams:
     return SurfaceParams(
         min_depth=params.min_depth,
@@ -171,6 +178,9 @@ class ObjectMap:
         self._points = self.params.extent == "points"
         # Frames in view, for the detection rate (kept only when a rate is asked for).
         self._views = ViewCounter() if self.params.min_detection_rate > 0 else None
+        # At least the farthest any stored object's box reaches from its position: a centre
+        # farther than gate + this + the observation's own reach cannot be within the gate.
+        self._reach_max = 0.0
 
     def __len__(self) -> int:
         return len(self.objects)
@@ -294,9 +304,14 @@ class ObjectMap:
         rule = self._rule
         thr = p.iou_threshold
         objects = self.objects
-        neighbours = self._index.nearest(obs.position, p.k)
-        near = [objects[oid] for oid, _ in neighbours]
         with_boxes = self._points and obs.has_box
+        radius = math.inf
+        if rule.overlap_3d and with_boxes:
+            # Objects whose boxes lie beyond the gate are never candidates (below), so the
+            # search stops at the farthest centre that could be within it.
+            radius = p.gate + _reach(obs.position, obs.lo, obs.hi) + self._reach_max
+        neighbours = self._index.nearest(obs.position, p.k, radius)
+        near = [objects[oid] for oid, _ in neighbours]
         if rule.overlap_3d and with_boxes:
             # The 3D boxes first, all candidates in one numpy pass; only those within the
             # gate of the observation are re-projected (farther ones cannot be it).
@@ -500,8 +515,11 @@ class ObjectMap:
         return BoxFusion(self.params.box_share)
 
     def _track_view(self, o: MapObject) -> None:
+        """After each change of an object's box: its view record and the reach bound."""
+        lo, hi = o.bounds()
+        if self._points:
+            self._reach_max = max(self._reach_max, _reach(o.position, lo, hi))
         if self._views is not None:
-            lo, hi = o.bounds()
             self._views.set(o.id, o.position, float(np.max(hi - lo)))
 
     def _merge(
@@ -598,7 +616,7 @@ class ObjectMap:
         if self._views is not None:
             self._views.remove(gone.id)
             keep.n_view = max(keep.n_view, gone.n_view)
-            self._track_view(keep)
+        self._track_view(keep)
         self._aabb.pop(gone.id, None)
         if self.params.association == "iou3d":
             self._aabb[keep.id] = geo.world_aabb(keep.position, keep.size, camera.T_world_cam)
