@@ -44,8 +44,10 @@ FR1 = SHARED / "data" / "tum_fr1_rpy"
 CABINET = SHARED / "data" / "tum_fr3_cabinet"
 
 D = preset("robust")
-# the robust preset before 3D boxes: the size extent, hybrid association, k 3, no rate
-PREVIOUS = D.with_(extent="size", association="hybrid", k=3, min_detection_rate=0.0)
+# the robust preset before 3D boxes: the size extent, hybrid association, k 3, no rate, seen twice
+PREVIOUS = D.with_(
+    extent="size", association="hybrid", k=3, min_detection_rate=0.0, min_observations=2
+)
 VARIANTS = {
     "paper": preset("paper"),
     "previous default": PREVIOUS,
@@ -57,7 +59,8 @@ VARIANTS = {
     "  box share 6": D.with_(box_share=6),
     "  box share 3": D.with_(box_share=3),
     "  no detection rate": D.with_(min_detection_rate=0.0),
-    "  detection rate 0.25": D.with_(min_detection_rate=0.25),
+    "  detection rate 0.15": D.with_(min_detection_rate=0.15),
+    "  detection rate 0.3": D.with_(min_detection_rate=0.3),
     "  near size ratio 1 (off)": D.with_(near_size_ratio=1.0),
     "  near size ratio 1.5": D.with_(near_size_ratio=1.5),
     "  near size ratio 2": D.with_(near_size_ratio=2.0),
@@ -70,6 +73,8 @@ VARIANTS = {
     "  merge duplicates": D.with_(merge_duplicates=True),
     "  one to one": D.with_(one_to_one=True),
     "  reported once seen": D.with_(min_observations=1),
+    "  reported seen twice": D.with_(min_observations=2),
+    "  reported seen 4 times": D.with_(min_observations=4),
     "  label bayes": D.with_(label_policy="bayes"),
     "  label objectness": D.with_(label_policy="objectness"),
 }

@@ -349,7 +349,7 @@ class MapFlags(OptionGroup):
             "--min-detection-rate",
             metavar="R",
             help="Report objects detected in at least this share of the frames they were "
-            "in view (paper: 0, robust: 0.15).",
+            "in view (paper: 0, robust: 0.2).",
         ),
     ] = None
     min_observations: Annotated[
@@ -357,7 +357,7 @@ class MapFlags(OptionGroup):
         _map(
             "--min-observations",
             metavar="N",
-            help="Report objects seen at least this often (paper: 1, robust: 2).",
+            help="Report objects seen at least this often (paper: 1, robust: 3).",
         ),
     ] = None
 

@@ -165,10 +165,10 @@ PRESETS: dict[str, MapParams] = {
         class_compatible=True,
         max_size_ratio=6.0,
         fuse_position=True,
-        min_observations=2,
+        min_observations=3,
         extent="points",
         k=8,
-        min_detection_rate=0.15,
+        min_detection_rate=0.2,
     ),
 }
 DEFAULT_PRESET = "robust"
