@@ -1,12 +1,14 @@
 """Why the default preset is what it is: each of its parts, measured on real and simulated data.
 
-python benchmarks/ablate_preset.py [--cases fr1-yolox,fr1-picodet,cabinet,room,kitchen]
+python benchmarks/ablate_preset.py [--cases fr1-yolox,fr1-picodet,fr1-unreg,cabinet,room,kitchen]
                                    [--seeds 2] [--cache DIR] [--variants NAME,...]
 
 Cases (each skipped, with a line saying why, when what it needs is absent):
 - fr1-yolox, fr1-picodet: the real TUM fr1/rpy desk sequence (../shared/data/tum_fr1_rpy, 345
   frames, hand-checked 3D ground truth, difficult objects don't care) turned into a ROS2 bag
   with ../shared/tools/fr1_bags.py, and the real YOLOX-Nano / PicoDet-S run on it;
+- fr1-unreg: the same bag with its depth as a separate depth camera records it (sim/depthcam.py:
+  Kinect-like K, 2.5 cm of extrinsic in /tf_static), so objtrack registers it; YOLOX-Nano;
 - cabinet: the real TUM fr3 cabinet with real YOLOX-Nano: one physical cabinet, so 1 object is
   right (no boxes; "objects" is the figure);
 - room: simulated room-loop bags (seeds x odometry drifts 0.02, 0.05 m/sqrt(s)), detections
@@ -143,6 +145,20 @@ def cases(args, tmp: Path) -> list[tuple[str, list[tuple[Path, object, object]]]
             continue
         gt = load_gt(FR1 / "gt_objects.json")
         out.append((name, [(fr1_bag(tmp), build_settings(model=str(model)), gt)]))
+    if "fr1-unreg" in wanted:
+        # The same desk as a Kinect driver records it by default: depth from the depth camera
+        # itself (its own K, 2.5 cm beside the colour camera in /tf_static), registered by
+        # objtrack, as on the unseen kitchen the issue describes.
+        if FR1.exists() and YOLOX.exists():
+            from objtrack_cli.sim.depthcam import with_depth_camera
+
+            bag = tmp / "fr1_unreg"
+            if not bag.exists():
+                with_depth_camera(fr1_bag(tmp), bag)
+            gt = load_gt(FR1 / "gt_objects.json")
+            out.append(("fr1-unreg", [(bag, build_settings(model=str(YOLOX)), gt)]))
+        else:
+            print(f"fr1-unreg: skipped, needs {FR1} and {YOLOX}")
     if "cabinet" in wanted:
         if CABINET.exists() and YOLOX.exists():
             sys.path.insert(0, str(ROOT / "tests"))
@@ -170,7 +186,7 @@ def cases(args, tmp: Path) -> list[tuple[str, list[tuple[Path, object, object]]]
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", default="fr1-yolox,fr1-picodet,cabinet,room,kitchen")
+    ap.add_argument("--cases", default="fr1-yolox,fr1-picodet,fr1-unreg,cabinet,room,kitchen")
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--gate", type=float, default=0.5)
     ap.add_argument("--cache", type=Path, default=None)
