@@ -31,19 +31,20 @@ PARTS = 32  # ... from at most this many observations
 
 
 class BoxFusion:
-    __slots__ = ("_bounds", "_center", "_hi", "_lo", "n", "share")
+    __slots__ = ("_bounds", "_center", "_hi", "_lo", "_size", "n", "share")
 
     def __init__(self, share: int = 10) -> None:
         """`share`: one face value in `share` may be an outlier and is skipped."""
         self.share = share
         self._bounds: tuple[np.ndarray, np.ndarray] | None = None  # cached until the next add
         self._center: tuple[float, float, float] | None = None
+        self._size: float | None = None
         self.n = 0
         self._lo: list[list[float]] = [[], [], []]  # ascending: smallest (most extreme) first
         self._hi: list[list[float]] = [[], [], []]  # negated, ascending: largest first
 
     def add(self, lo, hi) -> None:
-        self._bounds = self._center = None
+        self._bounds = self._center = self._size = None
         self.n += 1
         for axis in range(3):
             _push(self._lo[axis], float(lo[axis]))
@@ -51,7 +52,7 @@ class BoxFusion:
 
     def absorb(self, other: BoxFusion) -> None:
         """Merge another object's observations into this one (duplicates merged)."""
-        self._bounds = self._center = None
+        self._bounds = self._center = self._size = None
         self.n += other.n
         for axis in range(3):
             for v in other._lo[axis]:
@@ -66,6 +67,15 @@ class BoxFusion:
             hi = np.array([-faces[min(k, len(faces)) - 1] for faces in self._hi])
             self._bounds = (lo, np.maximum(hi, lo))
         return self._bounds
+
+    def size(self) -> float:
+        """`geometry.box_size` of the fused box (what class checks compare), cached."""
+        if self._size is None:
+            # geometry imports core.types, which imports this module
+            from objtrack_cli.core.geometry import box_size
+
+            self._size = box_size(*self.bounds())
+        return self._size
 
     def center(self) -> tuple[float, float, float]:
         if self._center is None:

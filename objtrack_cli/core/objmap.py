@@ -175,6 +175,7 @@ class ObjectMap:
         self.up = tuple(map(float, up if up is not None else given or (0.0, 0.0, 1.0)))
         self._rule = ASSOCIATIONS[self.params.association]
         self._policy = LABEL_POLICIES[self.params.label_policy]
+        self._bayes = self.params.label_policy == "bayes"
         self._points = self.params.extent == "points"
         # Frames in view, for the detection rate (kept only when a rate is asked for).
         self._views = ViewCounter() if self.params.min_detection_rate > 0 else None
@@ -329,6 +330,7 @@ class ObjectMap:
             else:
                 overlap3 = [(0.0, 0.0, math.inf)] * len(near)
         ext_new = _extent(obs.size)
+        obs_size: list[float] = []
         shown_3d = rule.name == "iou3d"
         best: tuple[float, int, float, float] | None = None
         candidates = []
@@ -346,7 +348,7 @@ class ObjectMap:
             if rule.gated and rule.name != "centroid":
                 gate = self._gate_extent(max(_extent(o.size), ext_new))
             same = o.class_name == det.class_name
-            ratio = 1.0 if same else self._size_ratio(o, obs)
+            ratio = 1.0 if same else self._size_ratio(o, obs, obs_size)
             since = max(obs.stamp_ns - o.last_seen_ns, 0) * 1e-9
             reach = min(p.gate, p.gap + p.drift * math.sqrt(since))
             pair = Pair(iou2, dist, gate, same, iou3, cont, gap3, ratio, reach)
@@ -404,12 +406,16 @@ class ObjectMap:
         xyz = self._index.positions
         return geo.project_boxes([xyz[o.id] for o in near], [o.size for o in near], camera)
 
-    def _size_ratio(self, o: MapObject, obs: Observation) -> float:
+    def _size_ratio(self, o: MapObject, obs: Observation, obs_size: list) -> float:
         """How different in size a stored object and an observation are: of the two largest
         sides of their 3D boxes with the points extent, else of their metric w x h. Classes
-        differing this much are not one object: a cup or a book on a table is not the table."""
+        differing this much are not one object: a cup or a book on a table is not the table.
+        `obs_size`: the observation's box size, computed on first use (a one-item list)."""
         if self._points and obs.has_box and o.geometry is not None and o.geometry.n:
-            return geo.box_size_ratio(*o.bounds(), obs.lo, obs.hi)
+            if not obs_size:
+                obs_size.append(geo.box_size(obs.lo, obs.hi))
+            a, b = o.geometry.size(), obs_size[0]
+            return max(a, b) / min(a, b)
         return size_ratio(o.size, obs.size)
 
     def _insert(
@@ -469,9 +475,9 @@ class ObjectMap:
         o.class_counts[name] = o.class_counts.get(name, 0) + 1
         if score > o.best_prob.get(name, 0.0):
             o.best_prob[name] = score
-        # Tracked for every policy: bayes decides with it, the BenchBot export reports it.
-        add = detection_log_probs(det, self.class_names)
-        o.log_other = add_log_probs(o.log_probs, o.log_other, add)
+        if self._bayes:  # the accumulated log probabilities decide bayes, nothing else
+            add = detection_log_probs(det, self.class_names)
+            o.log_other = add_log_probs(o.log_probs, o.log_other, add)
         if self._points and obs.has_box:
             if o.geometry is None:
                 o.geometry = self._fusion()

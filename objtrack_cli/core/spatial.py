@@ -21,6 +21,9 @@ from itertools import product
 Point = tuple[float, float, float]
 
 
+# Up to this many objects a query measures them all (on the TUM desk, ~40 objects: 51 us
+# through the cubes when a large box widens the search radius, 8 us measuring all)
+SMALL = 64
 _SPAN = 1 << 20  # cells per axis in a packed cell key (further out, keys alias: harmless)
 
 
@@ -115,12 +118,17 @@ class SpatialIndex:
         if k < 1:
             return []
         p = (float(p[0]), float(p[1]), float(p[2]))
+        dist = math.dist
+        if len(self._pos) <= SMALL:  # a few dozen objects: measuring all is cheaper
+            found = [(d, o) for o, q in self._pos.items() if (d := dist(p, q)) <= radius]
+            found.sort()
+            return [(oid, d) for d, oid in found[:k]]
         inv = self._inv
         x, y, z = p[0] * inv, p[1] * inv, p[2] * inv
         i, j, m = math.floor(x), math.floor(y), math.floor(z)
         octant = 4 * (x - i >= 0.5) + 2 * (y - j >= 0.5) + (z - m >= 0.5)
         home = _key(i, j, m)
-        cells, dist = self._cells, math.dist
+        cells = self._cells
         found: list[tuple[float, int]] = []
         limit = radius  # no unvisited cube can matter once its bound exceeds this
         for bound, offset in self._orders[octant]:
