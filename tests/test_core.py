@@ -129,11 +129,13 @@ def test_project_box_behind_and_outside():
     radius=st.sampled_from([math.inf, 0.5, 3.0]),
     cell=st.sampled_from([0.05, 0.5, 1.0, 4.0]),
     reach=st.integers(1, 4),
+    small=st.sampled_from([0, 64]),
 )
-def test_spatial_index_matches_brute_force(pts, q, k, radius, cell, reach):
+def test_spatial_index_matches_brute_force(pts, q, k, radius, cell, reach, small):
     """Inserts, moves and removes, then queries: answers must equal a brute-force search,
-    whatever the cell size (tiny cells send most queries past the cubes they visit)."""
-    idx = SpatialIndex(cell, reach)
+    whatever the cell size (tiny cells send most queries past the cubes they visit), through
+    the cubes and through the small maps' measure-all path."""
+    idx = SpatialIndex(cell, reach, small)
     P = np.array(pts, dtype=float)
     alive = np.ones(len(P), dtype=bool)
     for i, p in enumerate(P):

@@ -58,10 +58,12 @@ def _orders(reach: int) -> list[list[tuple[float, int]]]:
 class SpatialIndex:
     """Object positions by id; exact k-nearest queries while objects are added, moved, removed."""
 
-    def __init__(self, cell: float = 1.0, reach: int = 4) -> None:
+    def __init__(self, cell: float = 1.0, reach: int = 4, small: int = SMALL) -> None:
+        """`small`: up to this many objects, queries measure every object."""
         if not cell > 0:
             raise ValueError("cell must be > 0")
         self._inv = 1.0 / cell
+        self._small = small
         self._pos: dict[int, Point] = {}
         self._key: dict[int, int] = {}
         self._cells: dict[int, dict[int, Point]] = {}
@@ -119,7 +121,7 @@ class SpatialIndex:
             return []
         p = (float(p[0]), float(p[1]), float(p[2]))
         dist = math.dist
-        if len(self._pos) <= SMALL:  # a few dozen objects: measuring all is cheaper
+        if len(self._pos) <= self._small:  # a few dozen objects: measuring all is cheaper
             found = [(d, o) for o, q in self._pos.items() if (d := dist(p, q)) <= radius]
             found.sort()
             return [(oid, d) for d, oid in found[:k]]
