@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import traceback
 from pathlib import Path
 from typing import Annotated
@@ -11,6 +10,7 @@ from typing import Annotated
 import typer
 
 from objtrack_cli.cli.app import command, debug_of
+from objtrack_cli.cli.batch import failed_result, run_batch
 from objtrack_cli.cli.options import (
     DetectorFlags,
     ExecutorFlags,
@@ -21,7 +21,7 @@ from objtrack_cli.cli.options import (
     option,
     settings_from,
 )
-from objtrack_cli.cli.progress import BagsBar, ProgressBar
+from objtrack_cli.cli.progress import ProgressBar
 from objtrack_cli.errors import ConfigError
 
 
@@ -57,8 +57,6 @@ def detect(
     execution: ExecutorFlags,
 ) -> None:
     """Run a detector once and save its detections, so that `run` and `compare` can reuse them."""
-    from objtrack_cli.cli.run import failed_result, tally, worst
-    from objtrack_cli.executors import SerialExecutor, each, executor_for
     from objtrack_cli.remote import bag_stem, join
 
     if detector.model is None:
@@ -74,43 +72,30 @@ def detect(
             names = [f"{i:02d}_{n}" for i, n in enumerate(names)]
         targets = [join(output, f"{n}.jsonl") for n in names]
     work = list(zip(bags, targets, strict=True))
-    results: list[dict] = []
-
-    def report(i: int, result: dict) -> None:
-        results.append(result)
-        if json_out:
-            typer.echo(json.dumps(result, sort_keys=True))
-        if not result["ok"] or not (quiet or json_out):
-            where = f"bag {i}/{len(work)}: " if len(work) > 1 else ""
-            typer.echo(_line(result, where), err=True)
 
     def here(i: int, given: str, target) -> dict:
         return detect_one(given, target, settings, force, debug, quiet or json_out, detector)
 
-    with executor_for(
-        execution.options(jobs, settings, debug), len(work), [t for _, t in work]
-    ) as ex:
-        if isinstance(ex, SerialExecutor):
-            for i, result in each(ex, here, [(i, *w) for i, w in enumerate(work)]):
-                report(i + 1, result)
-        else:
-            cwd = os.getcwd()  # a Ray worker may run in another folder, on another machine
-            items = [
-                (given, target, settings, force, debug, True, detector, cwd)
-                for given, target in work
-            ]
-            with BagsBar(quiet or json_out, f"detect on {ex.kind}", len(work)) as bar:
-                lost = lambda i, err: failed_result(*work[i], err)  # noqa: E731
-                for i, result in each(
-                    ex, detect_one, items, detector=True, lost=lost, window=ex.window
-                ):
-                    report(i + 1, result)
-                    bar.advance(result["ok"])
-    if len(work) > 1 and not quiet:
-        typer.echo(tally(results), err=True)
-    code = worst(results, strict=False)
-    if code:
-        raise typer.Exit(code)
+    run_batch(
+        work,
+        execution.options(jobs, settings, debug),
+        verb="detect",
+        here=here,
+        remote=detect_one,
+        remote_args=lambda given, target, cwd: (
+            given,
+            target,
+            settings,
+            force,
+            debug,
+            True,
+            detector,
+            cwd,
+        ),
+        line=_line,
+        json_out=json_out,
+        quiet=quiet,
+    )
 
 
 def detect_one(
@@ -130,8 +115,6 @@ def detect_one(
     except Exception as err:  # one bag's failure, bug or not, must not stop the others
         if debug:
             traceback.print_exc()
-        from objtrack_cli.cli.run import failed_result
-
         return failed_result(given, output, err)
     return {**done, "bag": given, "out": str(output), "ok": True, "exit_code": 0, "error": None}
 
@@ -177,10 +160,6 @@ def _detect(bag: Path, output: Path, force: bool, quiet: bool, detector, setting
 
 
 def _line(result: dict, where: str) -> str:
-    from objtrack_cli.cli.app import format_error
-
-    if not result["ok"]:
-        return format_error(result["error"], result.get("internal_error", False), where)
     name = Path(str(result["bag"])).name
     return (
         f"{where}{name}: {result['frames']} frames ({result['frames_dropped']} dropped), "

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import os
 import traceback
 from pathlib import Path
 from typing import Annotated
@@ -14,11 +12,8 @@ from objtrack_cli.cli.app import (
     EXIT_DROPPED,
     command,
     debug_of,
-    error_message,
-    exit_code_of,
-    format_error,
-    is_bug,
 )
+from objtrack_cli.cli.batch import failed_result, run_batch
 from objtrack_cli.cli.options import (
     Config,
     DetectorFlags,
@@ -32,7 +27,7 @@ from objtrack_cli.cli.options import (
     option,
     settings_from,
 )
-from objtrack_cli.cli.progress import BagsBar, ProgressBar
+from objtrack_cli.cli.progress import ProgressBar
 from objtrack_cli.errors import ConfigError
 
 EXPORTS = ("benchbot",)
@@ -125,18 +120,6 @@ def run(
     )
     work = list(zip(bags, out_dirs(bags, out), strict=True))
     debug = debug_of(ctx)
-    execute = execution.options(jobs, settings, debug)
-    results: list[dict] = []
-
-    def report(i: int, result: dict) -> None:
-        results.append(result)
-        if json_out:
-            typer.echo(json.dumps(result, sort_keys=True))
-        # Errors always reach stderr as their one line; -q silences only the summaries.
-        if not result["ok"] or not (quiet or json_out):
-            typer.echo(result_line(result, i, len(work)), err=True)
-
-    from objtrack_cli.executors import SerialExecutor, each, executor_for
 
     def here(i: int, given: str, target) -> dict:
         """A bag run in this process, with its progress bar over frames."""
@@ -145,28 +128,18 @@ def run(
         with ProgressBar(quiet or json_out, what, "objects") as tick:
             return run_one(given, target, settings, outputs, debug, tick)
 
-    def lost(i: int, err: Exception) -> dict:
-        return failed_result(work[i][0], work[i][1], err)
-
-    with executor_for(execute, len(work), [t for _, t in work]) as ex:
-        if isinstance(ex, SerialExecutor):
-            items = [(i, given, target) for i, (given, target) in enumerate(work)]
-            for i, result in each(ex, here, items):
-                report(i + 1, result)
-        else:
-            cwd = os.getcwd()  # a Ray worker may run in another folder, on another machine
-            items = [(given, target, settings, outputs, debug, None, cwd) for given, target in work]
-            with BagsBar(quiet or json_out, f"run on {ex.kind}", len(work)) as bar:
-                for i, result in each(
-                    ex, run_one, items, detector=True, lost=lost, window=ex.window
-                ):
-                    report(i + 1, result)
-                    bar.advance(result["ok"])
-    if len(work) > 1 and not quiet:
-        typer.echo(tally(results), err=True)
-    code = worst(results, strict)
-    if code:
-        raise typer.Exit(code)
+    run_batch(
+        work,
+        execution.options(jobs, settings, debug),
+        verb="run",
+        here=here,
+        remote=run_one,
+        remote_args=lambda given, target, cwd: (given, target, settings, outputs, debug, None, cwd),
+        line=_summary,
+        json_out=json_out,
+        quiet=quiet,
+        strict=strict,
+    )
 
 
 def run_one(given: str, out, settings, outputs, debug: bool, tick=None, cwd=None) -> dict:
@@ -193,44 +166,10 @@ def run_one(given: str, out, settings, outputs, debug: bool, tick=None, cwd=None
     return {**summary, "bag": given, "ok": True, "exit_code": 0, "error": None}
 
 
-def failed_result(given: str, out, err: BaseException) -> dict:
-    """The JSON line of a bag that failed: its exit code and one-line message."""
-    return {
-        "bag": given,
-        "ok": False,
-        "exit_code": exit_code_of(err),
-        "error": error_message(err),
-        "internal_error": is_bug(err),
-        "out": str(out),
-    }
-
-
-def result_line(result: dict, i: int, n: int) -> str:
+def _summary(result: dict, where: str) -> str:
     from objtrack_cli.pipeline import summary_line
 
-    where = f"bag {i}/{n}: " if n > 1 else ""
-    if result["ok"]:
-        return summary_line(result, prefix=where)
-    return format_error(result["error"], result.get("internal_error", False), where)
-
-
-def worst(results: list[dict], strict: bool) -> int:
-    """A failed bag's code (the highest when several failed), else 10 for drops with --strict."""
-    failed = [r["exit_code"] for r in results if not r["ok"]]
-    if failed:
-        return max(failed)
-    if strict and any(r.get("frames_dropped") for r in results):
-        return EXIT_DROPPED
-    return 0
-
-
-def tally(results: list[dict]) -> str:
-    ok = [r for r in results if r["ok"]]
-    failed = [r for r in results if not r["ok"]]
-    line = f"{len(results)} bags: {len(ok)} done, {len(failed)} failed"
-    if failed:
-        line += " (" + ", ".join(f"{r['bag']}: exit {r['exit_code']}" for r in failed) + ")"
-    return line
+    return summary_line(result, prefix=where)
 
 
 def out_dirs(bags: list[str], out: str | None) -> list[Path | str]:
