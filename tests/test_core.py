@@ -161,6 +161,45 @@ def test_spatial_index_matches_brute_force(pts, q, k, radius, cell, reach, small
     assert len(idx) == int(alive.sum())
 
 
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), spread=st.sampled_from([5.0, 40.0, 1e6]))
+def test_view_count_of_a_large_map_checks_only_the_cubes_in_view(seed, spread):
+    """The cubes a large map files its objects under lose no object a camera sees: the same
+    ids as checking every object, with moved and removed objects and with occluding depth."""
+    from objtrack_cli.core import visibility
+
+    rng = np.random.default_rng(seed)
+    views = visibility.ViewCounter()
+    pts = rng.uniform(-spread, spread, (600, 3))
+    for i, p in enumerate(pts):
+        views.set(i, p, float(rng.uniform(0.05, 2.0)))
+    for i in range(0, len(pts), 5):
+        views.set(i, pts[i] + rng.normal(0, 6, 3), 0.4)
+    for i in range(1, len(pts), 9):
+        views.remove(i)
+    K = np.array([[400.0, 0, 100], [0, 380.0, 200], [0, 0, 1]])  # off-centre, not square
+    for _ in range(10):
+        R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        T = np.eye(4)
+        T[:3, :3] = R * np.sign(np.linalg.det(R))
+        T[:3, 3] = rng.uniform(-spread, spread, 3) * 0.5
+        cam = Camera(K, 320, 240, T)
+        # and objects the camera sees at the edge of what it can: image corners, far away
+        px = rng.uniform(0, 1, (40, 2)) ** 0.2 * np.where(rng.uniform(size=(40, 2)) < 0.5, -1, 1)
+        uv = np.column_stack([160 + 160 * px[:, 0], 120 + 120 * px[:, 1]]).clip(0, [319.9, 239.9])
+        z = rng.uniform(8.0, 10.0, 40)
+        cam_pts = np.column_stack([(uv[:, 0] - 100) / 400 * z, (uv[:, 1] - 200) / 380 * z, z])
+        for j, q in enumerate(cam_pts @ T[:3, :3].T + T[:3, 3]):
+            views.set(10_000 + 100 * len(pts) + j, q, 1.0)
+        depth = rng.uniform(0.2, 12, (24, 32)) if rng.uniform() < 0.5 else None
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(visibility, "ALL_UP_TO", 10**9)
+            every = views.in_view(cam, depth, 10.0)
+            mp.setattr(visibility, "ALL_UP_TO", 0)
+            culled = views.in_view(cam, depth, 10.0)
+        assert sorted(culled.tolist()) == sorted(every.tolist())
+
+
 def test_spatial_index_refuses_a_bad_cell():
     with pytest.raises(ValueError):
         SpatialIndex(0.0)

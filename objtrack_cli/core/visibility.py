@@ -7,17 +7,26 @@ the two far better than a count of detections alone (a real object seen in 300 f
 detected in 100 is as sure as one seen in 10 and detected in 5; a thing seen in 300 and
 detected in 8 is not).
 
-One frame's check is vectorised over all objects (their centres and sizes are kept in arrays
-by slot), so it costs a few numpy operations per frame whatever the map's size.
+One frame's check is vectorised (centres and sizes are kept in arrays by slot). In a large map
+only the objects filed in the cubes of side BLOCK that the camera can see into are checked: a
+building of 100k objects costs what a room does instead of 1.5 ms a frame. Both paths apply the
+same per-object arithmetic, so they give the same answer.
 """
 
 from __future__ import annotations
+
+import math
+from itertools import chain
 
 import numpy as np
 
 from objtrack_cli.core.types import Camera
 
 MIN_PIXELS = 12.0  # an object smaller than this in the image is not expected to be detected
+BLOCK = 4.0  # metres: the cubes a large map files its objects under
+ALL_UP_TO = 4096  # objects: up to this many, every object is checked (cheaper than the cubes)
+_SPAN = 1 << 21  # a packed cube key: (i * _SPAN + j) * _SPAN + m, within int64 ...
+_LIMIT = (1 << 20) - 1  # ... for cube indices clipped to +-_LIMIT (4,000 km: nothing is lost)
 
 
 class ViewCounter:
@@ -30,6 +39,9 @@ class ViewCounter:
         self._slot: dict[int, int] = {}
         self._free: list[int] = []
         self._top = 0
+        self._block_of: dict[int, int] = {}  # slot -> cube key
+        self._blocks: dict[int, set[int]] = {}  # cube key -> slots
+        self._offsets: dict[int, np.ndarray] = {}  # reach in cubes -> cube offsets within it
 
     def set(self, oid: int, xyz, size: float) -> None:
         slot = self._slot.get(oid)
@@ -44,12 +56,26 @@ class ViewCounter:
             self._oid[slot] = oid
         self._xyz[slot] = xyz
         self._size[slot] = size
+        key = _key(*(math.floor(float(c) / BLOCK) for c in xyz))
+        old = self._block_of.get(slot)
+        if old != key:
+            if old is not None:
+                self._unfile(old, slot)
+            self._block_of[slot] = key
+            self._blocks.setdefault(key, set()).add(slot)
 
     def remove(self, oid: int) -> None:
         slot = self._slot.pop(oid, None)
         if slot is not None:
             self._oid[slot] = -1
             self._free.append(slot)
+            self._unfile(self._block_of.pop(slot), slot)
+
+    def _unfile(self, key: int, slot: int) -> None:
+        block = self._blocks[key]
+        block.discard(slot)
+        if not block:
+            del self._blocks[key]
 
     def _grow(self) -> None:
         n = len(self._oid) * 2
@@ -69,15 +95,21 @@ class ViewCounter:
         if not n:
             return np.zeros(0, dtype=np.int64)
         T = camera.T_world_cam
-        d = self._xyz[:n] - T[:3, 3]
-        # Depth first, over all objects; the projection only for those in range (in a large
-        # map a few percent: 10k objects, 164 -> 50 us a frame).
-        z_all = d @ T[:3, 2]
-        idx = np.nonzero((self._oid[:n] >= 0) & (z_all > 0.1) & (z_all <= max_depth))[0]
-        z = z_all[idx]
-        pc = d[idx] @ T[:3, :2]
-        u = camera.K[0, 0] * pc[:, 0] / z + camera.K[0, 2]
-        v = camera.K[1, 1] * pc[:, 1] / z + camera.K[1, 2]
+        if len(self._slot) <= ALL_UP_TO:
+            idx = np.nonzero(self._oid[:n] >= 0)[0]
+        else:
+            idx = self._near(camera, max_depth)
+        # Depth first; the projection only for those in range. Written per column (not a
+        # matrix product) so that an object's figures do not depend on which others are checked.
+        R = T[:3, :3]
+        d = self._xyz[idx] - T[:3, 3]
+        z = d[:, 0] * R[0, 2] + d[:, 1] * R[1, 2] + d[:, 2] * R[2, 2]
+        near = (z > 0.1) & (z <= max_depth)
+        idx, d, z = idx[near], d[near], z[near]
+        x = d[:, 0] * R[0, 0] + d[:, 1] * R[1, 0] + d[:, 2] * R[2, 0]
+        y = d[:, 0] * R[0, 1] + d[:, 1] * R[1, 1] + d[:, 2] * R[2, 1]
+        u = camera.K[0, 0] * x / z + camera.K[0, 2]
+        v = camera.K[1, 1] * y / z + camera.K[1, 2]
         ok = (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
         ok &= self._size[idx] * camera.K[0, 0] / z >= MIN_PIXELS
         idx, z, u, v = idx[ok], z[ok], u[ok], v[ok]
@@ -91,3 +123,36 @@ class ViewCounter:
                 hidden = np.isfinite(seen) & (seen > 0) & (seen < z - margin)
             idx = idx[~hidden]
         return self._oid[idx]
+
+    def _near(self, camera: Camera, max_depth: float) -> np.ndarray:
+        """Slots (ascending) of the objects filed in cubes the camera can see into: within the
+        farthest distance a point at depth `max_depth` inside the image can lie, in front."""
+        K, T = camera.K, camera.T_world_cam
+        tx = max(K[0, 2], camera.width - K[0, 2]) / K[0, 0]
+        ty = max(K[1, 2], camera.height - K[1, 2]) / K[1, 1]
+        half = BLOCK * math.sqrt(3) / 2  # a cube's centre to its corners
+        limit = max_depth * math.sqrt(1 + tx * tx + ty * ty) + half
+        reach = math.ceil(limit / BLOCK) + 1
+        offsets = self._offsets.get(reach)
+        if offsets is None:
+            r = np.arange(-reach, reach + 1)
+            offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+            self._offsets[reach] = offsets
+        eye = T[:3, 3]
+        home = np.floor(eye / BLOCK).astype(np.int64)
+        cubes = home + offsets
+        rel = (cubes + 0.5) * BLOCK - eye  # cube centres from the camera
+        keep = (np.einsum("ij,ij->i", rel, rel) <= limit * limit) & (rel @ T[:3, 2] >= -half)
+        c = np.clip(cubes[keep], -_LIMIT, _LIMIT)
+        keys = ((c[:, 0] * _SPAN + c[:, 1]) * _SPAN + c[:, 2]).tolist()
+        blocks = self._blocks
+        found = (blocks.get(k) for k in keys)
+        slots = np.fromiter(chain.from_iterable(b for b in found if b), dtype=np.int64)
+        slots.sort()
+        return slots
+
+
+def _key(i: int, j: int, m: int) -> int:
+    """One int per cube, as `_near` computes them in int64 (cubes beyond _LIMIT share a key)."""
+    i, j, m = (max(-_LIMIT, min(_LIMIT, v)) for v in (i, j, m))
+    return (i * _SPAN + j) * _SPAN + m
