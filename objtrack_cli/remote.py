@@ -119,7 +119,11 @@ def local_input(given: str | Path, cwd: str | None = None) -> Iterator[Path]:
 
 @contextlib.contextmanager
 def local_output(
-    target: str | Path, force: bool, kind: str = "dir", cwd: str | None = None
+    target: str | Path,
+    force: bool,
+    kind: str = "dir",
+    cwd: str | None = None,
+    owned=None,
 ) -> Iterator[Path]:
     """Where to write the output `target`: a plain path as is (relative to `cwd` when given;
     io/outdir.atomic_output does the rest), a URL as a local path in a temporary folder whose
@@ -134,7 +138,7 @@ def local_output(
     path = path.rstrip("/")
     if "/" not in path:  # a bucket itself: an output is a folder inside one
         raise OutputError(f"{target}: name a folder inside it for the output (-o {target}/out)")
-    _check_remote(fs, path, str(target), force, kind)
+    _check_remote(fs, path, str(target), force, kind, owned)
     scratch = _scratch("stage")
     try:
         local = scratch / url_name(str(target))
@@ -144,7 +148,7 @@ def local_output(
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def _check_remote(fs, path: str, shown: str, force: bool, kind: str) -> None:
+def _check_remote(fs, path: str, shown: str, force: bool, kind: str, owned=None) -> None:
     try:
         exists = fs.exists(path)
     except OSError as err:
@@ -160,6 +164,11 @@ def _check_remote(fs, path: str, shown: str, force: bool, kind: str) -> None:
         )
     if kind == "file" and fs.isdir(path):
         raise OutputError(f"{shown} is a folder; give a file name for the output")
+    if kind == "file":
+        from objtrack_cli.io.outdir import check_owned
+
+        with fs.open(path, "rb") as f:
+            check_owned(f, owned, shown)
 
 
 # ---------------------------------------------------------------- what killed runs left

@@ -180,3 +180,54 @@ def test_a_full_disk_while_writing_is_an_output_error(tmp_path, code):
     # Reading an input is not: that error goes on as it was raised.
     with pytest.raises(FileNotFoundError), atomic_output(out, False):
         (tmp_path.parent / "no-such-input").read_bytes()
+
+
+def test_force_replaces_only_files_objtrack_wrote(tmp_path, monkeypatch):
+    """A file output (detect's JSONL, simulate's bag and sidecar) is replaced with --force only
+    when its content says objtrack wrote it; any other file stays byte for byte."""
+    from objtrack_cli.io.recorded import is_detections_file
+
+    monkeypatch.chdir(tmp_path)
+    model = tmp_path / "model.onnx"
+    model.write_bytes(b"not a model")
+    (tmp_path / "dd").mkdir()
+    foreign = {
+        tmp_path / "notes.txt": "the user's own notes\n",
+        tmp_path / "other.jsonl": '{"frame": 1, "boxes": []}\n',
+        tmp_path / "dd" / "room_loop.jsonl": "mine\n",
+    }
+    for path, text in foreign.items():
+        path.write_text(text)
+    for target in (tmp_path / "notes.txt", tmp_path / "other.jsonl"):
+        fails(["detect", SAMPLE, "-m", model, "-o", target, "--force", "-q"], 6, "not written")
+    twin = tmp_path / "twin" / "room_twin"
+    shutil.copytree(SAMPLE, twin)
+    res = CliRunner().invoke(
+        app, ["detect", str(SAMPLE), str(twin), "-m", str(model), "-o", "dd", "--force", "-q"]
+    )
+    assert res.exit_code == 6 and "not written by objtrack" in res.output, res.output
+    for path, text in foreign.items():
+        assert path.read_text() == text
+    # what detect writes (and an empty file) it may replace
+    ours = tmp_path / "dets.jsonl"
+    for before in ('{"stamp_ns": 1, "detections": []}\n', ""):
+        ours.write_text(before)
+        with atomic_output(ours, True, kind="file", owned=is_detections_file) as tmp:
+            tmp.write_text('{"stamp_ns": 2, "detections": []}\n')
+        assert ours.read_text() == '{"stamp_ns": 2, "detections": []}\n'
+
+
+def test_simulate_force_replaces_only_what_it_simulated(tmp_path, monkeypatch):
+    pytest.importorskip("pybullet")
+    monkeypatch.chdir(tmp_path)
+    small = ["--width", "64", "--height", "48", "--duration", "1", "-q", "--force"]
+    (tmp_path / "s.gt.json").write_text('{"objects": []}\n')
+    fails(["simulate", "s", *small], 6, "s.gt.json was not written by objtrack")
+    (tmp_path / "r.bag").write_bytes(b"#ROSBAG V2.0\nsomeone's recording")
+    fails(["simulate", "r.bag", "--format", "ros1", *small], 6, "r.bag was not written")
+    assert (tmp_path / "r.bag").read_bytes() == b"#ROSBAG V2.0\nsomeone's recording"
+    assert (tmp_path / "s.gt.json").read_text() == '{"objects": []}\n'
+    (tmp_path / "r.bag").unlink()
+    for _ in range(2):  # its own bag and sidecar it replaces
+        res = CliRunner().invoke(app, ["simulate", "r.bag", "--format", "ros1", *small])
+        assert res.exit_code == 0, res.output

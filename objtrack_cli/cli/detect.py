@@ -104,11 +104,12 @@ def detect_one(
     """One bag's detections into `output` (here or on a worker; relative paths from `cwd`;
     a URL copied here, or uploaded after): what it did, or what went wrong; never raises for
     one bag's failure."""
+    from objtrack_cli.io.recorded import is_detections_file
     from objtrack_cli.remote import local_input, local_output
 
     try:
         with (
-            local_output(output, force, kind="file", cwd=cwd) as target,
+            local_output(output, force, kind="file", cwd=cwd, owned=is_detections_file) as target,
             local_input(given, cwd) as bag,
         ):
             done = _detect(bag, target, force, quiet, detector, settings)
@@ -124,12 +125,12 @@ def _detect(bag: Path, output: Path, force: bool, quiet: bool, detector, setting
     from contextlib import closing
 
     from objtrack_cli.io.outdir import atomic_output
-    from objtrack_cli.io.recorded import detection_to_json
+    from objtrack_cli.io.recorded import detection_to_json, is_detections_file
     from objtrack_cli.pipeline import frames_with_detections, opened
 
     inputs = [bag, detector.model, detector.labels]
     with (
-        atomic_output(output, force, inputs, kind="file") as tmp,
+        atomic_output(output, force, inputs, kind="file", owned=is_detections_file) as tmp,
         opened(bag, settings) as (_, src, dets),
     ):
         n = 0

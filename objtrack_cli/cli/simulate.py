@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
@@ -194,8 +195,10 @@ def simulate(
     # The bag and its sidecar: each written beside its place and renamed in when complete
     # (the bag first: a bag without its sidecar is still a bag).
     with (
-        atomic_output(gt_path, force, inputs, kind="file") as gt_tmp,
-        atomic_output(out, force, inputs, kind=kind, marker=marker) as bag_tmp,
+        atomic_output(gt_path, force, inputs, kind="file", owned=_simulated_gt) as gt_tmp,
+        atomic_output(
+            out, force, inputs, kind=kind, marker=marker, owned=_simulated_ros1
+        ) as bag_tmp,
         ProgressBar(quiet, "render") as tick,
     ):
         # rosbags' Writer makes a ROS2 bag folder itself and names its files after it: it
@@ -212,3 +215,20 @@ def simulate(
             f"ground truth in {gt_path}",
             err=True,
         )
+
+
+def _simulated_gt(f) -> bool:
+    """A ground-truth sidecar objtrack simulated (what --force may replace)."""
+    gt = json.load(f)
+    return isinstance(gt, dict) and str(gt.get("written_by", "")).startswith("objtrack")
+
+
+def _simulated_ros1(f) -> bool:
+    """A ROS1 bag objtrack simulated: it carries the /ground_truth topic simulate writes."""
+    from rosbags.rosbag1 import Reader, ReaderError
+
+    try:
+        with Reader(Path(f.name)) as bag:
+            return any(c.topic == "/ground_truth" for c in bag.connections)
+    except ReaderError:
+        return False

@@ -4,7 +4,9 @@ Every command that writes (run, detect, compare, simulate) goes through `atomic_
 - results are written into a temporary sibling and renamed into place only when the command
   succeeded, so a failed or interrupted run leaves the previous results or nothing;
 - an existing output is replaced only with `--force`, and then only when objtrack wrote it
-  (a folder holding the `.objtrack` marker, or the `run.json` of an older objtrack);
+  (a folder holding the `.objtrack` marker, or the `run.json` of an older objtrack; a file
+  whose content the writing command recognises as its own: a detections JSONL, a simulated
+  bag, a ground-truth sidecar);
 - never, with or without `--force`, an input of the command, a folder that holds an input,
   a folder inside an input bag, the current folder or one above it, the home folder or `/`;
 - temporaries left by a killed run (SIGKILL, power loss) of the same output are removed by
@@ -20,8 +22,9 @@ import os
 import shutil
 import socket
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
+from typing import BinaryIO
 
 from objtrack_cli.errors import OutputError
 
@@ -118,7 +121,23 @@ def clean_stale(parent: Path, name: str) -> list[Path]:
     return removed
 
 
-def _check_replace(out: Path, force: bool, kind: str) -> None:
+Owned = Callable[[BinaryIO], bool]  # does this existing file's content say objtrack wrote it?
+
+
+def check_owned(read: BinaryIO, owned: Owned | None, shown: str) -> None:
+    """Refuse to replace a file whose content does not say objtrack wrote it (`owned`)."""
+    try:
+        ok = owned is not None and owned(read)
+    except (OSError, ValueError, UnicodeDecodeError):
+        ok = False
+    if not ok:
+        raise OutputError(
+            f"{shown} was not written by objtrack; --force replaces only objtrack's own "
+            "output files: move it away or choose another output"
+        )
+
+
+def _check_replace(out: Path, force: bool, kind: str, owned: Owned | None = None) -> None:
     if not (out.exists() or out.is_symlink()):
         return
     if not force:
@@ -137,6 +156,12 @@ def _check_replace(out: Path, force: bool, kind: str) -> None:
             )
     elif out.is_dir():
         raise OutputError(f"{out} is a folder; give a file name for the output")
+    else:
+        try:
+            with out.open("rb") as f:
+                check_owned(f, owned, str(out))
+        except PermissionError as err:
+            raise OutputError(f"cannot read {out} to check who wrote it: {err.strerror}") from err
 
 
 @contextlib.contextmanager
@@ -146,12 +171,14 @@ def atomic_output(
     inputs: Iterable[Path] = (),
     kind: str = "dir",
     marker: dict | None = None,
+    owned: Owned | None = None,
 ) -> Iterator[Path]:
     """Yield a temporary path beside `out` (a folder for kind "dir", a file path for "file");
-    on success it replaces `out`, on any failure it is removed and `out` is untouched."""
+    on success it replaces `out`, on any failure it is removed and `out` is untouched.
+    `--force` replaces a folder holding objtrack's marker, or a file `owned` recognises."""
     out = Path(out)
     target = check_target(out, inputs)
-    _check_replace(out, force, kind)
+    _check_replace(out, force, kind, owned)
     parent, name = target.parent, target.name
     try:
         parent.mkdir(parents=True, exist_ok=True)

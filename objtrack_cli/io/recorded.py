@@ -320,3 +320,14 @@ def from_jsonl(path: str | Path, labels: list[str] | None = None) -> RecordedDet
         return got[1] if got else []
 
     return RecordedDetections(stamps, starts, lengths, read, f"file {path}", problems)
+
+
+def is_detections_file(f) -> bool:
+    """Whether a file (binary, open) is a detections JSON Lines file as `objtrack detect` writes
+    it: empty, or its first line an object with `stamp_ns` and `detections`. What --force may
+    replace where a detections file is written."""
+    first = f.readline(1 << 20)
+    if not first.strip():
+        return not f.read(1)
+    row = json.loads(first.decode("utf-8-sig"))
+    return isinstance(row, dict) and "stamp_ns" in row and "detections" in row

@@ -469,6 +469,7 @@ def _render_and_write(
             if progress:
                 progress(k + 1, n_img)
     gt = {
+        "written_by": "objtrack simulate",
         "world_frame": "odom",
         "note": "world = odom at t0; odometry drifts from it when noise is on",
         "scenario": opts.scenario,
