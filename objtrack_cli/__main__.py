@@ -1,3 +1,3 @@
-from objtrack_cli.cli import main
+from objtrack_cli.entry import main
 
 main()

@@ -21,7 +21,7 @@ from typing import TypeVar
 
 import numpy as np
 
-from objtrack_cli import __version__
+from objtrack_cli import __version__, interrupts
 from objtrack_cli.config import DetectionOptions, RunSettings
 from objtrack_cli.core.objmap import ObjectMap, lift_detections
 from objtrack_cli.core.params import MapParams, parse_up
@@ -310,6 +310,7 @@ def frames_with_detections(
             t2 = time.perf_counter()
             timing["read_s"] += t1 - t0
             timing["detect_s"] += t2 - t1
+            interrupts.check()  # a Ctrl-C a finalizer swallowed still stops the run here
             yield frame, got
 
 

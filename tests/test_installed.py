@@ -17,7 +17,7 @@ from importlib import metadata
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, objtrack, objtrack_command
+from conftest import ROOT, YOLOX, objtrack, objtrack_command
 
 SAMPLE = ROOT / "sample_data" / "room_loop"
 COMMANDS = ("info", "detect", "run", "compare", "eval", "simulate")
@@ -203,6 +203,35 @@ def test_simulate_that_fails_or_is_interrupted_leaves_nothing(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["model.onnx"]
+
+
+@pytest.mark.skipif(not YOLOX.exists(), reason=f"needs the real detector {YOLOX}")
+@pytest.mark.parametrize("delay", [0.1, 0.3, 0.8, 1.5])
+def test_ctrl_c_at_any_moment_is_exit_130_without_a_traceback(tmp_path, delay):
+    """While importing, while the detector loads in its thread, or while frames run: exit 130,
+    one line, the previous output as it was, no temporary left, and the process gone at once
+    (a thread loading the model once kept an interrupted run alive on the import lock)."""
+    out = tmp_path / "out"
+    done = objtrack("run", SAMPLE, "-o", out, "-q", "--no-plot", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    proc = subprocess.Popen(
+        [*objtrack_command(), "run", str(SAMPLE), "-m", str(YOLOX), "-o", str(out), "--force"],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    if proc.returncode == 0:  # finished before the signal came (a fast machine)
+        return
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err and len(err.splitlines()) <= 2, err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
 # ---------------------------------------------------------------- bags without definitions

@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import inspect
 import signal
+import sys
 import traceback
 from collections.abc import Callable
 from typing import Annotated
@@ -17,7 +18,7 @@ from typing import Annotated
 import typer
 from typer.core import TyperCommand, TyperGroup
 
-from objtrack_cli import __version__
+from objtrack_cli import __version__, interrupts
 from objtrack_cli.cli.options import expand_groups
 from objtrack_cli.errors import ObjtrackError
 
@@ -108,10 +109,13 @@ def exit_code_of(err: BaseException) -> int:
 def guarded(body: Callable[[], object], debug: bool) -> object:
     """Run a command body: user errors as one line, bugs as one line (tracebacks with --debug)."""
     try:
-        return body()
+        done = body()
+        interrupts.check()  # one that landed where Python swallowed it
+        return done
     except (typer.Exit, typer.Abort):
         raise
     except KeyboardInterrupt:
+        interrupts.announced = True
         typer.echo("objtrack: interrupted; no partial results were left", err=True)
         raise typer.Exit(EXIT_INTERRUPTED) from None
     except Exception as err:  # the edge: every error ends here as one line and an exit code
@@ -174,8 +178,15 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
-def _sigterm(_signum, _frame):
+def _interrupt(_signum, _frame):
+    interrupts.request()
     raise KeyboardInterrupt
+
+
+def _unraisable(info) -> None:
+    """A Ctrl-C that landed in a finalizer: recorded (interrupts), not printed as a traceback."""
+    if not isinstance(info.exc_value, KeyboardInterrupt):
+        sys.__unraisablehook__(info)
 
 
 @app.callback()
@@ -194,7 +205,10 @@ def _root(
     ] = False,
 ) -> None:
     ctx.ensure_object(dict)["debug"] = debug
-    signal.signal(signal.SIGTERM, _sigterm)
+    interrupts.requested = False  # a command of its own (tests run many in one process)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, _interrupt)
+    sys.unraisablehook = _unraisable
 
 
 def main() -> None:

@@ -1,0 +1,42 @@
+"""The `objtrack` command: the CLI, and what a Ctrl-C or SIGTERM means at any moment of it.
+
+This module imports nothing heavy, so that a Ctrl-C while the CLI is still importing is an
+interrupt (exit 130), not a traceback. Once a command has handled an interrupt (its partial
+output removed, its message printed) the process ends at once (`os._exit`): a normal
+interpreter shutdown waits for every non-daemon thread, and a thread that was loading the
+detector when the interrupt came may wait for ever on the import lock the interrupt left taken,
+or abort in onnxruntime's teardown ("terminate called without an active exception").
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+
+EXIT_INTERRUPTED = 130
+
+
+def main() -> None:
+    try:
+        from objtrack_cli.cli import main as cli
+
+        cli()
+    except SystemExit as done:
+        if done.code == EXIT_INTERRUPTED:
+            from objtrack_cli import interrupts
+
+            # Typer ends a Ctrl-C during its own parsing with 130 and no word
+            _leave(None if interrupts.announced else "objtrack: interrupted")
+        raise
+    except KeyboardInterrupt:  # outside a command body: while importing or parsing
+        _leave("objtrack: interrupted")
+
+
+def _leave(message: str | None) -> None:
+    if message:
+        print(message, file=sys.stderr)
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(EXIT_INTERRUPTED)

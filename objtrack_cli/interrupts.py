@@ -1,0 +1,23 @@
+"""Whether the user asked the command to stop (Ctrl-C, SIGTERM).
+
+The handler (cli/app.py) raises KeyboardInterrupt where the signal lands, and also records it
+here: a signal that lands in a finalizer (a generator being closed, a __del__) has its
+KeyboardInterrupt swallowed by Python ("Exception ignored in ..."), so the frame loops check
+the record too, and a command that finishes after one is still an interrupted command.
+"""
+
+from __future__ import annotations
+
+requested = False
+announced = False  # the command said so (its one line printed)
+
+
+def request() -> None:
+    global requested
+    requested = True
+
+
+def check() -> None:
+    """Raise KeyboardInterrupt if a stop was asked for (a swallowed one included)."""
+    if requested:
+        raise KeyboardInterrupt
