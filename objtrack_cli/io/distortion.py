@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-import cv2
 import numpy as np
 
 from objtrack_cli.core.types import Detection
@@ -51,6 +50,8 @@ class Undistortion:
 
     def points(self, xy: np.ndarray) -> np.ndarray:
         """(N, 2) distorted pixels to (N, 2) pinhole pixels."""
+        import cv2  # here, not at the top: `info` reads the model without OpenCV
+
         pts = np.asarray(xy, dtype=np.float64).reshape(-1, 1, 2)
         if self.kind == "fisheye":
             out = cv2.fisheye.undistortPoints(pts, self.K, self.D, P=self.K)
@@ -92,6 +93,8 @@ class Undistortion:
     def image(self, img: np.ndarray, nearest: bool = False) -> np.ndarray:
         """An image of the distorted camera as the pinhole camera sees it (depth: nearest
         neighbour, NaN where nothing maps)."""
+        import cv2
+
         if self._maps is None:
             size = (self.width, self.height)
             if self.kind == "fisheye":

@@ -9,7 +9,6 @@ from __future__ import annotations
 import re
 import struct
 
-import cv2
 import numpy as np
 
 from objtrack_cli.errors import DecodeError
@@ -28,20 +27,29 @@ COLOR_ENCODINGS = {
     "yuyv",
     "yuv422_yuy2",
 }
-BAYER = {
-    "bayer_rggb8": cv2.COLOR_BayerBG2BGR,
-    "bayer_bggr8": cv2.COLOR_BayerRG2BGR,
-    "bayer_gbrg8": cv2.COLOR_BayerGR2BGR,
-    "bayer_grbg8": cv2.COLOR_BayerGB2BGR,
+BAYER = {  # OpenCV's names for them (its Bayer codes name the pattern one pixel on)
+    "bayer_rggb8": "COLOR_BayerBG2BGR",
+    "bayer_bggr8": "COLOR_BayerRG2BGR",
+    "bayer_gbrg8": "COLOR_BayerGR2BGR",
+    "bayer_grbg8": "COLOR_BayerGB2BGR",
 }
 DEPTH_ENCODINGS = {"16uc1", "mono16", "32fc1"}
 UNSUPPORTED_COMPRESSION = ("qoi", "rvl", "h264", "h265", "hevc", "av1", "theora")
+
+
+def _cv2():
+    """OpenCV, imported by the first image decoded: `info` classifies topics and reads image
+    sizes without it (importing cv2 costs about as much as rosbags)."""
+    import cv2
+
+    return cv2
 
 
 def _imdecode(data: bytes) -> np.ndarray | None:
     """OpenCV's decoder, with None for empty or corrupt bytes instead of an exception."""
     if not data:
         return None
+    cv2 = _cv2()
     try:
         return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     except cv2.error:
@@ -140,11 +148,12 @@ def compressed_size(data: bytes | memoryview) -> tuple[int, int] | None:
     return None
 
 
-def _convert(img: np.ndarray, code: int) -> np.ndarray:
+def _convert(img: np.ndarray, code: str) -> np.ndarray:
     """cv2.cvtColor, its refusals (an odd width for YUV 4:2:2) as DecodeError: the message's
     sizes, not objtrack, are wrong."""
+    cv2 = _cv2()
     try:
-        return cv2.cvtColor(img, code)
+        return cv2.cvtColor(img, getattr(cv2, code))
     except cv2.error as err:
         h, w = img.shape[:2]
         why = re.search(r"\(-\d+:[^)]*\) (.*?) in function", str(err))
@@ -166,9 +175,9 @@ def decode_color(msgtype: str, msg) -> np.ndarray:
             raise DecodeError(f"corrupt {msg.format or 'compressed'} image bytes")
         img = to_8bit(img)  # a 16-bit PNG, colour or grey
         if img.ndim == 2:
-            img = _convert(img, cv2.COLOR_GRAY2BGR)
+            img = _convert(img, "COLOR_GRAY2BGR")
         elif img.shape[2] == 4:
-            img = _convert(img, cv2.COLOR_BGRA2BGR)
+            img = _convert(img, "COLOR_BGRA2BGR")
         elif img.shape[2] != 3:
             raise DecodeError(f"{msg.format!r} image with {img.shape[2]} channels")
         return img
@@ -178,21 +187,21 @@ def decode_color(msgtype: str, msg) -> np.ndarray:
         return img[..., ::-1].copy() if enc == "rgb8" else img
     if enc in ("rgba8", "bgra8"):
         img = _raw_array(msg, np.uint8, 4)
-        return _convert(img, cv2.COLOR_RGBA2BGR if enc == "rgba8" else cv2.COLOR_BGRA2BGR)
+        return _convert(img, "COLOR_RGBA2BGR" if enc == "rgba8" else "COLOR_BGRA2BGR")
     if enc in ("rgb16", "bgr16"):
         img = to_8bit(_raw_array(msg, np.uint16, 3))
         return img[..., ::-1].copy() if enc == "rgb16" else img
     if enc in ("rgba16", "bgra16"):
         img = to_8bit(_raw_array(msg, np.uint16, 4))
-        return _convert(img, cv2.COLOR_RGBA2BGR if enc == "rgba16" else cv2.COLOR_BGRA2BGR)
+        return _convert(img, "COLOR_RGBA2BGR" if enc == "rgba16" else "COLOR_BGRA2BGR")
     if enc in ("mono8", "8uc1"):
-        return _convert(_raw_array(msg, np.uint8, 1), cv2.COLOR_GRAY2BGR)
+        return _convert(_raw_array(msg, np.uint8, 1), "COLOR_GRAY2BGR")
     if enc in BAYER:
         return _convert(_raw_array(msg, np.uint8, 1), BAYER[enc])
     if enc in ("yuv422", "uyvy"):
-        return _convert(_raw_array(msg, np.uint8, 2), cv2.COLOR_YUV2BGR_UYVY)
+        return _convert(_raw_array(msg, np.uint8, 2), "COLOR_YUV2BGR_UYVY")
     if enc in ("yuyv", "yuv422_yuy2"):
-        return _convert(_raw_array(msg, np.uint8, 2), cv2.COLOR_YUV2BGR_YUYV)
+        return _convert(_raw_array(msg, np.uint8, 2), "COLOR_YUV2BGR_YUYV")
     raise DecodeError(f"unsupported colour encoding {msg.encoding!r}")
 
 

@@ -1,0 +1,60 @@
+"""What a command imports: `--help` and `info` start no plotting, detector, MCAP-writing,
+simulation or scipy library, and `run` imports each only for the output or detector it uses.
+
+Behaviour, not timing: the modules are read from `python -X importtime` in a fresh process
+(start-up time itself is measured in benchmarks/bench_replay.py).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "sample_data" / "room_loop"
+NEVER_AT_START = {"matplotlib", "onnxruntime", "foxglove", "pybullet", "scipy", "cv2", "ray"}
+
+
+def imported(tmp_path: Path, *args: str) -> set[str]:
+    """Top-level modules `objtrack ARGS` imports, from a fresh interpreter."""
+    res = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "objtrack_cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=300,
+    )
+    assert "Traceback" not in res.stderr, res.stderr[-2000:]
+    assert res.returncode == 0, res.stderr[-2000:]
+    mods = {
+        line.rsplit("|", 1)[1].strip().split(".")[0]
+        for line in res.stderr.splitlines()
+        if line.startswith("import time:") and "|" in line
+    }
+    assert "typer" in mods  # the measurement sees imports at all
+    return mods
+
+
+@pytest.mark.parametrize("args", [["--help"], ["run", "--help"], ["compare", "--help"]])
+def test_help_imports_no_heavy_library(tmp_path, args):
+    mods = imported(tmp_path, *args)
+    assert not NEVER_AT_START & mods, f"objtrack {' '.join(args)}: {sorted(NEVER_AT_START & mods)}"
+
+
+def test_info_imports_no_heavy_library(tmp_path):
+    mods = imported(tmp_path, "info", str(SAMPLE))
+    assert "rosbags" in mods
+    assert not NEVER_AT_START & mods, f"objtrack info: {sorted(NEVER_AT_START & mods)}"
+
+
+def test_run_imports_only_what_its_outputs_and_detector_need(tmp_path):
+    """Recorded detections: no onnxruntime; map.png is drawn in a child process, so this one
+    never imports matplotlib."""
+    out = tmp_path / "out"
+    mods = imported(tmp_path, "run", str(SAMPLE), "-o", str(out), "-q")
+    assert (out / "map.png").exists() and (out / "objtrack.mcap").exists()
+    heavy = {"matplotlib", "onnxruntime", "pybullet", "ray"}
+    assert not heavy & mods, sorted(heavy & mods)
