@@ -456,9 +456,14 @@ class DepthRegistration:
 
     A depth pixel (u, v) at depth z lands at colour pixel U0 + Cx s, V0 + Cy s, with
     s = 1 / (rz z + tz) the inverse colour-frame depth and U0, Cx, V0, Cy, rz fixed per depth
-    pixel, so a frame costs a dozen array passes and one `np.minimum.at` (numpy >= 1.25 runs
-    it without the per-element Python overhead of older versions). It agrees with the
-    float64 reference except where float32 rounding moves a point across a pixel boundary.
+    pixel (the extrinsic is fixed), so a frame costs a multiply-add for the depth, one
+    division, a multiply-add, an integer conversion and a clip per coordinate, and one
+    `np.minimum.at` into a z-buffer with a one-pixel border that catches whatever falls
+    outside the image (a missing reading, NaN, goes there too: no pass of its own). `np.minimum.at` is the z-buffer: numpy >= 1.25 runs it without
+    per-element Python overhead, faster than a fancy assignment followed by a check of the
+    collisions, and exact where ordering the writes by the epipole would only be nearly so.
+    It agrees with the float64 reference except where float32 rounding moves a point across
+    a pixel boundary.
 
     When the colour camera magnifies (larger focal length than the depth camera), depth
     pixels land further apart than one colour pixel and forward projection leaves 1-pixel
@@ -495,14 +500,25 @@ class DepthRegistration:
         ay, by = fy * ry + cy * rz, fy * t[1] + cy * t[2]
         ahead = rz > 1e-6  # rays that can reach the colour camera's front
         safe = np.where(ahead, rz, 1.0)
+
+        def flat(values) -> np.ndarray:
+            return np.ascontiguousarray(values, dtype=np.float32).reshape(-1)
+
         # u = (ax z + bx) / (rz z + tz) = ax / rz + (bx - ax tz / rz) s; +1.5: rounding and
-        # the one-pixel border that catches points outside the image.
-        self.U0 = np.where(ahead, ax / safe + 1.5, -1.0).astype(np.float32)
-        self.Cx = np.where(ahead, bx - ax * t[2] / safe, 0.0).astype(np.float32)
-        self.V0 = np.where(ahead, ay / safe + 1.5, -1.0).astype(np.float32)
-        self.Cy = np.where(ahead, by - ay * t[2] / safe, 0.0).astype(np.float32)
-        self.rz = np.where(ahead, rz, -1.0).astype(np.float32)
+        # the one-pixel border. A ray that cannot reach the front has rz NaN: its points land
+        # in the border like a missing reading.
+        self.U0 = flat(np.where(ahead, ax / safe + 1.5, 0.0))
+        self.Cx = flat(np.where(ahead, bx - ax * t[2] / safe, 0.0))
+        self.V0 = flat(np.where(ahead, ay / safe + 1.5, 0.0))
+        self.Cy = flat(np.where(ahead, by - ay * t[2] / safe, 0.0))
+        self.rz = flat(np.where(ahead, rz, np.nan))
         self.tz = np.float32(t[2])
+        h, w = self.shape
+        # the bordered (h + 2) x (w + 2) z-buffer, then one more row and pixel of inf: the
+        # hole filling reads a neighbour one row or pixel beyond it (or, wrapping, before it)
+        self._size = (h + 2) * (w + 2)
+        self._spare = w + 3
+        self._scratch: tuple | None = None  # one registration is used by one thread
 
     def __call__(self, depth: np.ndarray) -> np.ndarray:
         """`depth` (the depth camera's image, metres, NaN = no reading) in colour pixels:
@@ -511,54 +527,81 @@ class DepthRegistration:
             raise ValueError(
                 f"depth image is {depth.shape}, registration made for {self.depth_shape}"
             )
-        return self._register(depth)
+        return self._register(np.ascontiguousarray(depth, dtype=np.float32).reshape(-1))
 
     # ------------------------------------------------------------ the arithmetic
     def _register(self, depth: np.ndarray) -> np.ndarray:
         h, w = self.shape
-        hd, wd = self.depth_shape
-        zc = np.empty((hd, wd), np.float32)
-        idx = np.empty((hd, wd), np.intp)
-        step = max(1, _BLOCK // wd)  # rows per block: a block's passes stay in cache
-        for r1 in range(0, hd, step):
-            rows = slice(r1, min(r1 + step, hd))
-            self._indices(depth[rows], rows, zc[rows], idx[rows])
-        buf = np.full((h + 2) * (w + 2), _INF, np.float32)
-        np.minimum.at(buf, idx.reshape(-1), zc.reshape(-1))
-        inner = buf.reshape(h + 2, w + 2)[1 : h + 1, 1 : w + 1]
+        n = depth.size
+        if self._scratch is None:  # reused: fresh arrays cost their page faults every frame
+            self._scratch = (
+                np.empty(n, np.float32),
+                np.empty(n, np.int32),
+                np.empty((2, _BLOCK), np.float32),
+                np.empty(_BLOCK, np.int32),
+                np.empty(self._size + self._spare, np.float32),
+            )
+        zc, idx, st, col, buf = self._scratch
+        # invalid: NaN (no reading) converted to an integer, in a compare and in minimum
+        with np.errstate(invalid="ignore"):
+            for a in range(0, n, _BLOCK):
+                b = min(a + _BLOCK, n)
+                m = b - a
+                self._indices(depth[a:b], slice(a, b), zc[a:b], idx[a:b], *st[:, :m], col[:m])
+            buf.fill(_INF)
+            np.minimum.at(buf, idx, zc)
+        inner = buf[: self._size].reshape(h + 2, w + 2)[1 : h + 1, 1 : w + 1]
         if self.fill_holes:
-            inner = inner.copy()
-            _fill_one_pixel_holes(inner)
+            _fill_holes_bordered(buf, h, w)
+            return inner.copy()
         # inf (no depth) -> NaN in the copy out of the bordered buffer: x + x * 0 is x for a
-        # reading and NaN for inf, two passes where a boolean mask costs several times more
+        # reading and NaN for inf, two passes where a boolean mask costs more
         with np.errstate(invalid="ignore"):
             out = np.multiply(inner, np.float32(0))
             out += inner
         return out
 
-    def _indices(self, depth, rows: slice, zc: np.ndarray, idx: np.ndarray) -> None:
+    def _indices(self, depth, rows: slice, zc, idx, s, t, col) -> None:
         """Colour-frame depth `zc` and flat index `idx` into the bordered (h + 2) x (w + 2)
-        buffer of a block of depth rows, every pass in place."""
+        buffer of a block of depth pixels, every pass in place (a block stays in cache).
+
+        A coordinate is truncated to an integer and clipped into the border: truncation is
+        floor for what is not clipped, and NaN (a missing reading, or a point dropped at the
+        near plane) converts to an integer beyond the clip limits (x86: INT_MIN, ARM: 0), so it
+        lands in the border with no pass of its own."""
         h, w = self.shape
-        np.fmin(depth, _INF, out=zc)  # NaN (no reading) -> inf, which is never the nearest
-        zc *= self.rz[rows]
+        np.multiply(depth, self.rz[rows], out=zc)
         zc += self.tz
-        if zc.min() <= NEAR_PLANE_M:  # at or behind the colour camera: dropped
-            zc[zc <= NEAR_PLANE_M] = _INF
-        s = np.empty(zc.shape, np.float32)
+        if np.fmin.reduce(zc) <= NEAR_PLANE_M:  # at or behind the colour camera: dropped
+            zc[zc <= NEAR_PLANE_M] = np.nan
         np.divide(np.float32(1.0), zc, out=s)
-        v = np.empty(zc.shape, np.float32)
-        np.multiply(s, self.Cy[rows], out=v)
-        v += self.V0[rows]
-        np.clip(v, np.float32(0), np.float32(h + 1), out=v)
-        np.floor(v, out=v)
-        v *= np.float32(w + 2)
-        s *= self.Cx[rows]
-        s += self.U0[rows]
-        np.clip(s, np.float32(0), np.float32(w + 1), out=s)
-        np.floor(s, out=s)
-        v += s
-        np.copyto(idx, v, casting="unsafe")
+        np.multiply(s, self.Cy[rows], out=t)
+        t += self.V0[rows]
+        np.copyto(idx, t, casting="unsafe")
+        np.clip(idx, 0, h + 1, out=idx)
+        idx *= w + 2
+        np.multiply(s, self.Cx[rows], out=t)
+        t += self.U0[rows]
+        np.copyto(col, t, casting="unsafe")
+        np.clip(col, 0, w + 1, out=col)
+        idx += col
+
+
+def _fill_holes_bordered(buf: np.ndarray, h: int, w: int) -> None:
+    """`_fill_one_pixel_holes` in the bordered z-buffer, in place, then NaN for what stays
+    empty: the border is emptied first (it holds what fell outside the image), so a pixel at
+    the edge has no neighbour there, and neighbours are read without a check of the edges."""
+    W2 = w + 2
+    grid = buf[: (h + 2) * W2].reshape(h + 2, W2)
+    grid[0] = grid[h + 1] = grid[:, 0] = grid[:, w + 1] = _INF
+    empty = np.flatnonzero(np.isinf(buf[: (h + 2) * W2]))
+    for step in (1, W2):
+        a, b = buf[empty - step], buf[empty + step]
+        with np.errstate(invalid="ignore"):
+            ok = np.abs(a - b) <= np.float32(HOLE_TOLERANCE) * np.minimum(a, b)
+        buf[empty[ok]] = (a[ok] + b[ok]) * np.float32(0.5)
+        empty = empty[~ok]
+    buf[empty] = np.nan
 
 
 def _fill_one_pixel_holes(img: np.ndarray, tol: float = HOLE_TOLERANCE) -> None:
