@@ -155,6 +155,17 @@ class _WriteErrors(logging.Handler):
             self.first = found.group(1) if found else text
 
 
+def _same_source(a: tuple, b: tuple) -> bool:
+    """The same sample arrays (by identity: the kept tuple holds them, so an id is not reused)
+    and equal bounds and up."""
+    parts_a, parts_b = a[0], b[0]
+    return (
+        len(parts_a) == len(parts_b)
+        and all(x is y for x, y in zip(parts_a, parts_b, strict=True))
+        and a[1:] == b[1:]
+    )
+
+
 class McapSink:
     """objtrack.mcap for Foxglove: SceneUpdate (objects, camera path), ImageAnnotations,
     FrameTransforms, decisions (JSON)."""
@@ -222,6 +233,7 @@ class McapSink:
         )
         self.path = SceneUpdateChannel("/objtrack/camera_path", context=self.ctx)
         self._known: set[int] = set()
+        self._cubes: dict[int, tuple] = {}  # object id -> (what its cube came from, the cube)
 
     def _ts(self, ns: int):
         return self.m.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
@@ -386,33 +398,52 @@ class McapSink:
             for i in sorted(gone)
         ]
         self._known = ids
+        for i in gone:
+            self._cubes.pop(i, None)
         self.scene.log(m.SceneUpdate(deletions=deletions, entities=entities), log_time=stamp_ns)
 
     def _cube(self, o: MapObject):
         """(pose, size, label pose) of an object's cube: its upright box (turned by its yaw
         about up) when it has surface points, else its world-aligned box; the label above."""
+        c, q, size, above = self._cube_numbers(o)
         m = self.m
+        pose = m.Pose(
+            position=m.Vector3(x=c[0], y=c[1], z=c[2]),
+            orientation=m.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]),
+        )
+        return pose, size, self._at(*above)
+
+    def _cube_numbers(self, o: MapObject) -> tuple:
+        """Centre, orientation, size and label position of an object's cube, as floats. Kept
+        per object while what they come from is the same: its surface sample (the same
+        arrays: the map appends a view's points and drops old views, never changes one),
+        bounds and up. Most reported objects are not seen again in a frame, and their upright
+        box (quantiles of the sample) was most of the time spent writing the MCAP."""
+        lo, hi = o.bounds()
+        source = (tuple(o.sample_parts), lo.tobytes(), hi.tobytes(), tuple(o.up))
+        kept = self._cubes.get(o.id)
+        if kept is not None and _same_source(kept[0], source):
+            return kept[1]
         box = o.upright()
         if box is not None:
-            R = box.axes()
-            q = matrix_to_quat(R)
-            c = [float(v) for v in box.center]
-            pose = m.Pose(
-                position=m.Vector3(x=c[0], y=c[1], z=c[2]),
-                orientation=m.Quaternion(
-                    x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
-                ),
-            )
+            q = matrix_to_quat(box.axes())
+            c = box.center
             size = tuple(max(float(v), 0.01) for v in box.size)
             above = box.center + box.up * (box.size[2] / 2 + 0.1)
         else:
-            lo, hi = o.bounds()
             c = (lo + hi) / 2
-            pose = self._at(*(float(v) for v in c))
+            q = (0.0, 0.0, 0.0, 1.0)
             size = tuple(max(float(v), 0.01) for v in hi - lo)
             up = np.asarray(o.up, dtype=float)
             above = c + up * (float(np.abs(up) @ (hi - lo)) / 2 + 0.1)
-        return pose, size, self._at(*(float(v) for v in above))
+        numbers = (
+            tuple(float(v) for v in c),
+            tuple(float(v) for v in q),
+            size,
+            tuple(float(v) for v in above),
+        )
+        self._cubes[o.id] = (source, numbers)
+        return numbers
 
     def write_camera_path(self, first_ns: int, positions: list[list[float]]) -> None:
         """The whole camera path as one line, stamped at the first frame and kept for good, so
