@@ -23,7 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from objtrack_cli.core.geometry import iou_3d
 
@@ -70,6 +69,8 @@ def match_by_distance(
     C = _distance_table(objects, gt)
     if not C.size:
         return []
+    from scipy.optimize import linear_sum_assignment  # here: map.png reads ground truth too
+
     rows, cols = linear_sum_assignment(np.where(gate >= C, C, 1e6))
     return [
         (int(r), int(c), float(C[r, c])) for r, c in zip(rows, cols, strict=True) if C[r, c] <= gate
@@ -108,6 +109,8 @@ def omq(objects: list[MapEntry], gt: list[GtEntry]) -> dict:
             overall[c, r], spatial[c, r], label[c, r] = pair_quality(o, g)
     # BenchBot builds its cost table in float32; keep that so ties break the same way.
     cost = (1.0 - overall).astype(np.float32)
+    from scipy.optimize import linear_sum_assignment
+
     rows, cols = linear_sum_assignment(cost)
     quality = 1.0 - cost.astype(np.float64)
     tp = fp = fn = 0
