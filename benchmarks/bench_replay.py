@@ -143,17 +143,26 @@ def registration_ms(bag: Path) -> tuple[float, float, bool]:
     return 1000 * fast, 1000 * exact, reg.fill_holes
 
 
-def position_error(bag: Path, tmp: Path) -> tuple[int, float]:
+def position_error(bag: Path, tmp: Path) -> tuple[int, float, int, int]:
     """Objects matched by id between a run with the fast registration and one with the exact
-    reference put in its place: how many, and the largest position difference in metres."""
+    reference put in its place: how many, the largest position difference in metres, and how
+    many objects each map has."""
     from objtrack_cli.config import build_settings
     from objtrack_cli.core import geometry
     from objtrack_cli.io import frames
     from objtrack_cli.pipeline import OutputOptions, run_bag
 
     class Exact(geometry.DepthRegistration):
+        """The float64 reference, with the same hole filling (which is not an approximation
+        of the reference but what registration adds to it): what differs is the arithmetic."""
+
         def __call__(self, depth):
-            return geometry.register_depth(depth, self.Kd, self.Kc, self.T_c_d, self.shape)
+            out = geometry.register_depth(depth, self.Kd, self.Kc, self.T_c_d, self.shape)
+            if self.fill_holes:
+                out = np.where(np.isnan(out), np.inf, out).astype(np.float32)
+                geometry._fill_one_pixel_holes(out)
+                out[np.isinf(out)] = np.nan
+            return out
 
     settings = build_settings(detections_topic="/detections/sim")
     got = {}
@@ -169,7 +178,7 @@ def position_error(bag: Path, tmp: Path) -> tuple[int, float]:
     worst = max(
         (float(np.linalg.norm(got["fast"][k] - got["exact"][k])) for k in common), default=0.0
     )
-    return len(common), worst
+    return len(common), worst, len(got["fast"]), len(got["exact"])
 
 
 def with_model(bag: Path, tmp: Path, repeats: int) -> None:
@@ -224,6 +233,7 @@ def main() -> None:
             jobs[f"bare {kind}"] = [sys.executable, "-c", BARE, str(bags[kind])]
             jobs[f"run {kind}"] = run_args(bags[kind], tmp / f"out_{kind}")
         jobs["run long"] = run_args(bags["long"], tmp / "out_long")
+        load = os.getloadavg()
         for _ in range(args.repeats):
             for key, cmd in jobs.items():
                 wall, mib = process(cmd)
@@ -232,7 +242,9 @@ def main() -> None:
         n = json.loads((tmp / "out_registered" / "run.json").read_text())["summary"]["frames"]
         n_long = json.loads((tmp / "out_long" / "run.json").read_text())["summary"]["frames"]
         print(
-            f"best of {args.repeats}, interleaved, whole processes (python {sys.version.split()[0]}):"
+            f"best of {args.repeats}, interleaved, whole processes (python {sys.version.split()[0]}, "
+            f"{os.cpu_count()} CPUs; load average {load[0]:.2f} before, "
+            f"{os.getloadavg()[0]:.2f} after: other work on a shared machine shows here):"
         )
         for kind in ("registered", "unregistered"):
             run, bare = best[f"run {kind}"], best[f"bare {kind}"]
@@ -255,10 +267,11 @@ def main() -> None:
             f"  registration per 640x480 frame: {fast:.2f} ms{' with hole filling' if fill else ''}"
             f" (target 1.5), exact reference {exact:.1f} ms"
         )
-        count, worst = position_error(bags["unregistered"], tmp)
+        count, worst, n_fast, n_exact = position_error(bags["unregistered"], tmp)
         print(
-            f"  unregistered bag, fast vs exact registration: {count} objects, largest position "
-            f"difference {100 * worst:.3f} cm (target 1 cm)"
+            f"  unregistered bag, fast vs exact registration (both with hole filling): {count} "
+            f"objects matched of {n_fast} and {n_exact}, largest position difference "
+            f"{100 * worst:.4f} cm (target 1 cm)"
         )
         if not args.no_model:
             with_model(bags["unregistered"], tmp, args.repeats)
