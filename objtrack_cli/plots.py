@@ -141,6 +141,9 @@ def save_map_png(
     draw_map(ax, trajectory, objects, gt, frame, up if up is not None else (0.0, 0.0, 1.0))
     ax.set_title(title + "\n(* = detector gave more than one class)", fontsize=9)
     fig.tight_layout()
+    # tight_layout leaves a placeholder layout engine behind, for which savefig first renders
+    # the whole PNG once more into a buffer it drops (0.1 s of 0.2); the margins are set now
+    fig.set_layout_engine(None)
     fig.savefig(path, metadata={"Software": None})
     plt.close(fig)
 
