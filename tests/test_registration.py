@@ -91,6 +91,49 @@ def test_one_pixel_holes_are_filled_when_the_colour_camera_magnifies():
     assert (np.abs(exact - fast)[both] > 1e-5 * exact[both]).mean() < 1e-4
 
 
+def test_registration_reuses_no_output_and_serves_threads_one_at_a_time():
+    """Its scratch arrays are reused from frame to frame: what it returns is the caller's, and
+    two threads registering at once get what each would alone."""
+    import threading
+
+    Kd = np.array([[480.0, 0, 319.5], [0, 480.0, 239.5], [0, 0, 1]])
+    reg = DepthRegistration(Kd, KC, _extrinsic(), (H, W), (H, W))
+    a, b = _scene(1), _scene(2)
+    ra, rb = reg(a), reg(b)
+    assert not np.shares_memory(ra, rb) and not np.array_equal(ra, rb, equal_nan=True)
+    assert np.array_equal(ra, reg(a), equal_nan=True)
+    bad = []
+
+    def work(depth, want):
+        for _ in range(15):
+            if not np.array_equal(reg(depth), want, equal_nan=True):
+                bad.append(1)
+
+    threads = [threading.Thread(target=work, args=(d, r)) for d, r in ((a, ra), (b, rb))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not bad
+
+
+def test_readings_at_the_near_plane_and_rays_behind_the_colour_camera_land_nowhere():
+    """Depth readings a few millimetres from the camera, and a depth camera turned so far that
+    part of its rays point behind the colour camera (and none reaches its image): as with the
+    exact reference, they give no depth."""
+    Kd = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
+    depth = _scene(3)
+    depth[300:340, 100:200] = 0.004  # inside the near plane
+    for T in (_extrinsic(), _extrinsic(t=(0.3, 0.0, 0.0), rpy=(0.0, 1.2, 0.0))):
+        exact = register_depth(depth, Kd, KC, T, (H, W))
+        fast = DepthRegistration(Kd, KC, T, (H, W), (H, W), fill_holes=False)(depth)
+        assert (np.isnan(exact) != np.isnan(fast)).mean() < 1e-4
+        assert not (fast <= 0.05).any()
+        both = np.isfinite(exact) & np.isfinite(fast)
+        assert (np.abs(exact - fast)[both] > 1e-5 * exact[both]).sum() <= 1e-4 * H * W
+    assert (np.isnan(DepthRegistration(Kd, KC, T, (H, W), (H, W)).rz)).any()  # rays behind
+
+
 def _lift_difference(frames, boxes_for) -> tuple[int, float]:
     """Lift the same detections on fast and exact registration: how many, largest distance."""
     params = preset("robust")

@@ -6,6 +6,7 @@ poses, boxes as (x1, y1, x2, y2) in pixels with x2/y2 exclusive edges.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -518,7 +519,8 @@ class DepthRegistration:
         # hole filling reads a neighbour one row or pixel beyond it (or, wrapping, before it)
         self._size = (h + 2) * (w + 2)
         self._spare = w + 3
-        self._scratch: tuple | None = None  # one registration is used by one thread
+        self._scratch: tuple | None = None
+        self._lock = threading.Lock()  # the scratch arrays serve one frame at a time
 
     def __call__(self, depth: np.ndarray) -> np.ndarray:
         """`depth` (the depth camera's image, metres, NaN = no reading) in colour pixels:
@@ -527,7 +529,8 @@ class DepthRegistration:
             raise ValueError(
                 f"depth image is {depth.shape}, registration made for {self.depth_shape}"
             )
-        return self._register(np.ascontiguousarray(depth, dtype=np.float32).reshape(-1))
+        with self._lock:
+            return self._register(np.ascontiguousarray(depth, dtype=np.float32).reshape(-1))
 
     # ------------------------------------------------------------ the arithmetic
     def _register(self, depth: np.ndarray) -> np.ndarray:
