@@ -95,7 +95,7 @@ def test_memory_url_outputs_are_refused_replaced_and_never_partial(tmp_path, mem
     assert res.exit_code == 0 and memfs.cat("/out/a/objects.json") == first
     # A failing bag leaves its output URL as it was, with nothing beside it.
     res = cli("run", "memory://bags/a.mcap", "-o", "memory://out/b", "--detections-topic", "/no")
-    assert res.exit_code == 3 and "Traceback" not in res.output
+    assert res.exit_code == 5 and "Traceback" not in res.output  # a detections topic not there
     assert "memory://bags/a.mcap: no topic '/no'" in res.output  # the URL, not the local copy
     assert memfs.ls("/out", detail=False) == ["/out/a"]
     # Someone else's folder is never replaced, even with --force.

@@ -133,7 +133,9 @@ def test_failing_runs_leave_no_output_and_one_line(tmp_path):
     res = run_cli("run", SAMPLE, "-o", out, "--alpha", "2")
     assert res.exit_code == 2 and "alpha" in res.output
     res = run_cli("run", SAMPLE, "-o", out, "--detections-topic", "/nope")
-    assert res.exit_code != 0 and "no topic" in res.output
+    assert res.exit_code == 5 and "no topic" in res.output  # a detections topic not there
+    res = run_cli("run", SAMPLE, "-o", out, "--rgb-topic", "/nope")
+    assert res.exit_code == 4 and "no topic" in res.output  # a stream asked for, not there
     assert not out.exists() and not list(tmp_path.glob(".o.partial-*"))
     (out).mkdir()
     res = run_cli("run", SAMPLE, "-o", out)

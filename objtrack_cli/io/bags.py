@@ -14,7 +14,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from objtrack_cli.errors import BagError, DecodeError
+from objtrack_cli.errors import BagError, DecodeError, ObjtrackError, StreamError
 
 ROS1_MAGIC = b"#ROSBAG V2.0"
 MCAP_MAGIC = b"\x89MCAP"
@@ -243,15 +243,16 @@ class Bag:
         self._closers = []
 
     # ----------------------------------------------------------------- lookup
-    def resolve(self, name: str) -> str:
-        """A topic name as the bag spells it; leading slashes do not matter."""
+    def resolve(self, name: str, missing: type[ObjtrackError] = StreamError) -> str:
+        """A topic name as the bag spells it; leading slashes do not matter. A name the bag
+        does not have is a `missing` error (a stream asked for that is not there: exit 4)."""
         if name in self.topics:
             return name
         bare = name.lstrip("/")
         for topic in self.topics:
             if topic.lstrip("/") == bare:
                 return topic
-        raise BagError(
+        raise missing(
             f"{self.path}: no topic {name!r}; topics are: {', '.join(sorted(self.topics))}"
         )
 

@@ -115,7 +115,7 @@ def _centre(bbox) -> tuple[float, float]:
 
 def from_topic(bag: Bag, topic: str, labels: list[str] | None = None) -> RecordedDetections:
     """Read a vision_msgs/Detection2DArray topic; class ids map through LabelInfo, --labels or COCO-80."""
-    topic = bag.resolve(topic)
+    topic = bag.resolve(topic, DetectorError)
     if bag.topics[topic].msgtype != DETECTION_TYPE:
         raise DetectorError(
             f"--detections-topic {topic}: {bag.topics[topic].msgtype} is not {DETECTION_TYPE}"
