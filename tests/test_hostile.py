@@ -938,3 +938,23 @@ def test_a_long_bag_keeps_little_per_frame(tmp_path):
         tracemalloc.stop()
     per_frame = (kept[1800] - kept[600]) / 1200
     assert per_frame < 400, per_frame  # 5976 bytes before (tf samples as tuples, lists of stamps)
+
+
+def test_a_stream_lost_to_damage_is_an_unreadable_bag(tmp_path):
+    """A bag whose colour topic is in a damaged chunk, or an MCAP cut to its magic: exit 3 saying
+    it is damaged (info too), not exit 4 asking for --rgb-topic."""
+    import random
+
+    data = bytearray((SAMPLE / "room_loop.mcap").read_bytes())
+    rng = random.Random(1)
+    for i in [rng.randrange(8, len(data) - 8) for _ in range(200)]:
+        data[i] ^= 0xFF
+    flipped = tmp_path / "flipped.mcap"
+    flipped.write_bytes(bytes(data))
+    magic = tmp_path / "magic.mcap"
+    magic.write_bytes(b"\x89MCAP0\r\n")
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(b"\x89MCAP")
+    for bag in (flipped, magic, cut):
+        fails(["run", bag, "-o", tmp_path / "o"], 3, "damaged", out=tmp_path / "o")
+        fails(["info", bag], 3, "damaged")

@@ -228,6 +228,19 @@ class Bag:
         if text not in self.warnings:
             self.warnings.append(text)
 
+    def lost_data(self) -> list[str]:
+        """The warnings that say part of the bag could not be read (a damaged chunk or record,
+        a cut-off file): why a stream may be missing from a bag that had it."""
+        return [w for w in self.warnings if "damaged" in w or "the rest is lost" in w]
+
+    def unless_damaged(self, err: StreamError) -> ObjtrackError:
+        """A missing stream in a bag that lost data is the damage's fault: an unreadable bag
+        (exit 3) saying so, not a flag to pass (exit 4)."""
+        lost = self.lost_data()
+        if not lost:
+            return err
+        return BagError(f"{err} -- the bag is damaged: {lost[0]}")
+
     # ----------------------------------------------------------------- context
     def __enter__(self) -> Bag:
         return self

@@ -147,11 +147,14 @@ class FrameSource:
         self.options = options or StreamOptions()
         self.drops: Counter[str] = Counter()
         self.undistortion: Undistortion | None = None
-        chooser = StreamChooser(bag, self.options)
-        self.kinds = chooser.kinds
-        self._first = chooser.first
-        self._scan()
-        self.streams = chooser.choose(self.tf)
+        try:
+            chooser = StreamChooser(bag, self.options)
+            self.kinds = chooser.kinds
+            self._first = chooser.first
+            self._scan()
+            self.streams = chooser.choose(self.tf)
+        except StreamError as err:
+            raise bag.unless_damaged(err) from err
         self.streams.notes.extend(n for n in self._tf_notes if n not in self.streams.notes)
         self._plan()
 
