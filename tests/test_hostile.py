@@ -958,3 +958,18 @@ def test_a_stream_lost_to_damage_is_an_unreadable_bag(tmp_path):
     for bag in (flipped, magic, cut):
         fails(["run", bag, "-o", tmp_path / "o"], 3, "damaged", out=tmp_path / "o")
         fails(["info", bag], 3, "damaged")
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["run", SAMPLE, "--k", "1e3"],
+        ["run", SAMPLE, "--bogus"],
+        ["run", SAMPLE, "--alpha"],
+        ["compare", SAMPLE, "--max-settings", "1e9"],
+        ["bogus"],
+    ],
+)
+def test_a_mistyped_command_line_is_one_error_line(args):
+    res = fails(args, 2, "objtrack: error:", "--help")
+    assert len(res.output.strip().splitlines()) == 1 and "╭" not in res.output, res.output

@@ -41,7 +41,40 @@ class _PlainHelp:
         return params
 
 
-class ObjtrackGroup(_PlainHelp, TyperGroup):
+class _OneLineUsage:
+    """A mistyped command line (an unknown option, a value that does not parse) as the one
+    `objtrack: error:` line every other error gets, instead of Typer's boxed panel."""
+
+    def parse_args(self, ctx, args):
+        try:
+            return super().parse_args(ctx, args)
+        except _ClickError as err:
+            _usage_error(err, ctx)
+
+    def resolve_command(self, ctx, args):
+        try:
+            return super().resolve_command(ctx, args)
+        except _ClickError as err:
+            _usage_error(err, ctx)
+
+
+try:  # Typer 0.2x carries its own copy of Click; older ones use Click itself
+    from typer._click.exceptions import ClickException as _ClickError
+except ImportError:  # pragma: no cover - depends on the installed Typer
+    from click.exceptions import ClickException as _ClickError
+
+
+def _usage_error(err: Exception, ctx) -> None:
+    if type(err).__name__ == "NoArgsIsHelpError":  # `objtrack run` alone: its help
+        raise err
+    from objtrack_cli.cli.term import one_line
+
+    text = one_line(err.format_message())
+    typer.echo(f"objtrack: error: {text} (see '{ctx.command_path} --help')", err=True)
+    raise typer.Exit(err.exit_code) from None
+
+
+class ObjtrackGroup(_OneLineUsage, _PlainHelp, TyperGroup):
     pass
 
 
@@ -55,7 +88,7 @@ app = typer.Typer(
 )
 
 
-class ObjtrackCommand(_PlainHelp, TyperCommand):
+class ObjtrackCommand(_OneLineUsage, _PlainHelp, TyperCommand):
     """A command whose usage line names its arguments plainly (`BAG...`, not `{bags}...`)."""
 
     def collect_usage_pieces(self, ctx) -> list[str]:
