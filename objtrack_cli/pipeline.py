@@ -305,6 +305,10 @@ def frames_with_detections(
             if got is None:
                 dets.problems["frames without a detections message"] += 1
                 got = []
+            n_names = len(dets.class_names)
+            unnamed = sum(1 for d in got if not 0 <= d.class_id < n_names)
+            if unnamed:  # kept as class_<id>, a class of its own, and said
+                dets.problems[f"detections with a class id outside the {n_names} labels"] += unnamed
             if undistort:
                 got = frame.undistorted(got)
             t2 = time.perf_counter()

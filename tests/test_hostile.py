@@ -973,3 +973,15 @@ def test_a_stream_lost_to_damage_is_an_unreadable_bag(tmp_path):
 def test_a_mistyped_command_line_is_one_error_line(args):
     res = fails(args, 2, "objtrack: error:", "--help")
     assert len(res.output.strip().splitlines()) == 1 and "╭" not in res.output, res.output
+
+
+def test_class_ids_outside_the_labels_are_said(tmp_path):
+    labels = tmp_path / "two.txt"
+    labels.write_text("a\nb\n")
+    res = runner.invoke(
+        app, ["run", str(SAMPLE), "--labels", str(labels), "-o", str(tmp_path / "o"), "--no-plot"]
+    )
+    assert res.exit_code == 0, res.output
+    assert "with a class id outside the 2 labels" in " ".join(res.output.split())
+    summary = json.loads((tmp_path / "o" / "run.json").read_text())["summary"]
+    assert any("outside the 2 labels" in k for k in summary["detection_problems"])
