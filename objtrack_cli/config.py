@@ -73,16 +73,13 @@ SOURCES = ("model", "detections_topic", "detections")  # one detection source at
 def _read(p: Path) -> dict:
     """A TOML file, or JSON: the run.json of an earlier run (its parameters) or the same
     tables as JSON (null: not set)."""
-    try:
-        text = p.read_text()
-    except OSError as err:
-        raise ConfigError(f"--config {p}: cannot read ({err.strerror})") from err
-    except UnicodeDecodeError as err:
-        raise ConfigError(f"--config {p}: not a text file ({err})") from err
+    from objtrack_cli.io.labels import read_text
+
+    text = read_text(p, "--config")  # UTF-8 with or without a byte order mark, or UTF-16
     if p.suffix == ".json" or text.lstrip().startswith("{"):
         try:
             data = json.loads(text)
-        except json.JSONDecodeError as err:
+        except (json.JSONDecodeError, RecursionError) as err:
             raise ConfigError(f"--config {p}: invalid JSON ({err})") from err
         if not isinstance(data, dict):
             raise ConfigError(f"--config {p}: expected a JSON object of settings")

@@ -9,7 +9,6 @@ Ground truth: the `simulate` sidecar (`<bag>.gt.json`, objects with `aabb`), or 
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -17,14 +16,15 @@ import numpy as np
 from objtrack_cli.core.evaluate import GtEntry, MapEntry
 from objtrack_cli.core.types import MapObject
 from objtrack_cli.errors import ConfigError
+from objtrack_cli.numbers import BadNumber, number
 
 
 def _read_json(path: Path, what: str):
+    from objtrack_cli.io.labels import read_text
+
     try:
-        return json.loads(Path(path).read_text(encoding="utf-8-sig"))
-    except OSError as err:
-        raise ConfigError(f"{what} {path}: cannot read ({err.strerror})") from err
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        return json.loads(read_text(Path(path), what))
+    except (json.JSONDecodeError, RecursionError) as err:
         raise ConfigError(f"{what} {path}: invalid JSON ({err})") from err
 
 
@@ -121,9 +121,7 @@ def load_map(path: Path) -> list[MapEntry]:
             raw = o.get("label_probs")
             if not isinstance(raw, list) or len(raw) != len(classes):
                 raise ConfigError(f"{what}: label_probs must have one value per class_list entry")
-            probs = {
-                k: float(v) for k, v in zip(classes, raw, strict=True) if math.isfinite(float(v))
-            }
+            probs = _probabilities(dict(zip(classes, raw, strict=True)), what)
             real = {k: v for k, v in probs.items() if k != "background"}
             label = o.get("label") or (max(real, key=real.get) if real else "background")
             centre = c if c is not None else aabb.mean(axis=0)
@@ -141,7 +139,7 @@ def load_map(path: Path) -> list[MapEntry]:
         centre = _vector(o["position"], f"{what} position") if "position" in o else aabb.mean(0)
         probs = o.get("label_probs")
         if isinstance(probs, dict):
-            probs = {str(k): float(v) for k, v in probs.items()}
+            probs = _probabilities(probs, what)
         else:
             history = o.get("class_history") or {label: 1}
             probs = history_probs(history, label, float(o.get("s_poc", 0.0)))
@@ -149,6 +147,17 @@ def load_map(path: Path) -> list[MapEntry]:
             _entry(centre, aabb, label, probs, int(o.get("label_changes", 0)), o.get("id", i))
         )
     return out
+
+
+def _probabilities(raw: dict, what: str) -> dict[str, float]:
+    """Class probabilities as numbers in [0, 1] (NaN, infinities, text or booleans refused)."""
+    try:
+        return {
+            str(k): float(number(v, f"{what} label_probs[{k!r}]", at_least=0.0, at_most=1.0))
+            for k, v in raw.items()
+        }
+    except BadNumber as err:
+        raise ConfigError(str(err)) from None
 
 
 def load_gt(path: Path) -> list[GtEntry]:

@@ -985,3 +985,26 @@ def test_class_ids_outside_the_labels_are_said(tmp_path):
     assert "with a class id outside the 2 labels" in " ".join(res.output.split())
     summary = json.loads((tmp_path / "o" / "run.json").read_text())["summary"]
     assert any("outside the 2 labels" in k for k in summary["detection_problems"])
+
+
+def test_files_read_whole_refuse_devices_deep_nesting_and_bad_probabilities(tmp_path):
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    out = tmp_path / "o"
+    fails(["run", SAMPLE, "--config", deep, "-o", out], 2, "invalid JSON", out=out)
+    for flag, code in (("--config", 2), ("--labels", 2), ("--detections", 5)):
+        fails(["run", SAMPLE, flag, "/dev/zero", "-o", out], code, "a device", out=out)
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf[map]\nalpha = 0.5\n")
+    res = runner.invoke(app, ["run", str(SAMPLE), "--config", str(bom), "-o", str(out), "-q"])
+    assert res.exit_code == 0, res.output
+    fails(["eval", out, "--gt", deep], 2, "invalid JSON")
+    u32 = tmp_path / "u32.jsonl"
+    u32.write_bytes('{"stamp_ns": 1, "detections": []}\n'.encode("utf-32"))
+    fails(["run", SAMPLE, "--detections", u32, "-o", tmp_path / "p"], 5, "UTF-32", "-f UTF-32")
+    objects = json.loads((out / "objects.json").read_text())
+    first = objects["objects"][0]
+    first["label_probs"][next(iter(first["label_probs"]))] = float("nan")
+    bad = tmp_path / "nan_map.json"
+    bad.write_text(json.dumps(objects))
+    fails(["eval", bad, "--gt", SAMPLE.parent / "room_loop.gt.json"], 2, "label_probs")

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import stat
 from pathlib import Path
 
-from objtrack_cli.errors import ConfigError
+from objtrack_cli.errors import ConfigError, ObjtrackError
 from objtrack_cli.numbers import BadNumber, number
 
 COCO80 = (
@@ -33,9 +36,19 @@ def coco91() -> list[str]:
 MAX_CLASS_ID = 1 << 20  # an {id: name} mapping beyond this is a damaged file, not a model
 
 
+def not_a_device(p: Path, what: str, error: type[ObjtrackError] = ConfigError) -> None:
+    """Refuse a device (/dev/zero, a disk) where a file is read whole: it never ends. Pipes
+    (`--config <(...)`) are fine."""
+    with contextlib.suppress(OSError):  # a missing file is reported by the read itself
+        mode = os.stat(p).st_mode
+        if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+            raise error(f"{what} {p}: a device, not a file")
+
+
 def read_text(p: Path, what: str) -> str:
     """A text file in UTF-8 (with or without a byte order mark) or UTF-16 (with one), as
     Windows editors save it."""
+    not_a_device(p, what)
     try:
         raw = p.read_bytes()
     except OSError as err:

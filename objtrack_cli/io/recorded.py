@@ -18,7 +18,7 @@ import numpy as np
 from objtrack_cli.core.types import Detection
 from objtrack_cli.errors import DecodeError, DetectorError
 from objtrack_cli.io.bags import BUNDLED_NOTE, Bag
-from objtrack_cli.io.labels import COCO80, name_of
+from objtrack_cli.io.labels import COCO80, name_of, not_a_device
 from objtrack_cli.numbers import INT64_MAX, INT64_MIN, finite_array, number, numbers
 from objtrack_cli.numbers import stamp as numbers_stamp
 
@@ -252,7 +252,13 @@ def parse_detection(obj, names: list[str]) -> Detection:
     return Detection(box, cid, name, score, probs)
 
 
-BOMS = {b"\xef\xbb\xbf": "UTF-8", b"\xff\xfe": "UTF-16", b"\xfe\xff": "UTF-16"}
+BOMS = {  # UTF-32's first: its little-endian mark starts as UTF-16's does
+    b"\xff\xfe\x00\x00": "UTF-32",
+    b"\x00\x00\xfe\xff": "UTF-32",
+    b"\xef\xbb\xbf": "UTF-8",
+    b"\xff\xfe": "UTF-16",
+    b"\xfe\xff": "UTF-16",
+}
 
 
 def _jsonl_line(line: bytes, names: list[str], problems: Counter) -> tuple[int, list] | None:
@@ -286,15 +292,16 @@ def from_jsonl(path: str | Path, labels: list[str] | None = None) -> RecordedDet
     stamps, starts, lengths = array("q"), array("q"), array("q")
     lines = 0
     try:
+        not_a_device(path, "--detections", DetectorError)
         with path.open("rb") as f:
-            head = f.read(3)
+            head = f.read(4)
             for bom, enc in BOMS.items():
                 if head.startswith(bom) and enc != "UTF-8":
                     raise DetectorError(
                         f"--detections {path}: the file is {enc} text; objtrack reads JSON "
-                        "Lines in UTF-8: convert it (iconv -f UTF-16 -t UTF-8)"
+                        f"Lines in UTF-8: convert it (iconv -f {enc} -t UTF-8)"
                     )
-            offset = 3 if head == b"\xef\xbb\xbf" else 0  # a UTF-8 byte order mark
+            offset = 3 if head.startswith(b"\xef\xbb\xbf") else 0  # a UTF-8 byte order mark
             f.seek(offset)
             for line in f:
                 start, offset = offset, offset + len(line)
