@@ -508,7 +508,8 @@ def _run_bag(
                 n.removeprefix("warning: ")
                 for n in source.streams.notes
                 if n.startswith("warning:")
-            ],
+            ]
+            + _no_frames(done, source.drops),
         }
         run = {
             "summary": summary,
@@ -561,6 +562,14 @@ def _jpeg(frame: Frame) -> bytes:
 
 def plural(n: int, word: str) -> str:
     return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
+
+def _no_frames(done: int, drops: Counter) -> list[str]:
+    """A run that used no frame says why, on the summary line, not only in run.json."""
+    if done or not drops:
+        return []
+    why = ", ".join(f"{n} x {reason}" for reason, n in drops.most_common(2))
+    return [f"no frame could be used ({why}; all reasons in run.json)"]
 
 
 def summary_line(summary: dict, prefix: str = "", width: int = 80) -> str:

@@ -35,10 +35,12 @@ K = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
 STEP = 10**8  # 10 Hz
 
 
-def rgbd_bag(path: Path, n: int = 6, *, info=None, image=None, extra=None, tf_pose=False) -> Path:
+def rgbd_bag(
+    path: Path, n: int = 6, *, info=None, image=None, depth=None, extra=None, tf_pose=False
+) -> Path:
     """A small RGB-D bag (raw rgb8 64x48, 16UC1 depth at 1.5 m, CameraInfo, odometry or tf,
-    one detection per frame); `info(w, i, t)` / `image(w, i, t)` write their own message (or
-    None to write none), `extra(w, i, t)` adds messages."""
+    one detection per frame); `info(w, i, t)` / `image(w, i, t)` / `depth(w, i, t)` give their
+    own message, `extra(w, i, t)` adds messages."""
     with BagWriter(path, "ros2-mcap") as w:
         for topic, msgtype in (
             ("/cam/image", "sensor_msgs/msg/Image"),
@@ -60,7 +62,9 @@ def rgbd_bag(path: Path, n: int = 6, *, info=None, image=None, extra=None, tf_po
             )
             if img is not None:
                 w.write("/cam/image", t, img)
-            w.write("/cam/depth", t, w.image(t, "cam", np.full((48, 64), 1500, np.uint16), "16UC1"))
+            d = depth(w, i, t) if depth else None
+            d = d or w.image(t, "cam", np.full((48, 64), 1500, np.uint16), "16UC1")
+            w.write("/cam/depth", t, d)
             ci = info(w, i, t) if info else w.camera_info(t, "cam", K, 64, 48)
             if ci is not None:
                 w.write("/cam/camera_info", t, ci)
@@ -116,6 +120,24 @@ def test_zero_length_and_two_byte_image_payloads(tmp_path):
     r = run(bag, tmp_path / "o")
     assert r["summary"]["frames"] == 6
     assert r["sync"]["dropped"]["colour message too short to hold a header"] == 2
+    assert not any("no frame" in w for w in r["summary"]["warnings"])
+
+
+def test_a_run_that_uses_no_frame_says_why(tmp_path):
+    """Every depth image without its pixels: exit 0 as documented (10 with --strict), but the
+    summary line itself says that no frame could be used and the main reason."""
+    bag = tmp_path / "empty"
+
+    def no_pixels(w, i, t):
+        msg = w.image(t, "cam", np.full((48, 64), 1500, np.uint16), "16UC1")
+        msg.data = np.zeros(0, np.uint8)
+        return msg
+
+    rgbd_bag(bag, 5, depth=no_pixels)
+    res = runner.invoke(app, ["run", str(bag), "-o", str(tmp_path / "o"), "--no-plot"])
+    assert res.exit_code == 0, res.output
+    line = " ".join(res.output.split())
+    assert "0 frames (5 dropped)" in line and "no frame could be used (5 x depth" in line
 
 
 @pytest.mark.parametrize(
