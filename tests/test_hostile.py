@@ -393,10 +393,11 @@ def _limited(limit: int):
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX resource limits")
-@pytest.mark.parametrize("limit", [20_000, 400_000])
+@pytest.mark.parametrize("limit", [1024, 20_000, 400_000])
 def test_a_full_disk_is_exit_6_and_leaves_nothing(tmp_path, limit):
-    """A file size limit (the kernel's EFBIG, as a full disk gives ENOSPC) met while writing
-    decisions.jsonl (20 kB) or objtrack.mcap (400 kB, foxglove's writer): one line, exit 6."""
+    """A file size limit (the kernel's EFBIG, as a full disk gives ENOSPC) met while opening
+    objtrack.mcap (1 KiB: its metadata record), writing decisions.jsonl (20 kB) or objtrack.mcap
+    (400 kB, foxglove's writer): one line, exit 6."""
     out = tmp_path / "o"
     res = subprocess.run(
         [*objtrack_command(), "run", str(SAMPLE), "-o", str(out), "--with-images", "-q"],

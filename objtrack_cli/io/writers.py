@@ -6,6 +6,7 @@ is `io/outdir.py`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -215,7 +216,13 @@ class McapSink:
                 "camera_frame": f"{self.cam} (child of {self.world}; objtrack's own copy "
                 "of the camera, beside the source bag's tf tree)",
             }
-            self.writer.write_metadata("objtrack", about)
+            try:
+                self.writer.write_metadata("objtrack", about)
+            except RuntimeError as err:  # a full disk or a file size limit already here
+                with contextlib.suppress(RuntimeError):  # closed now, not when dropped (it
+                    self.writer.close()  # would print "Failed to close MCAP writer")
+                self._detach()
+                raise self._failed(err) from err
         self.scene = SceneUpdateChannel("/objtrack/objects", context=self.ctx)
         self.annotations = ImageAnnotationsChannel("/objtrack/annotations", context=self.ctx)
         self.tf = FrameTransformsChannel("/tf", context=self.ctx)
