@@ -16,7 +16,7 @@ import numpy as np
 from objtrack_cli.core.evaluate import GtEntry, MapEntry
 from objtrack_cli.core.types import MapObject
 from objtrack_cli.errors import ConfigError
-from objtrack_cli.numbers import BadNumber, number
+from objtrack_cli.numbers import BadNumber, number, numbers
 
 
 def _read_json(path: Path, what: str):
@@ -29,12 +29,11 @@ def _read_json(path: Path, what: str):
 
 
 def _vector(value, what: str, n: int = 3, positive: bool = False) -> np.ndarray:
+    """`n` finite numbers (numbers.py: no booleans, no text, no NaN), `positive`: none below 0."""
     try:
-        v = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{what} must be {n} numbers, got {value!r}") from None
-    if v.shape != (n,) or not np.isfinite(v).all():
-        raise ConfigError(f"{what} must be {n} finite numbers, got {value!r}")
+        v = np.array(numbers(value, n, what), dtype=float)
+    except BadNumber:
+        raise ConfigError(f"{what} must be {n} finite numbers, got {value!r}"[:300]) from None
     if positive and (v < 0).any():
         raise ConfigError(f"{what} must not be negative, got {value!r}")
     return v
@@ -43,8 +42,11 @@ def _vector(value, what: str, n: int = 3, positive: bool = False) -> np.ndarray:
 def _box(o: dict, what: str) -> tuple[np.ndarray, np.ndarray | None]:
     """(aabb (2, 3), centre or None) of an object dict in any of the accepted spellings."""
     if "aabb" in o:
-        lo = _vector((o["aabb"] or [None, None])[0], f"{what} aabb min")
-        hi = _vector((o["aabb"] or [None, None])[-1], f"{what} aabb max")
+        box = o["aabb"]
+        if not isinstance(box, list) or len(box) != 2:
+            raise ConfigError(f"{what} aabb must be two corners [min, max], got {box!r}"[:300])
+        lo = _vector(box[0], f"{what} aabb min")
+        hi = _vector(box[1], f"{what} aabb max")
         if (hi < lo).any():
             raise ConfigError(f"{what}: aabb max is below its min")
         return np.stack([lo, hi]), None

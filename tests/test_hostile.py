@@ -533,6 +533,8 @@ def test_compare_sweeps_with_numbers_it_cannot_use(tmp_path, sweep):
         ({"objects": [{"class": "chair", "center": [0, 0, 1e400], "extent": [1, 1, 1]}]}, "finite"),
         ({"objects": "chair"}, "list"),
         (7, "object"),
+        ({"objects": [{"class": "chair", "aabb": [[0, 0, 0]]}]}, "two corners"),
+        ({"objects": [{"class": "chair", "aabb": [[True, 0, 0], [1, 1, 1]]}]}, "finite numbers"),
     ],
 )
 def test_ground_truth_files(tmp_path, gt, word):
