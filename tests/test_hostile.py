@@ -1033,3 +1033,8 @@ def test_files_read_whole_refuse_devices_deep_nesting_and_bad_probabilities(tmp_
     bad = tmp_path / "nan_map.json"
     bad.write_text(json.dumps(objects))
     fails(["eval", bad, "--gt", SAMPLE.parent / "room_loop.gt.json"], 2, "label_probs")
+
+
+def test_a_camera_info_flag_naming_another_type(tmp_path):
+    out = tmp_path / "o"
+    fails(["run", SAMPLE, "--camera-info-topic", "/odom", "-o", out], 4, "not CameraInfo", out=out)

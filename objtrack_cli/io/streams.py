@@ -292,6 +292,11 @@ class StreamChooser:
                 bag.resolve(o.camera_info_topic),
                 "given by --camera-info-topic",
             )
+            got = bag.topics[info_topic].msgtype
+            if got != INFO_TYPE:
+                raise StreamError(
+                    f"--camera-info-topic {o.camera_info_topic}: a {got} topic, not CameraInfo"
+                )
         elif o.intrinsics is None:
             ns = topic_namespace(rgb)
             same_ns = [t for t in infos if topic_namespace(t.rsplit("/", 1)[0] + "/image") == ns]
