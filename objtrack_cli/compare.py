@@ -67,13 +67,16 @@ def parse_sweep(text: str | None, cast=float) -> list | None:
         a, _, s, n = _range(text)
         return [cast(round(a + i * s, 10)) for i in range(n)]
     try:
-        return [
+        values = [
             cast(number(v, f"sweep value {v.strip()!r}", text=True))
             for v in text.split(",")
             if v.strip()
         ]
     except BadNumber as err:
         raise ConfigError(f"cannot read sweep {text!r}: {err}") from None
+    if not values:
+        raise ConfigError(f"cannot read sweep {text!r}: it names no value")
+    return values
 
 
 DEPTH_THUMB = 4  # the cached depth is this many times smaller (visibility checks only)

@@ -190,7 +190,7 @@ def build_settings(
     """Preset < config file < flags. Flags whose value is None are 'not given'."""
     file = load_toml(config) if config else _no_settings()
     src = f"--config {config}" if config else "flags"
-    name = preset_name or file["top"].get("preset") or "robust"
+    name = preset_name if preset_name is not None else file["top"].get("preset", "robust")
     if not isinstance(name, str):
         raise ConfigError(f"{src}: 'preset' must be text (robust or paper), got {name!r}")
     params = preset(name)

@@ -1038,3 +1038,18 @@ def test_files_read_whole_refuse_devices_deep_nesting_and_bad_probabilities(tmp_
 def test_a_camera_info_flag_naming_another_type(tmp_path):
     out = tmp_path / "o"
     fails(["run", SAMPLE, "--camera-info-topic", "/odom", "-o", out], 4, "not CameraInfo", out=out)
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["run", SAMPLE, "--preset", ""], "unknown preset"),
+        (["run", SAMPLE, "--model-format", "nope"], "--model-format"),
+        (["compare", SAMPLE, "--alpha", ",,"], "names no value"),
+        (["compare", SAMPLE, "--association", ""], "names nothing"),
+        (["compare", SAMPLE, "--preset", ","], "names nothing"),
+    ],
+)
+def test_a_value_given_empty_is_refused_not_defaulted(tmp_path, args, words):
+    out = tmp_path / "o"
+    fails([*args, "-o", out], 2, words, out=out)

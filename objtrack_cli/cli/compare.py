@@ -122,13 +122,13 @@ def compare(
         number(max_settings, "--max-settings", integer=True, at_least=1)
     except BadNumber as err:
         raise ConfigError(str(err)) from None
-    names = [v.strip() for v in (preset or "").split(",") if v.strip()]
+    names = _names("--preset", preset)
     settings = settings_from(config, names[0] if names else None, detector, recorded, streams)
     grid = {}
     numeric = {"alpha": alpha, "iou": iou, "dmin": dmin, "dmax": dmax}
     for key, text in (("label_policy", label_policy), ("association", association)):
-        if text:
-            grid[key] = [v.strip() for v in text.split(",") if v.strip()]
+        if text is not None:
+            grid[key] = _names(f"--{key.replace('_', '-')}", text)
     # Each preset is a starting point for the grid (several: a sweep over presets).
     bases = {settings.preset: settings.params}
     for name in names[1:]:
@@ -173,6 +173,18 @@ def _duration(seconds: float) -> str:
         if seconds >= size:
             return f"{seconds / size:.1f} {unit}"
     return f"{seconds:.1f} s"
+
+
+def _names(flag: str, text: str | None) -> list[str]:
+    """A comma list of names; given but naming none (`''`, `,,`) is a mistake, not a default."""
+    if text is None:
+        return []
+    from objtrack_cli.errors import ConfigError
+
+    names = [v.strip() for v in text.split(",") if v.strip()]
+    if not names:
+        raise ConfigError(f"{flag} {text!r} names nothing; give a comma list of names")
+    return names
 
 
 def _shown_name(bag) -> str:

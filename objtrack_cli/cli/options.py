@@ -219,6 +219,10 @@ class DetectorFlags(OptionGroup):
 
     def settings(self) -> dict:
         out = super().settings()
+        if self.model_format not in MODEL_FORMATS:
+            raise ConfigError(
+                f"--model-format must be one of {', '.join(MODEL_FORMATS)}; got {self.model_format!r}"
+            )
         out["model_format"] = None if self.model_format == "auto" else self.model_format
         for key in ("model", "labels"):
             out[key] = None if out[key] is None else str(out[key])
