@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 
 class ObjtrackError(Exception):
     """Base of every error objtrack reports to the user. `exit_code` is documented in the README."""
@@ -43,3 +45,17 @@ class OutputError(ObjtrackError):
     """Results cannot be written where asked."""
 
     exit_code = 6
+
+
+def reason(err: BaseException) -> str:
+    """A library error in a few words: its text (rosbags wraps its cause in a tuple), else its
+    type's name (some carry no text at all)."""
+    args = [a for a in err.args if a not in (None, "")]
+    while len(args) == 1 and isinstance(args[0], tuple | BaseException):
+        inner = args[0]
+        args = [a for a in (inner.args if isinstance(inner, BaseException) else inner) if a]
+    text = "; ".join(str(a) for a in args) or str(err)
+    text = re.sub(
+        r"\('([^']*)',\)", r"\1", text
+    )  # "damaged: ('Header ...',)" -> "damaged: Header ..."
+    return text or type(err).__name__

@@ -14,7 +14,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from objtrack_cli.errors import BagError, DecodeError, ObjtrackError, StreamError
+from objtrack_cli.errors import BagError, DecodeError, ObjtrackError, StreamError, reason
 
 ROS1_MAGIC = b"#ROSBAG V2.0"
 MCAP_MAGIC = b"\x89MCAP"
@@ -337,7 +337,7 @@ class Bag:
         except OpenError as err:
             if ros1 and "index" in str(err).lower():
                 raise BagError(
-                    f"{self.path}: the bag's index is missing or damaged ({err}); a ROS1 bag cut "
+                    f"{self.path}: the bag's index is missing or damaged ({reason(err)}); a ROS1 bag cut "
                     "short (recorder killed, disk full) has none: rebuild it with `rosbag reindex "
                     f"{self.path.name}` and run again"
                 ) from err
@@ -513,7 +513,7 @@ class Bag:
                 for conn, ts, data in self._reader.messages(connections=conns):
                     yield RawMessage(conn.topic, ts, data)
             except (*read_errors(), *READER_QUIRKS, OSError) as err:
-                self.warn(f"stopped reading at damaged data ({err}): the rest is lost")
+                self.warn(f"stopped reading at damaged data ({reason(err)}): the rest is lost")
 
     def _mcap_messages(self, wanted: set[str]) -> Iterator[RawMessage]:
         ids = {cid for cid, topic in self._channel_topic.items() if topic in wanted}

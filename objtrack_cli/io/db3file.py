@@ -12,7 +12,7 @@ import sqlite3
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from objtrack_cli.errors import BagError
+from objtrack_cli.errors import BagError, reason
 
 
 class Db3File:
@@ -136,7 +136,7 @@ class Db3File:
                     continue
                 yield self._topic_ids[tid], ts, data
         except read_errors() as err:
-            self.warn(f"stopped reading at damaged data ({err}): the rest is lost")
+            self.warn(f"stopped reading at damaged data ({reason(err)}): the rest is lost")
         if skipped:
             self.warn(f"{skipped} messages skipped: their row holds no bytes or no valid time")
 
