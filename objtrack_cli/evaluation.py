@@ -162,6 +162,19 @@ def _probabilities(raw: dict, what: str) -> dict[str, float]:
         raise ConfigError(str(err)) from None
 
 
+def world_frames(map_path: Path, gt_path: Path) -> tuple[str | None, str | None]:
+    """The world frames the map and the ground truth name (None where a file names none)."""
+    map_path = Path(map_path)
+    if map_path.is_dir():
+        map_path = map_path / "objects.json"
+    names = []
+    for path, what in ((map_path, "map"), (Path(gt_path), "--gt")):
+        data = _read_json(path, what)
+        frame = data.get("world_frame") if isinstance(data, dict) else None
+        names.append(str(frame) if frame is not None else None)
+    return names[0], names[1]
+
+
 def load_gt(path: Path) -> list[GtEntry]:
     """The `simulate` sidecar (<bag>.gt.json) or BenchBot-style ground truth (see the module doc)."""
     data = _read_json(path, "--gt")

@@ -150,3 +150,20 @@ def test_real_gt_file_loads():
     gt = load_gt(need(SHARED / "data" / "tum_fr1_rpy" / "gt_objects.json"))
     assert len(gt) == 16 and sum(g.difficult for g in gt) == 6
     assert gt[0].id == "tv_1" and np.allclose(gt[0].center, [0.492, 0.891, 1.085])
+
+
+def test_eval_notes_a_map_and_ground_truth_in_frames_of_other_names(tmp_path):
+    from typer.testing import CliRunner
+
+    from objtrack_cli.cli import app
+
+    gt = {"world_frame": "map", "objects": [{"class": "cup", "aabb": [[0, 0, 0], [1, 1, 1]]}]}
+    ours = {
+        "world_frame": "odom",
+        "objects": [{"id": 1, "class": "cup", "position": [0.5, 0.5, 0.5], "size": [1, 1]}],
+    }
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    (tmp_path / "objects.json").write_text(json.dumps(ours))
+    res = CliRunner().invoke(app, ["eval", str(tmp_path), "--gt", str(tmp_path / "gt.json")])
+    assert res.exit_code == 0, res.output
+    assert "frame 'odom', the ground truth in 'map'" in " ".join(res.output.split())

@@ -40,7 +40,7 @@ def eval_cmd(
     Lists which object matched each ground-truth object, and the false positives.
     """
     from objtrack_cli.core.evaluate import evaluate
-    from objtrack_cli.evaluation import load_gt, load_map
+    from objtrack_cli.evaluation import load_gt, load_map, world_frames
     from objtrack_cli.numbers import BadNumber, number
 
     try:
@@ -48,6 +48,13 @@ def eval_cmd(
     except BadNumber as err:
         raise ConfigError(str(err)) from None
     metrics = evaluate(load_map(map_path), load_gt(gt), gate)
+    ours, theirs = world_frames(map_path, gt)
+    if ours and theirs and ours != theirs:
+        metrics["note"] = (
+            f"the map is in frame '{ours}', the ground truth in '{theirs}': scored as if they "
+            "were one frame"
+        )
+        typer.echo(f"objtrack: note: {metrics['note']}", err=True)
     if json_out:
         typer.echo(json.dumps(metrics, indent=2))
         return
