@@ -1053,3 +1053,16 @@ def test_a_camera_info_flag_naming_another_type(tmp_path):
 def test_a_value_given_empty_is_refused_not_defaulted(tmp_path, args, words):
     out = tmp_path / "o"
     fails([*args, "-o", out], 2, words, out=out)
+
+
+def test_a_detections_file_appended_to_itself_is_said(tmp_path):
+    from objtrack_cli.io.recorded import from_jsonl
+
+    line = json.dumps(
+        {"stamp_ns": 5, "detections": [{"box": [1, 2, 30, 40], "class_id": 56, "score": 0.5}]}
+    )
+    path = tmp_path / "twice.jsonl"
+    path.write_text(f"{line}\n{line}\n")
+    rec = from_jsonl(path)
+    assert len(rec.for_stamp(5)) == 2  # joined, as several detectors' lines are
+    assert sum(n for why, n in rec.problems.items() if "earlier line" in why) == 1

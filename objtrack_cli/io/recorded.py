@@ -320,6 +320,10 @@ def from_jsonl(path: str | Path, labels: list[str] | None = None) -> RecordedDet
             f"--detections {path}: no readable line (expected JSON Lines with stamp_ns and detections)"
         )
 
+    repeated = len(stamps) - len(np.unique(np.frombuffer(stamps, dtype=np.int64)))
+    if repeated:  # two detectors, or a file appended to itself: said, not silently doubled
+        problems["lines whose stamp_ns an earlier line has (their detections joined)"] += repeated
+
     def read(start: int, length: int) -> list[Detection]:
         with path.open("rb") as f:
             f.seek(start)
