@@ -165,13 +165,22 @@ def _typed(cls, key: str, value, source: str, flag: bool = False):
     raise ConfigError(f"{source}: unknown key '{key}'")
 
 
+# A principal point more than this many focal lengths from the image's corner (a view over
+# 157 degrees to one side; fisheyes stay near 3) is a typo, not a lens.
+MAX_CENTRE_OFF = 5.0
+
+
 def _vector(key: str, value, what: str) -> tuple[float, ...]:
     """intrinsics fx,fy,cx,cy (focal lengths positive) or extrinsic x,y,z,qx,qy,qz,qw (a
     quaternion that is not zero); a flag's text 'a,b,c' or a list."""
     if key == "intrinsics":
+        from objtrack_cli.io.streams import MAX_FOCAL_PX, MIN_FOCAL_PX
+
         fx, fy, cx, cy = numbers(value, 4, f"{what} (fx,fy,cx,cy)", text=True)
-        for name, v in (("fx", fx), ("fy", fy)):
-            number(v, f"{what}: {name}", above=0.0)
+        for name, v in (("fx", fx), ("fy", fy)):  # in pixels, as a CameraInfo's K
+            number(v, f"{what}: {name} (pixels)", at_least=MIN_FOCAL_PX, at_most=MAX_FOCAL_PX)
+        for name, v, f in (("cx", cx, fx), ("cy", cy, fy)):
+            number(abs(v) / f, f"{what}: {name} / f{name[1]}", at_most=MAX_CENTRE_OFF)
         return (fx, fy, cx, cy)
     if key == "extrinsic":
         v = numbers(value, 7, f"{what} (x,y,z,qx,qy,qz,qw)", text=True)

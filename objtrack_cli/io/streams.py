@@ -195,11 +195,14 @@ def distortion_model(msg) -> str:
 
 
 MIN_FOCAL_PX = 1.0  # below a pixel no lens exists, and OpenCV calls the matrix singular
+MAX_FOCAL_PX = 1e6  # a 1 degree view of a 17k-pixel image: beyond, a damaged or unset value
 
 
 def usable_k(K: np.ndarray) -> bool:
-    """A K objtrack can project with: finite focal lengths of at least a pixel, a finite centre."""
-    return bool(np.isfinite(K).all() and K[0, 0] >= MIN_FOCAL_PX and K[1, 1] >= MIN_FOCAL_PX)
+    """A K objtrack can project with: finite focal lengths of a pixel to MAX_FOCAL_PX, a
+    finite centre."""
+    f = (K[0, 0], K[1, 1])
+    return bool(np.isfinite(K).all() and all(MIN_FOCAL_PX <= v <= MAX_FOCAL_PX for v in f))
 
 
 class StreamChooser:
