@@ -1068,3 +1068,14 @@ def test_a_detections_file_appended_to_itself_is_said(tmp_path):
     rec = from_jsonl(path)
     assert len(rec.for_stamp(5)) == 2  # joined, as several detectors' lines are
     assert sum(n for why, n in rec.problems.items() if "earlier line" in why) == 1
+
+
+def test_a_detection_score_outside_0_1_is_a_broken_detection(tmp_path):
+    from objtrack_cli.io.recorded import from_jsonl
+
+    dets = [{"box": [1, 2, 30, 40], "class_id": 1, "score": s} for s in (5.0, -0.5, 0.5)]
+    path = tmp_path / "scores.jsonl"
+    path.write_text(json.dumps({"stamp_ns": 1, "detections": dets}) + "\n")
+    rec = from_jsonl(path)
+    assert [d.score for d in rec.for_stamp(1)] == [0.5]
+    assert rec.problems["broken detection in detections file"] == 2

@@ -241,7 +241,7 @@ def parse_detection(obj, names: list[str]) -> Detection:
     if not isinstance(obj, dict):
         raise ValueError("detection is not an object")
     box = numbers(obj.get("box"), 4, "'box' [x1, y1, x2, y2]", text=True)
-    score = float(number(obj.get("score"), "'score'", text=True))
+    score = float(number(obj.get("score"), "'score'", text=True, at_least=0.0, at_most=1.0))
     cid = int(number(obj.get("class_id", -1), "'class_id'", integer=True, text=True))
     name = obj.get("class")
     if not isinstance(name, str) or not name:
