@@ -165,16 +165,11 @@ def _typed(cls, key: str, value, source: str, flag: bool = False):
     raise ConfigError(f"{source}: unknown key '{key}'")
 
 
-# A principal point more than this many focal lengths from the image's corner (a view over
-# 157 degrees to one side; fisheyes stay near 3) is a typo, not a lens.
-MAX_CENTRE_OFF = 5.0
-
-
 def _vector(key: str, value, what: str) -> tuple[float, ...]:
     """intrinsics fx,fy,cx,cy (focal lengths positive) or extrinsic x,y,z,qx,qy,qz,qw (a
     quaternion that is not zero); a flag's text 'a,b,c' or a list."""
     if key == "intrinsics":
-        from objtrack_cli.io.streams import MAX_FOCAL_PX, MIN_FOCAL_PX
+        from objtrack_cli.io.streams import MAX_CENTRE_OFF, MAX_FOCAL_PX, MIN_FOCAL_PX
 
         fx, fy, cx, cy = numbers(value, 4, f"{what} (fx,fy,cx,cy)", text=True)
         for name, v in (("fx", fx), ("fy", fy)):  # in pixels, as a CameraInfo's K

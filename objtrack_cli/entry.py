@@ -14,7 +14,7 @@ import contextlib
 import os
 import sys
 
-EXIT_INTERRUPTED = 130
+from objtrack_cli.interrupts import EXIT_INTERRUPTED
 
 
 def main() -> None:

@@ -20,12 +20,25 @@ from objtrack_cli.numbers import BadNumber, number, numbers
 
 
 def _read_json(path: Path, what: str):
+    """A JSON file's content; read once per command (eval asks for its frame name too)."""
     from objtrack_cli.io.labels import read_text
 
     try:
-        return json.loads(read_text(Path(path), what))
-    except (json.JSONDecodeError, RecursionError) as err:
-        raise ConfigError(f"{what} {path}: invalid JSON ({err})") from err
+        st = Path(path).stat()
+        key = (str(Path(path).resolve()), st.st_mtime_ns, st.st_size)
+    except OSError:
+        key = (str(path), 0, 0)  # read_text names what is wrong
+    if key not in _READ:
+        try:
+            _READ[key] = json.loads(read_text(Path(path), what))
+        except (json.JSONDecodeError, RecursionError) as err:
+            raise ConfigError(f"{what} {path}: invalid JSON ({err})") from err
+        while len(_READ) > 4:
+            _READ.pop(next(iter(_READ)))
+    return _READ[key]
+
+
+_READ: dict[tuple, object] = {}
 
 
 def _vector(value, what: str, n: int = 3, positive: bool = False) -> np.ndarray:

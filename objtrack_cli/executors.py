@@ -372,6 +372,10 @@ def executor_for(
         if not ok:
             ex.cancel(outputs)
         ex.close()
+        if not ok:
+            # A worker interrupted in the instant between making its temporary and guarding
+            # it cannot remove it; once the workers are gone (close), such leftovers are.
+            settle(outputs, 0.0)
 
 
 def each(

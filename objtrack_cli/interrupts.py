@@ -8,6 +8,7 @@ the record too, and a command that finishes after one is still an interrupted co
 
 from __future__ import annotations
 
+EXIT_INTERRUPTED = 130  # the code of an interrupted command (README: exit codes)
 requested = False
 announced = False  # the command said so (its one line printed)
 

@@ -306,7 +306,11 @@ def frames_with_detections(
                 dets.problems["frames without a detections message"] += 1
                 got = []
             n_names = len(dets.class_names)
-            unnamed = sum(1 for d in got if not 0 <= d.class_id < n_names)
+            unnamed = sum(  # named by labels.name_of's fallback, not by the source
+                1
+                for d in got
+                if not 0 <= d.class_id < n_names and d.class_name == f"class_{d.class_id}"
+            )
             if unnamed:  # kept as class_<id>, a class of its own, and said
                 dets.problems[f"detections with a class id outside the {n_names} labels"] += unnamed
             if undistort:

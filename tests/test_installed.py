@@ -227,7 +227,7 @@ def test_ctrl_c_at_any_moment_is_exit_130_without_a_traceback(tmp_path, delay):
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     if proc.returncode == 0:  # finished before the signal came (a fast machine)
-        return
+        pytest.skip(f"the run ended before the signal at {delay} s")
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "interrupted" in err and len(err.splitlines()) <= 2, err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before

@@ -24,7 +24,7 @@ from objtrack_cli.errors import ObjtrackError
 
 EXIT_INTERNAL = 1
 EXIT_DROPPED = 10
-EXIT_INTERRUPTED = 130
+EXIT_INTERRUPTED = interrupts.EXIT_INTERRUPTED
 
 
 class _PlainHelp:

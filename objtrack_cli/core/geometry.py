@@ -395,11 +395,6 @@ def box_size(lo, hi) -> float:
     return (a * b) ** 0.5
 
 
-def box_size_ratio(a_lo, a_hi, b_lo, b_hi) -> float:
-    sa, sb = box_size(a_lo, a_hi), box_size(b_lo, b_hi)
-    return max(sa, sb) / min(sa, sb)
-
-
 # ---------------------------------------------------------------- depth registration
 # A depth camera beside the colour camera (its own K, a few cm of extrinsic, as Kinect and
 # RealSense drivers publish by default) sees the scene from elsewhere: its image is re-projected

@@ -314,7 +314,7 @@ class ObjectMap:
         neighbours = self._index.nearest(obs.position, p.k, radius)
         near = [objects[oid] for oid, _ in neighbours]
         if rule.overlap_3d and with_boxes:
-            # The 3D boxes first, all candidates in one numpy pass; only those within the
+            # The 3D boxes first, all candidates in one call; only those within the
             # gate of the observation are re-projected (farther ones cannot be it).
             overlap3 = geo.box_overlaps(obs.lo, obs.hi, [o.bounds() for o in near])
             close = [i for i, (_, _, gap3) in enumerate(overlap3) if gap3 <= p.gate]
@@ -522,6 +522,8 @@ class ObjectMap:
 
     def _track_view(self, o: MapObject) -> None:
         """After each change of an object's box: its view record and the reach bound."""
+        if not self._points and self._views is None:
+            return
         lo, hi = o.bounds()
         if self._points:
             self._reach_max = max(self._reach_max, _reach(o.position, lo, hi))

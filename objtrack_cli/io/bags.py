@@ -233,9 +233,9 @@ class Bag:
         a cut-off file): why a stream may be missing from a bag that had it."""
         return [w for w in self.warnings if "damaged" in w or "the rest is lost" in w]
 
-    def unless_damaged(self, err: StreamError) -> ObjtrackError:
-        """A missing stream in a bag that lost data is the damage's fault: an unreadable bag
-        (exit 3) saying so, not a flag to pass (exit 4)."""
+    def unless_damaged(self, err: ObjtrackError) -> ObjtrackError:
+        """A missing stream or topic in a bag that lost data is the damage's fault: an
+        unreadable bag (exit 3) saying so, not a flag to pass (exit 4 or 5)."""
         lost = self.lost_data()
         if not lost:
             return err
@@ -265,9 +265,10 @@ class Bag:
         for topic in self.topics:
             if topic.lstrip("/") == bare:
                 return topic
-        raise missing(
+        err = missing(
             f"{self.path}: no topic {name!r}; topics are: {', '.join(sorted(self.topics))}"
         )
+        raise self.unless_damaged(err)
 
     def topics_of(self, *msgtypes: str) -> list[str]:
         wanted = {normalize_msgtype(t) for t in msgtypes}

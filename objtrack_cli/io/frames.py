@@ -356,7 +356,8 @@ class FrameSource:
                 )
             raise StreamError(
                 f"{s.camera_info}: none of its {seen} CameraInfo messages has a usable K "
-                f"(focal lengths below a pixel or not finite); {flag}"
+                "(focal lengths of 1 to 1e6 pixels, a centre within 5 focal lengths, all "
+                f"finite); {flag}"
             )
         skipped = undecodable + unusable
         if skipped:

@@ -128,7 +128,7 @@ def check_owned(read: BinaryIO, owned: Owned | None, shown: str) -> None:
     """Refuse to replace a file whose content does not say objtrack wrote it (`owned`)."""
     try:
         ok = owned is not None and owned(read)
-    except (OSError, ValueError, UnicodeDecodeError):
+    except (OSError, ValueError, UnicodeDecodeError, RecursionError):
         ok = False
     if not ok:
         raise OutputError(

@@ -196,13 +196,20 @@ def distortion_model(msg) -> str:
 
 MIN_FOCAL_PX = 1.0  # below a pixel no lens exists, and OpenCV calls the matrix singular
 MAX_FOCAL_PX = 1e6  # a 1 degree view of a 17k-pixel image: beyond, a damaged or unset value
+# A principal point more than this many focal lengths from the image's corner (a view over
+# 157 degrees to one side; fisheyes stay near 3) is a typo, not a lens.
+MAX_CENTRE_OFF = 5.0
 
 
 def usable_k(K: np.ndarray) -> bool:
-    """A K objtrack can project with: finite focal lengths of a pixel to MAX_FOCAL_PX, a
-    finite centre."""
-    f = (K[0, 0], K[1, 1])
-    return bool(np.isfinite(K).all() and all(MIN_FOCAL_PX <= v <= MAX_FOCAL_PX for v in f))
+    """A K objtrack can project with: finite focal lengths of a pixel to MAX_FOCAL_PX, and a
+    centre within MAX_CENTRE_OFF focal lengths (what --intrinsics is held to as well)."""
+    if not np.isfinite(K).all():
+        return False
+    fx, fy = K[0, 0], K[1, 1]
+    if not (MIN_FOCAL_PX <= fx <= MAX_FOCAL_PX and MIN_FOCAL_PX <= fy <= MAX_FOCAL_PX):
+        return False
+    return bool(abs(K[0, 2]) / fx <= MAX_CENTRE_OFF and abs(K[1, 2]) / fy <= MAX_CENTRE_OFF)
 
 
 class StreamChooser:
