@@ -1003,15 +1003,34 @@ def test_a_mistyped_command_line_is_one_error_line(args):
 
 
 def test_class_ids_outside_the_labels_are_said(tmp_path):
+    """Recorded ids a 2-name labels file does not cover become class_<id>, and are counted;
+    a detection that names its class (no id) is not."""
     labels = tmp_path / "two.txt"
     labels.write_text("a\nb\n")
-    res = runner.invoke(
-        app, ["run", str(SAMPLE), "--labels", str(labels), "-o", str(tmp_path / "o"), "--no-plot"]
-    )
+    out = tmp_path / "o"
+    res = runner.invoke(app, ["run", str(SAMPLE), "-o", str(out), "-q", "--no-plot"])
     assert res.exit_code == 0, res.output
-    assert "with a class id outside the 2 labels" in " ".join(res.output.split())
-    summary = json.loads((tmp_path / "o" / "run.json").read_text())["summary"]
-    assert any("outside the 2 labels" in k for k in summary["detection_problems"])
+    stamps = sorted({json.loads(line)["stamp_ns"] for line in (out / "decisions.jsonl").open()})
+    # (frames with no detection have no decision line; they find no line here either)
+    dets = tmp_path / "dets.jsonl"
+    with dets.open("w") as f:
+        for t in stamps:
+            box = [100, 80, 180, 160]
+            row = [
+                {"box": box, "class_id": 56, "score": 0.8},
+                {"box": box, "class": "cup", "score": 0.7},
+            ]
+            f.write(json.dumps({"stamp_ns": t, "detections": row}) + "\n")
+    args = ["run", str(SAMPLE), "--detections", str(dets), "--labels", str(labels), "--no-plot"]
+    res = runner.invoke(app, [*args, "-o", str(tmp_path / "p")])
+    assert res.exit_code == 0, res.output
+    assert f"{len(stamps)} x detections with a class id outside the 2 labels" in " ".join(
+        res.output.split()
+    )
+    summary = json.loads((tmp_path / "p" / "run.json").read_text())["summary"]
+    assert summary["detection_problems"]["detections with a class id outside the 2 labels"] == len(
+        stamps
+    )
 
 
 def test_files_read_whole_refuse_devices_deep_nesting_and_bad_probabilities(tmp_path):
