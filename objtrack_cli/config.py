@@ -19,6 +19,10 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 
+# The detector output layouts (io/detectors.py reads each); auto reads the graph.
+MODEL_FORMATS = ("auto", "yolox", "ultralytics", "yolov5", "rcnn", "picodet")
+
+
 @dataclass(frozen=True)
 class DetectionOptions:
     model: str | None = None
@@ -240,6 +244,10 @@ def build_settings(
         detection,
         **{k: typed(DetectionOptions, k, v) for k, v in merged["detection"].items()},
     )
+    if detection.model_format not in MODEL_FORMATS:
+        raise ConfigError(
+            f"model_format must be one of {', '.join(MODEL_FORMATS)}; got {detection.model_format!r}"
+        )
     if streams.intrinsics is not None and streams.camera_info_topic:
         raise ConfigError(
             "give --intrinsics or --camera-info-topic, not both: the intrinsics would replace "

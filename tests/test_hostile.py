@@ -1065,7 +1065,7 @@ def test_a_camera_info_flag_naming_another_type(tmp_path):
     "args, words",
     [
         (["run", SAMPLE, "--preset", ""], "unknown preset"),
-        (["run", SAMPLE, "--model-format", "nope"], "--model-format"),
+        (["run", SAMPLE, "--model-format", "nope"], "model_format must be one of"),
         (["compare", SAMPLE, "--alpha", ",,"], "names no value"),
         (["compare", SAMPLE, "--association", ""], "names nothing"),
         (["compare", SAMPLE, "--preset", ","], "names nothing"),
@@ -1098,3 +1098,10 @@ def test_a_detection_score_outside_0_1_is_a_broken_detection(tmp_path):
     rec = from_jsonl(path)
     assert [d.score for d in rec.for_stamp(1)] == [0.5]
     assert rec.problems["broken detection in detections file"] == 2
+
+
+def test_a_model_format_from_a_config_file_is_checked_too(tmp_path):
+    config = tmp_path / "c.toml"
+    config.write_text('[detection]\nmodel_format = "nope"\n')
+    out = tmp_path / "o"
+    fails(["run", SAMPLE, "--config", config, "-o", out], 2, "model_format must be one of", out=out)

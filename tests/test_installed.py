@@ -131,11 +131,12 @@ def test_help_reads_well_at_80_columns(tmp_path, cmd):
 
 
 def test_help_choices_are_the_registries():
+    from objtrack_cli import config
     from objtrack_cli.cli import options, simulate
     from objtrack_cli.io import bagwriter, detectors
     from objtrack_cli.sim import simulate as sim
 
-    assert options.MODEL_FORMATS == detectors.FORMATS
+    assert options.MODEL_FORMATS == detectors.FORMATS == config.MODEL_FORMATS
     assert simulate.FORMATS == bagwriter.FORMATS and simulate.SCENARIOS == sim.SCENARIOS
 
 

@@ -26,7 +26,8 @@ import typer
 from objtrack_cli.core.params import ASSOCIATIONS, EXTENTS, LABEL_POLICIES, LIFTS
 from objtrack_cli.errors import ConfigError
 
-# io/detectors.FORMATS, repeated so that `--help` does not import OpenCV (a test checks both agree)
+# config.MODEL_FORMATS, repeated so that `--help` does not import the bag readers (a test checks
+# both agree)
 MODEL_FORMATS = ("auto", "yolox", "ultralytics", "yolov5", "rcnn", "picodet")
 
 
@@ -219,10 +220,7 @@ class DetectorFlags(OptionGroup):
 
     def settings(self) -> dict:
         out = super().settings()
-        if self.model_format not in MODEL_FORMATS:
-            raise ConfigError(
-                f"--model-format must be one of {', '.join(MODEL_FORMATS)}; got {self.model_format!r}"
-            )
+        # the default means "not given" (a config file's value stands); build_settings checks
         out["model_format"] = None if self.model_format == "auto" else self.model_format
         for key in ("model", "labels"):
             out[key] = None if out[key] is None else str(out[key])

@@ -19,11 +19,11 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from objtrack_cli.config import MODEL_FORMATS as FORMATS
 from objtrack_cli.core.types import Detection
 from objtrack_cli.errors import DetectorError
 from objtrack_cli.io.labels import COCO80, coco91, name_of, names_from, read_labels
 
-FORMATS = ("auto", "yolox", "ultralytics", "yolov5", "rcnn", "picodet")
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
 
