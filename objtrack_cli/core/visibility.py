@@ -39,6 +39,8 @@ class ViewCounter:
         self._slot: dict[int, int] = {}
         self._free: list[int] = []
         self._top = 0
+        # The cubes, filed from the first frame the map is large (a room's map never is)
+        self._filed = False
         self._block_of: dict[int, int] = {}  # slot -> cube key
         self._blocks: dict[int, set[int]] = {}  # cube key -> slots
         self._offsets: dict[int, np.ndarray] = {}  # reach in cubes -> cube offsets within it
@@ -56,7 +58,11 @@ class ViewCounter:
             self._oid[slot] = oid
         self._xyz[slot] = xyz
         self._size[slot] = size
-        key = _key(*(math.floor(float(c) / BLOCK) for c in xyz))
+        if self._filed:
+            self._file(slot)
+
+    def _file(self, slot: int) -> None:
+        key = _key(*(math.floor(float(c) / BLOCK) for c in self._xyz[slot]))
         old = self._block_of.get(slot)
         if old != key:
             if old is not None:
@@ -69,7 +75,8 @@ class ViewCounter:
         if slot is not None:
             self._oid[slot] = -1
             self._free.append(slot)
-            self._unfile(self._block_of.pop(slot), slot)
+            if self._filed:
+                self._unfile(self._block_of.pop(slot), slot)
 
     def _unfile(self, key: int, slot: int) -> None:
         block = self._blocks[key]
@@ -98,6 +105,10 @@ class ViewCounter:
         if len(self._slot) <= ALL_UP_TO:
             idx = np.nonzero(self._oid[:n] >= 0)[0]
         else:
+            if not self._filed:
+                self._filed = True
+                for slot in self._slot.values():
+                    self._file(slot)
             idx = self._near(camera, max_depth)
         # Depth first; the projection only for those in range. Written per column (not a
         # matrix product) so that an object's figures do not depend on which others are checked.
