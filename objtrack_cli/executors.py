@@ -22,6 +22,7 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from objtrack_cli import interrupts
 from objtrack_cli.errors import ConfigError, ObjtrackError
 
 EXECUTORS = ("local", "ray")
@@ -157,7 +158,8 @@ class PoolExecutor(Executor):
         from concurrent.futures import FIRST_COMPLETED, wait
         from concurrent.futures.process import BrokenProcessPool
 
-        wait([t.handle for t in self.pending], return_when=FIRST_COMPLETED)
+        while not wait([t.handle for t in self.pending], interrupts.POLL_S, FIRST_COMPLETED)[0]:
+            interrupts.check()  # a swallowed Ctrl-C still stops the batch
         task = next(t for t in self.pending if t.handle.done())
         self.pending.remove(task)
         try:

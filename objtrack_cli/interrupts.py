@@ -22,3 +22,21 @@ def check() -> None:
     """Raise KeyboardInterrupt if a stop was asked for (a swallowed one included)."""
     if requested:
         raise KeyboardInterrupt
+
+
+POLL_S = 0.1  # how soon a swallowed stop ends a wait on another thread
+
+
+def result(future):
+    """`future.result()`, but a stop asked for meanwhile ends the wait (KeyboardInterrupt).
+
+    A Ctrl-C that Python swallowed can be one that landed inside importlib's bookkeeping,
+    leaving the import lock taken: a thread importing onnxruntime then waits for ever, and so
+    would a plain `.result()` on it (seen: an interrupted run alive until killed)."""
+    from concurrent.futures import TimeoutError as NotYet
+
+    while True:
+        try:
+            return future.result(timeout=POLL_S)
+        except NotYet:
+            check()

@@ -147,7 +147,7 @@ def opened(
         if model is not None and model.done():
             model.result()  # a model that failed to load stops the run before pass 1
         source = FrameSource(bag, settings.streams)
-        detector = model.result() if model is not None else None
+        detector = interrupts.result(model) if model is not None else None
         yield bag, source, open_detections(bag, settings.detection, detector)
 
 
@@ -265,7 +265,11 @@ def read_ahead(frames: Iterator[T], depth: int = 2) -> Iterator[T]:
     reader.start()
     try:
         while True:
-            item = q.get()
+            try:
+                item = q.get(timeout=interrupts.POLL_S)
+            except queue.Empty:
+                interrupts.check()  # the reader may be stuck on a lock a swallowed Ctrl-C left
+                continue
             if item is done:
                 return
             if isinstance(item, _Failed):
@@ -273,7 +277,8 @@ def read_ahead(frames: Iterator[T], depth: int = 2) -> Iterator[T]:
             yield item
     finally:
         stop.set()
-        reader.join()
+        while reader.is_alive() and not interrupts.requested:
+            reader.join(interrupts.POLL_S)
 
 
 def frames_with_detections(
@@ -518,7 +523,7 @@ def _run_bag(
         run = {
             "summary": summary,
             "parameters": settings.to_dict(),
-            "inputs": [{**digest.result(), "path": bag_name}],
+            "inputs": [{**interrupts.result(digest), "path": bag_name}],
             "versions": versions(),
             "bag": {
                 "kind": bag.kind,

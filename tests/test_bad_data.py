@@ -280,3 +280,31 @@ def test_interrupting_a_real_run_keeps_the_previous_results(tmp_path, sig):
     assert (out / "objects.json").read_bytes() == before
     json.loads((out / "run.json").read_text())
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_a_swallowed_ctrl_c_ends_every_wait_on_a_stuck_thread(monkeypatch):
+    """A Ctrl-C that lands in importlib's bookkeeping is swallowed and can leave the import lock
+    taken, so a thread loading the detector (or reading frames) never finishes (CI once hung
+    60 s on it). The waits on those threads must end on the recorded stop instead."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from objtrack_cli import interrupts
+    from objtrack_cli.pipeline import read_ahead
+
+    stuck = threading.Event()
+    monkeypatch.setattr(interrupts, "requested", True)
+    with ThreadPoolExecutor(1) as pool:
+        future = pool.submit(stuck.wait, 30)
+        started = time.monotonic()
+        with pytest.raises(KeyboardInterrupt):
+            interrupts.result(future)
+
+        def frames():
+            stuck.wait(30)
+            yield 1
+
+        with pytest.raises(KeyboardInterrupt):
+            next(read_ahead(frames()))
+        assert time.monotonic() - started < 5
+        stuck.set()
