@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import shutil
 import signal
 import subprocess
@@ -110,8 +111,18 @@ def test_version_and_shell_completion(tmp_path):
     assert res.returncode == 0 and "run" in res.stdout.split(), res.stdout + res.stderr
     env["COMP_WORDS"], env["COMP_CWORD"] = "objtrack run --with", "2"
     assert "--with-images" in objtrack(cwd=tmp_path, env=env).stdout.split()
-    show = objtrack("--show-completion", "bash", cwd=tmp_path)
-    assert show.returncode == 0 and "_OBJTRACK_COMPLETE" in show.stdout
+    # Typer finds the shell from the parent processes, as from a prompt: run it under bash
+    # (`; true` keeps bash from exec'ing it), not under pytest, which may have no shell above
+    # it at all (a detached job: "Shell  not supported").
+    script = shlex.join(objtrack_command())
+    show = subprocess.run(
+        ["bash", "-c", f"{script} --show-completion; true"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert "_OBJTRACK_COMPLETE" in show.stdout, show.stderr
 
 
 @pytest.mark.parametrize("cmd", ["", *COMMANDS])
