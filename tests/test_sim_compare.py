@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -290,3 +291,13 @@ def test_compare_outputs_and_objectness_claim(tmp_path):
     )
     rows = {r["label_policy"]: r for r in json.loads(res.stdout)}
     assert rows["objectness"]["class_accuracy"] <= rows["latest"]["class_accuracy"]
+
+
+def test_compare_quiet_prints_nothing_and_writes_the_sweep(tmp_path):
+    """In a batch script: `-q` prints nothing, the exit code and the files say how it went."""
+    out = tmp_path / "c"
+    sample = Path(__file__).resolve().parents[1] / "sample_data" / "room_loop"
+    res = runner.invoke(app, ["compare", str(sample), "--alpha", "0.2,0.6", "-o", str(out), "-q"])
+    assert res.exit_code == 0 and res.output == "", res.output
+    with (out / "compare.csv").open() as f:
+        assert [r["alpha"] for r in csv.DictReader(f)] == ["0.2", "0.6"]

@@ -94,6 +94,9 @@ def compare(
         ),
     ] = None,
     json_out: Annotated[bool, option("--json", help="Print the rows as JSON.")] = False,
+    quiet: Annotated[
+        bool, option("--quiet", "-q", help="Print nothing; the exit code says how it went.")
+    ] = False,
     max_settings: Annotated[
         int,
         option(
@@ -163,6 +166,8 @@ def compare(
         cmp.write_outputs(tmp, rows)
     if json_out:
         typer.echo(json.dumps(rows, indent=1))
+        return
+    if quiet:
         return
     swept = ["bag"] * (len(bags) > 1) + ["preset"] * (len(bases) > 1) + sorted(grid)
     _print_compare(rows, best, cmp.best_metric(rows), out, swept)
