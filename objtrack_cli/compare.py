@@ -11,6 +11,7 @@ import itertools
 import json
 import os
 from collections import Counter
+from collections.abc import Callable
 from contextlib import closing
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -198,6 +199,7 @@ def compare(
     jobs: int = 1,
     bases: dict[str, MapParams] | None = None,
     executor=None,
+    progress: Callable[[int], None] | None = None,
 ) -> list[dict]:
     """Rows of metrics, one per bag and setting (plus '(all)' rows for several bags).
 
@@ -205,7 +207,7 @@ def compare(
     sweep `grid` is applied on top of each. Each bag is read once (a piece of `executor`,
     else of a local one with `jobs` processes), then its settings are evaluated in chunks
     (pieces too) as soon as its frames are there; the rows come out in the same order
-    whatever ran them.
+    whatever ran them. `progress(n)` is told of every n (bag, setting) pairs evaluated.
     """
     bases = bases or {settings.preset: settings.params}
     keys = sorted(grid)
@@ -224,8 +226,9 @@ def compare(
         from objtrack_cli.executors import ExecutorOptions, executor_for
 
         with executor_for(ExecutorOptions(jobs=jobs), max(len(bags), len(param_sets))) as ex:
-            return compare(bags, settings, grid, gt_paths, gate, jobs, bases, ex)
-    results, infos = _sweep(executor, bags, settings, [p for _, p in param_sets], gt_paths, gate)
+            return compare(bags, settings, grid, gt_paths, gate, jobs, bases, ex, progress)
+    params = [p for _, p in param_sets]
+    results, infos = _sweep(executor, bags, settings, params, gt_paths, gate, progress)
     rows = []
     for b, bag in enumerate(bags):
         for j, (name, p) in enumerate(param_sets):
@@ -248,7 +251,7 @@ def compare(
     return rows
 
 
-def _sweep(ex, bags, settings, params, gt_paths, gate) -> tuple[dict, dict]:
+def _sweep(ex, bags, settings, params, gt_paths, gate, progress=None) -> tuple[dict, dict]:
     """Every (bag, setting) result, and each bag's info: bags read at most `ex.workers` at a
     time (their frames held meanwhile), each bag's settings in chunks once it is read."""
     size = max(1, len(params) // (4 * ex.workers))
@@ -278,6 +281,8 @@ def _sweep(ex, bags, settings, params, gt_paths, gate) -> tuple[dict, dict]:
                 )
         else:
             results.update({(b, j): row for j, row in zip(chunk[0], result, strict=True)})
+            if progress is not None:
+                progress(len(result))
     return results, infos
 
 

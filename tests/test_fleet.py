@@ -230,3 +230,21 @@ def test_sigterm_stops_the_local_pool_with_nothing_partial(tmp_path):
     # Nothing partial, and nothing finished: the signal came as the first bag started, and
     # the bag already handed to a process was not run after it.
     assert list(out.iterdir()) == []
+
+
+def test_compare_counts_its_settings_on_a_terminal(monkeypatch, tmp_path):
+    """compare's bar counts (bag, setting) pairs as they are evaluated, up to the total."""
+    from objtrack_cli.cli.progress import BagsBar
+
+    seen = []
+    real = BagsBar.advance
+
+    def advance(self, ok=True, n=1):
+        real(self, ok, n)
+        seen.append((self.done, self.total, self.unit))
+
+    monkeypatch.setattr(BagsBar, "advance", advance)
+    sample = Path(__file__).resolve().parents[1] / "sample_data" / "room_loop"
+    res = cli("compare", str(sample), "--alpha", "0:1:0.25", "-o", str(tmp_path / "c"))
+    assert res.exit_code == 0, res.output
+    assert seen == [(i, 5, "settings") for i in range(1, 6)], seen

@@ -24,6 +24,7 @@ from objtrack_cli.cli.options import (
     paths_or_urls,
     settings_from,
 )
+from objtrack_cli.cli.progress import BagsBar
 from objtrack_cli.core.params import ASSOCIATIONS, LABEL_POLICIES, PRESETS
 
 _sweep = "Sweep"
@@ -161,7 +162,18 @@ def compare(
         executor_for(execute, pieces) as ex,
     ):
         gts = cmp.gt_for(bags, gt)
-        rows = cmp.compare(bags, settings, grid, gts, gate, bases=bases, executor=ex)
+        total = settings_count * len(bags)
+        with BagsBar(quiet or json_out, f"compare on {ex.kind}", total, "settings") as bar:
+            rows = cmp.compare(
+                bags,
+                settings,
+                grid,
+                gts,
+                gate,
+                bases=bases,
+                executor=ex,
+                progress=lambda n: bar.advance(n=n),
+            )
         best = cmp.mark_best(rows)
         cmp.write_outputs(tmp, rows)
     if json_out:

@@ -60,12 +60,13 @@ class ProgressBar:
 
 
 class BagsBar:
-    """A rich progress bar over the bags of a batch, on a terminal only: bags finished of the
-    total and how many failed (the executor runs them anywhere; this counts what came back)."""
+    """A rich progress bar over the pieces of a batch, on a terminal only: pieces finished of
+    the total (`unit`: bags of a run, settings of a compare sweep) and how many failed (the
+    executor runs them anywhere; this counts what came back)."""
 
-    def __init__(self, quiet: bool, what: str, total: int) -> None:
+    def __init__(self, quiet: bool, what: str, total: int, unit: str = "bags") -> None:
         self.enabled = not quiet and sys.stderr.isatty()
-        self.what, self.total = what, total
+        self.what, self.total, self.unit = what, total, unit
         self.done = self.failed = 0
 
     def __enter__(self):
@@ -83,7 +84,7 @@ class BagsBar:
                 TextColumn("{task.description}"),
                 BarColumn(),
                 MofNCompleteColumn(),
-                TextColumn("bags {task.fields[failed]}"),
+                TextColumn(self.unit + " {task.fields[failed]}"),
                 TimeElapsedColumn(),
                 console=Console(stderr=True),  # stdout keeps the --json lines
                 transient=True,
@@ -92,9 +93,9 @@ class BagsBar:
             self.task = self.bar.add_task(self.what, total=self.total, failed="")
         return self
 
-    def advance(self, ok: bool) -> None:
-        self.done += 1
-        self.failed += not ok
+    def advance(self, ok: bool = True, n: int = 1) -> None:
+        self.done += n
+        self.failed += 0 if ok else n
         if self.enabled:
             failed = f"({self.failed} failed)" if self.failed else ""
             self.bar.update(self.task, completed=self.done, failed=failed)
