@@ -616,6 +616,31 @@ def test_lens_distortion_is_honoured(tmp_path, model, D):
     assert error < 0.006 and np.linalg.norm(naive - P) > 0.03, (obj["position"], P)
 
 
+@pytest.mark.parametrize(
+    "kind, D, w, h, bad",
+    [
+        ("standard", [0.2624, -0.9531, -0.0054, 0.0026, 1.1633], 640, 480, None),  # TUM fr1
+        ("standard", [0.6, -2.9, 0.0004, -0.0002, 1.6, 0.47, -2.7, 1.5], 1280, 720, None),
+        ("standard", [-0.3, 0.1, 0, 0, 0], 640, 480, None),  # strong barrel
+        ("fisheye", [-0.01, 0.05, -0.05, 0.01], 848, 800, None),  # past 90 degrees
+        ("standard", [1e10, 0, 0, 0, 0], 640, 480, "border"),
+        ("standard", [-1e10, 1e10, 0, 0, 0], 640, 480, "invertible"),
+        ("standard", [0, 0, 0.5, 0.5, 0], 640, 480, "no pixel"),
+        ("fisheye", [1e10, 0, 0, 0], 848, 800, "one pixel"),
+    ],
+)
+def test_lens_coefficients_no_lens_has_are_told_apart(kind, D, w, h, bad):
+    """Real lenses (a Kinect, an Azure Kinect's wide-angle rational model, a T265 fisheye)
+    pass; coefficients that would move every box to the centre or off the image do not."""
+    from objtrack_cli.io.distortion import Undistortion, implausible
+
+    K = np.array([[0.8 * w, 0, w / 2], [0, 0.8 * w, h / 2], [0, 0, 1.0]])
+    if kind == "fisheye":
+        K[0, 0] = K[1, 1] = 0.34 * w
+    why = implausible(Undistortion(K, np.array(D, dtype=float), kind, w, h))
+    assert (why is None) if bad is None else (bad in why), why
+
+
 def test_unknown_distortion_model_is_warned(tmp_path):
     bag, dets = _distortion_bag(
         tmp_path / "d", "plumb_bob", np.array([-0.4, 0.1, 0, 0, 0]), np.array([0.6, 0.45, 1.5])

@@ -20,6 +20,7 @@ from objtrack_cli.core.types import Detection
 STANDARD = ("plumb_bob", "rational_polynomial")  # OpenCV's model, 5 or 8 coefficients
 FISHEYE = ("equidistant", "fisheye")  # cv2.fisheye, 4 coefficients
 SAMPLES_PER_EDGE = 5  # points along each side of a box; distortion bends straight edges
+_CONVERGED = (3, 50, 1e-9)  # cv2.TERM_CRITERIA_COUNT | EPS: 50 iterations or 1e-9 (normalised)
 
 
 def distortion_of(model: str, D: np.ndarray) -> tuple[str, np.ndarray] | None:
@@ -56,7 +57,12 @@ class Undistortion:
         if self.kind == "fisheye":
             out = cv2.fisheye.undistortPoints(pts, self.K, self.D, P=self.K)
         else:
-            out = cv2.undistortPoints(pts, self.K, self.D, P=self.K)
+            # More iterations than undistortPoints' 5: strong wide-angle lenses (Azure
+            # Kinect's rational model) are 2 px off at the corners after 5.
+            if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4
+                out = cv2.undistortPointsIter(pts, self.K, self.D, None, self.K, _CONVERGED)
+            else:  # OpenCV 5 takes the criteria in undistortPoints itself
+                out = cv2.undistortPoints(pts, self.K, self.D, P=self.K, criteria=_CONVERGED)
         return out.reshape(-1, 2)
 
     def box(self, box) -> tuple[float, float, float, float]:
@@ -113,3 +119,66 @@ class Undistortion:
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=border,
         )
+
+
+ROUND_TRIP_PX = 1.0  # how far a border pixel may land after undistorting and distorting back
+# How far undistortion may move the border of a standard (not fisheye) lens, as a share of its
+# distance from the principal point: strong real lenses stay within 0.85-1.25 (TUM's Kinect
+# 0.94-0.98, Azure Kinect's wide-angle rational model 0.87-0.97, barrel k1 -0.3 1.08-1.25).
+BORDER_MOVE = (0.5, 4.0)
+
+
+def implausible(und: Undistortion) -> str | None:
+    """Why the coefficients cannot be the camera's lens, or None.
+
+    Coefficients from a broken driver or a hand-edited CameraInfo (1e10, say) would move every
+    box to the image centre or off the image without a word. A real lens model is invertible
+    over its own image (a pixel undistorted and distorted again comes back where it was), and
+    a standard one moves the border by a fraction of its distance from the centre. The border
+    and the diagonals of the image are checked, where distortion is largest. A fisheye that
+    sees past 90 degrees has no pinhole image there, so only its pull inwards is checked."""
+    import cv2
+
+    w, h = und.width, und.height
+    s = np.linspace(0.0, 1.0, 9)
+    xy = np.concatenate(
+        [
+            np.stack([s * (w - 1), np.zeros_like(s)], 1),
+            np.stack([s * (w - 1), np.full_like(s, h - 1)], 1),
+            np.stack([np.zeros_like(s), s * (h - 1)], 1),
+            np.stack([np.full_like(s, w - 1), s * (h - 1)], 1),
+            np.stack([s * (w - 1), s * (h - 1)], 1),
+        ]
+    )
+    K = und.K
+    with np.errstate(all="ignore"):
+        flat = und.points(xy)
+        if not np.isfinite(flat).all():
+            return "they undistort the image border to no pixel"
+        if np.ptp(flat, axis=0).max() < 1.0:  # OpenCV's fisheye marks failure as (-1e6, -1e6)
+            return "they undistort the whole image border to one pixel"
+        centre = K[:2, 2]
+        far = np.linalg.norm(xy - centre, axis=1)
+        edge = far > 0.25 * max(w, h)  # near the centre a ratio says little
+        ratio = np.linalg.norm(flat - centre, axis=1)[edge] / far[edge]
+        # A fisheye's pinhole image grows without bound towards 90 degrees off axis: only
+        # a border pulled in towards the centre is wrong there.
+        top = BORDER_MOVE[1] if und.kind != "fisheye" else np.inf
+        if ratio.size and (ratio.min() < BORDER_MOVE[0] or ratio.max() > top):
+            return (
+                f"they move the border of the {w}x{h} image to {ratio.min():.3g}-"
+                f"{ratio.max():.3g} times its distance from the principal point"
+            )
+        if und.kind == "fisheye":
+            return None
+        rays = np.stack([(flat[:, 0] - K[0, 2]) / K[0, 0], (flat[:, 1] - K[1, 2]) / K[1, 1]], 1)
+        obj = np.concatenate([rays, np.ones((len(rays), 1))], 1)
+        back, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), K, und.D)
+        back = back.reshape(-1, 2)
+        err = float(np.max(np.abs(back - xy))) if np.isfinite(back).all() else np.inf
+    if err > ROUND_TRIP_PX:
+        return (
+            f"they are not invertible over the {w}x{h} image (a border pixel comes back "
+            f"{err:.3g} px away after undistorting)"
+        )
+    return None
