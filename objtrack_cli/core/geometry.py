@@ -426,24 +426,25 @@ def register_depth(
 
 
 _INF = np.float32(np.inf)
-_BLOCK = 65536  # depth pixels per block of in-place passes
 HOLE_TOLERANCE = 0.05  # a 1-pixel hole is filled only when its two neighbours agree this well
 
 
 class DepthRegistration:
-    """`register_depth` for one fixed pair of cameras, fast: float32, the per-pixel rays
-    precomputed, every pass in place.
+    """`register_depth` for one fixed pair of cameras, fast: float32, the per-pixel terms
+    precomputed, each pass one numpy call over the whole image.
 
-    A depth pixel (u, v) at depth z lands at colour pixel U0 + Cx s, V0 + Cy s, with
-    s = 1 / (rz z + tz) the inverse colour-frame depth and U0, Cx, V0, Cy, rz fixed per depth
-    pixel (the extrinsic is fixed), so a frame costs a multiply-add for the depth, one
-    division, a multiply-add, an integer conversion and a clip per coordinate, and one
-    `np.minimum.at` into a z-buffer with a one-pixel border that catches whatever falls
-    outside the image (a missing reading, NaN, goes there too: no pass of its own). `np.minimum.at` is the z-buffer: numpy >= 1.25 runs it without
-    per-element Python overhead, faster than a fancy assignment followed by a check of the
-    collisions, and exact where ordering the writes by the epipole would only be nearly so.
-    It agrees with the float64 reference except where float32 rounding moves a point across
-    a pixel boundary.
+    A depth pixel (u, v) at depth z lands in the colour camera at depth zc = rz (z + B) and at
+    pixel U0 + Cu / (z + B), V0 + Cv / (z + B), with rz, B, U0, Cu, V0, Cv fixed per depth pixel
+    (the extrinsic is fixed), so a frame costs an add, a multiply, two divide-adds, an integer
+    conversion and a clip per coordinate, and one `np.minimum.at` into a z-buffer with a
+    one-pixel border that catches whatever falls outside the image (a missing reading, NaN,
+    goes there too: no pass of its own). `np.minimum.at` is the z-buffer: numpy >= 1.25 runs it
+    without per-element Python overhead, faster than a fancy assignment followed by a check of
+    the collisions, and exact where ordering the writes by the epipole would only be nearly so.
+    The passes run over the whole image, not over cache-sized blocks: at 640x480 a numpy
+    call's fixed cost (~3 us) outweighs what the cache saves (blocks of 64k pixels cost 40 %
+    more, of 4k four times as much). It agrees with the float64 reference except where float32
+    rounding moves a point across a pixel boundary.
 
     When the colour camera magnifies (larger focal length than the depth camera), depth
     pixels land further apart than one colour pixel and forward projection leaves 1-pixel
@@ -484,20 +485,18 @@ class DepthRegistration:
         def flat(values) -> np.ndarray:
             return np.ascontiguousarray(values, dtype=np.float32).reshape(-1)
 
-        # u = (ax z + bx) / (rz z + tz) = ax / rz + (bx - ax tz / rz) s; +1.5: rounding and
-        # the one-pixel border. A ray that cannot reach the front has rz NaN: its points land
-        # in the border like a missing reading.
-        self.U0 = flat(np.where(ahead, ax / safe + 1.5, 0.0))
-        self.Cx = flat(np.where(ahead, bx - ax * t[2] / safe, 0.0))
-        self.V0 = flat(np.where(ahead, ay / safe + 1.5, 0.0))
-        self.Cy = flat(np.where(ahead, by - ay * t[2] / safe, 0.0))
+        # zc = rz z + tz = rz (z + B) with B = tz / rz, and u = (ax z + bx) / zc
+        # = ax / rz + (bx - ax B) / (rz (z + B)) = U0 + Cu / (z + B); +1.5: rounding and the
+        # one-pixel border. A ray that cannot reach the front has B NaN: its points land in the
+        # border like a missing reading.
+        self.B = flat(np.where(ahead, t[2] / safe, np.nan))
         self.rz = flat(np.where(ahead, rz, np.nan))
-        self.tz = np.float32(t[2])
+        self.U0 = flat(np.where(ahead, ax / safe + 1.5, 0.0))
+        self.Cu = flat(np.where(ahead, (bx - ax * t[2] / safe) / safe, 0.0))
+        self.V0 = flat(np.where(ahead, ay / safe + 1.5, 0.0))
+        self.Cv = flat(np.where(ahead, (by - ay * t[2] / safe) / safe, 0.0))
         h, w = self.shape
-        # the bordered (h + 2) x (w + 2) z-buffer, then one more row and pixel of inf: the
-        # hole filling reads a neighbour one row or pixel beyond it (or, wrapping, before it)
-        self._size = (h + 2) * (w + 2)
-        self._spare = w + 3
+        self._size = (h + 2) * (w + 2)  # the bordered (h + 2) x (w + 2) z-buffer
         self._scratch: tuple | None = None
         self._lock = threading.Lock()  # the scratch arrays serve one frame at a time
 
@@ -518,72 +517,82 @@ class DepthRegistration:
         if self._scratch is None:  # reused: fresh arrays cost their page faults every frame
             self._scratch = (
                 np.empty(n, np.float32),
+                np.empty(n, np.float32),
+                np.empty(n, np.float32),
                 np.empty(n, np.int32),
-                np.empty((2, _BLOCK), np.float32),
-                np.empty(_BLOCK, np.int32),
-                np.empty(self._size + self._spare, np.float32),
+                np.empty(n, np.int32),
+                np.empty(self._size, bool),
+                np.zeros(self._size, bool),  # its ends are never written: they stay False
             )
-        zc, idx, st, col, buf = self._scratch
-        # invalid: NaN (no reading) converted to an integer, in a compare and in minimum
-        with np.errstate(invalid="ignore"):
-            for a in range(0, n, _BLOCK):
-                b = min(a + _BLOCK, n)
-                m = b - a
-                self._indices(depth[a:b], slice(a, b), zc[a:b], idx[a:b], *st[:, :m], col[:m])
-            buf.fill(_INF)
+        zc, wz, t, idx, col, empty, cand = self._scratch
+        # The z-buffer is the caller's: the image handed out is a view into it (no copy out
+        # of the border, a pass over the image saved), and a fresh one per frame.
+        buf = np.full(self._size, _INF, np.float32)
+        with np.errstate(invalid="ignore"):  # NaN (no reading) in compares and conversions
+            self._indices(depth, zc, wz, t, idx, col)
             np.minimum.at(buf, idx, zc)
-        inner = buf[: self._size].reshape(h + 2, w + 2)[1 : h + 1, 1 : w + 1]
+        grid = buf.reshape(h + 2, w + 2)
         if self.fill_holes:
-            _fill_holes_bordered(buf, h, w)
-            return inner.copy()
-        # inf (no depth) -> NaN in the copy out of the bordered buffer: x + x * 0 is x for a
-        # reading and NaN for inf, two passes where a boolean mask costs more
-        with np.errstate(invalid="ignore"):
-            out = np.multiply(inner, np.float32(0))
-            out += inner
-        return out
+            _fill_holes_bordered(grid, empty, cand)  # leaves `empty` on what stays empty
+        else:
+            np.isinf(buf, out=empty)
+        np.copyto(buf, np.float32(np.nan), where=empty)  # no depth: inf -> NaN
+        return grid[1 : h + 1, 1 : w + 1]
 
-    def _indices(self, depth, rows: slice, zc, idx, s, t, col) -> None:
+    def _indices(self, depth, zc, wz, t, idx, col) -> None:
         """Colour-frame depth `zc` and flat index `idx` into the bordered (h + 2) x (w + 2)
-        buffer of a block of depth pixels, every pass in place (a block stays in cache).
+        buffer of every depth pixel, in place (`wz`, `t`, `col`: scratch).
 
         A coordinate is truncated to an integer and clipped into the border: truncation is
         floor for what is not clipped, and NaN (a missing reading, or a point dropped at the
         near plane) converts to an integer beyond the clip limits (x86: INT_MIN, ARM: 0), so it
         lands in the border with no pass of its own."""
         h, w = self.shape
-        np.multiply(depth, self.rz[rows], out=zc)
-        zc += self.tz
+        np.add(depth, self.B, out=wz)  # z + B
+        np.multiply(wz, self.rz, out=zc)
         if np.fmin.reduce(zc) <= NEAR_PLANE_M:  # at or behind the colour camera: dropped
-            zc[zc <= NEAR_PLANE_M] = np.nan
-        np.divide(np.float32(1.0), zc, out=s)
-        np.multiply(s, self.Cy[rows], out=t)
-        t += self.V0[rows]
+            near = zc <= NEAR_PLANE_M
+            zc[near] = np.nan
+            wz[near] = np.nan
+        np.divide(self.Cv, wz, out=t)
+        t += self.V0
         np.copyto(idx, t, casting="unsafe")
         np.clip(idx, 0, h + 1, out=idx)
         idx *= w + 2
-        np.multiply(s, self.Cx[rows], out=t)
-        t += self.U0[rows]
+        np.divide(self.Cu, wz, out=t)
+        t += self.U0
         np.copyto(col, t, casting="unsafe")
         np.clip(col, 0, w + 1, out=col)
         idx += col
 
 
-def _fill_holes_bordered(buf: np.ndarray, h: int, w: int) -> None:
-    """`_fill_one_pixel_holes` in the bordered z-buffer, in place, then NaN for what stays
-    empty: the border is emptied first (it holds what fell outside the image), so a pixel at
-    the edge has no neighbour there, and neighbours are read without a check of the edges."""
-    W2 = w + 2
-    grid = buf[: (h + 2) * W2].reshape(h + 2, W2)
-    grid[0] = grid[h + 1] = grid[:, 0] = grid[:, w + 1] = _INF
-    empty = np.flatnonzero(np.isinf(buf[: (h + 2) * W2]))
-    for step in (1, W2):
-        a, b = buf[empty - step], buf[empty + step]
-        with np.errstate(invalid="ignore"):
-            ok = np.abs(a - b) <= np.float32(HOLE_TOLERANCE) * np.minimum(a, b)
-        buf[empty[ok]] = (a[ok] + b[ok]) * np.float32(0.5)
-        empty = empty[~ok]
-    buf[empty] = np.nan
+def _fill_holes_bordered(grid: np.ndarray, empty: np.ndarray, cand: np.ndarray) -> None:
+    """`_fill_one_pixel_holes` in the bordered z-buffer `grid`, in place, leaving `empty` True
+    where no depth is (`empty`, `cand`: flat boolean scratch of its size, `cand` False at its
+    two ends). The border is emptied first (it holds what fell outside the image),
+    so a pixel at the edge has no neighbour there.
+
+    Only an empty pixel whose two neighbours both hold a reading can be filled, so those are
+    found with boolean passes over the image and only they are listed (listing every empty
+    pixel, no readings and shadows included, cost three times as much). The passes run on
+    the flat buffer, where the pixels one apart are the left and right neighbours and those a
+    row apart the upper and lower: a border pixel is empty and has an empty neighbour, so it
+    is never listed, and no slicing of the image into rows is needed."""
+    grid[0] = grid[-1] = grid[:, 0] = grid[:, -1] = _INF
+    flat = grid.reshape(-1)
+    np.isinf(flat, out=empty)
+    for step in (1, grid.shape[1]):  # left and right, then up and down after the rows
+        mid = cand[step:-step]
+        np.logical_or(empty[: -2 * step], empty[2 * step :], out=mid)
+        np.greater(empty[step:-step], mid, out=mid)  # empty, and neither neighbour is
+        i = np.flatnonzero(cand)
+        if not i.size:
+            continue
+        a, b = flat[i - step], flat[i + step]
+        ok = np.abs(a - b) <= np.float32(HOLE_TOLERANCE) * np.minimum(a, b)
+        i = i[ok]
+        flat[i] = (a[ok] + b[ok]) * np.float32(0.5)
+        empty[i] = False
 
 
 def _fill_one_pixel_holes(img: np.ndarray, tol: float = HOLE_TOLERANCE) -> None:
