@@ -13,6 +13,7 @@ import signal
 import sys
 import traceback
 from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -46,6 +47,7 @@ class _OneLineUsage:
     `objtrack: error:` line every other error gets, instead of Typer's boxed panel."""
 
     def parse_args(self, ctx, args):
+        _plain_coercion(self.get_params(ctx))
         try:
             return super().parse_args(ctx, args)
         except _ClickError as err:
@@ -62,6 +64,48 @@ try:  # Typer 0.2x carries its own copy of Click; older ones use Click itself
     from typer._click.exceptions import ClickException as _ClickError
 except ImportError:  # pragma: no cover - depends on the installed Typer
     from click.exceptions import ClickException as _ClickError
+
+
+class _PlainValues:
+    """Typer's coercion of one parameter, without Pydantic where none is needed.
+
+    Typer (>= 0.2x) coerces every value, an option left out (None) included, through a Pydantic
+    TypeAdapter it builds per parameter: importing Pydantic and building the adapters of a
+    command's ~15 options cost more than half of `objtrack info`'s own time. An option left
+    out, a string option and a plain path (checked by Typer's own path check) need none of
+    that; any other value goes to the adapter Typer would have built."""
+
+    def __init__(self, descriptor) -> None:
+        self.descriptor = descriptor
+        self.real = None
+
+    def coerce(self, value, param, ctx):
+        multi = param.multiple or param.nargs == -1
+        if value is None:  # as Typer's RuntimeParam.coerce
+            return () if multi else None
+        desc = self.descriptor
+        info = desc.parameter_info
+        if info.parser is None and not multi and isinstance(value, str):
+            if desc.annotation is str:
+                return value
+            if desc.annotation is Path and not desc.is_file:
+                from typer._param_types import coerce_cli_path
+
+                kind = info.path_type or Path
+                return coerce_cli_path(Path(value), info, path_type=kind, param=param, ctx=ctx)
+        if self.real is None:
+            from typer._coercion import build_runtime_param
+
+            self.real = build_runtime_param(desc)
+        return self.real.coerce(value, param=param, ctx=ctx)
+
+
+def _plain_coercion(params) -> None:
+    """Give each Typer parameter not yet coerced a `_PlainValues` (a Typer without the private
+    hook it relies on keeps its own coercion)."""
+    for p in params:
+        if getattr(p, "_runtime_param", False) is None and hasattr(p, "type_descriptor"):
+            p._runtime_param = _PlainValues(p.type_descriptor)
 
 
 def _usage_error(err: Exception, ctx) -> None:

@@ -184,10 +184,27 @@ def default_typestore(ros1: bool = False):
 
 
 def _knows(store, msgtype: str) -> bool:
-    try:
-        store.get_msgdef(msgtype)
-    except definition_errors():
-        return False
+    """Whether `store` defines `msgtype` and every type it nests.
+
+    Read from the store's field definitions, not with `get_msgdef`: that generates a type's
+    twelve (de)serialisers (and those of every type it nests), which cost a third of opening
+    a bag for `info`, for types a command may never decode."""
+    from rosbags.interfaces import Nodetype
+
+    todo, seen = [msgtype], set()
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        got = store.fielddefs.get(name)
+        if got is None:
+            return False
+        for _, (kind, args) in got[1]:
+            while kind in (Nodetype.ARRAY, Nodetype.SEQUENCE):  # (element, length)
+                kind, args = args[0]
+            if kind == Nodetype.NAME:
+                todo.append(args)
     return True
 
 
