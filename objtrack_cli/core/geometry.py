@@ -53,7 +53,9 @@ def _valid_depths(
     if x2 <= x1 or y2 <= y1:
         return np.empty(0, dtype=np.float32)
     region = depth[y1:y2, x1:x2]
-    valid = np.isfinite(region) & (region >= min_depth) & (region <= max_depth)
+    valid = (region >= min_depth) & (region <= max_depth)  # NaN compares False
+    if not (np.isfinite(min_depth) and np.isfinite(max_depth)):  # else no inf gets through
+        valid &= np.isfinite(region)
     if mask is not None:
         valid &= mask[y1:y2, x1:x2]
     return region[valid]

@@ -59,9 +59,9 @@ class Surface:
         return (self.lo + self.hi) / 2
 
 
-def _regions(z: np.ndarray, valid: np.ndarray, step: float) -> np.ndarray:
-    """Connected regions of a depth grid (labels 1..n, 0 where there is no depth): neighbours
-    join when both have depth and differ by at most `step`.
+def _regions(z: np.ndarray, valid: np.ndarray, step: float) -> tuple[np.ndarray, int]:
+    """Connected regions of a depth grid (labels 1..n, 0 where there is no depth), and n:
+    neighbours join when both have depth and differ by at most `step`.
 
     Labelled with scipy.ndimage on a grid of twice the resolution, whose odd cells are the
     links between neighbours: measured 70 us for 600 samples, against 180 us for
@@ -71,10 +71,10 @@ def _regions(z: np.ndarray, valid: np.ndarray, step: float) -> np.ndarray:
     big = np.zeros((2 * rows - 1, 2 * cols - 1), dtype=bool)
     big[::2, ::2] = valid
     with np.errstate(invalid="ignore"):
-        big[::2, 1::2] = valid[:, :-1] & valid[:, 1:] & (np.abs(np.diff(z, axis=1)) <= step)
-        big[1::2, ::2] = valid[:-1, :] & valid[1:, :] & (np.abs(np.diff(z, axis=0)) <= step)
-    labels, _ = _ndimage().label(big, structure=_CROSS)
-    return labels[::2, ::2]
+        big[::2, 1::2] = valid[:, :-1] & valid[:, 1:] & (np.abs(z[:, 1:] - z[:, :-1]) <= step)
+        big[1::2, ::2] = valid[:-1, :] & valid[1:, :] & (np.abs(z[1:, :] - z[:-1, :]) <= step)
+    labels, n = _ndimage().label(big, structure=_CROSS)
+    return labels[::2, ::2], int(n)
 
 
 # 4-connectivity, made once: ndimage.label builds it on every call otherwise (half its time
@@ -112,25 +112,32 @@ def surface(
     z = np.asarray(depth[Y1 + oy : Y2 : s, X1 + ox : X2 : s], dtype=np.float64)
     us = X1 + ox + s * np.arange(z.shape[1])
     vs = Y1 + oy + s * np.arange(z.shape[0])
-    in_box = ((vs >= y1) & (vs < y2))[:, None] & ((us >= x1) & (us < x2))[None, :]
+    # The samples inside the box: a block of the grid, rows r0:r1 and columns c0:c1 (the
+    # samples are `s` apart from X1 + ox, Y1 + oy): indexed as a block, not masked as a grid.
+    r0, r1 = _first(vs, y1), _first(vs, y2)
+    c0, c1 = _first(us, x1), _first(us, x2)
     with np.errstate(invalid="ignore"):
         valid = (z >= params.min_depth) & (z <= params.max_depth)  # NaN compares False
     if mask is not None:
         valid &= np.asarray(mask[Y1 + oy : Y2 : s, X1 + ox : X2 : s], dtype=bool)
-    n_valid = int((valid & in_box).sum())
+    in_box = np.zeros_like(valid)
+    in_box[r0:r1, c0:c1] = valid[r0:r1, c0:c1]  # valid and in the box
+    n_valid = int(np.count_nonzero(in_box))
     if n_valid < params.min_points:
         return "no valid depth in box"
-    z_box = z[valid & in_box]
+    z_box = z[in_box]
     step = s * (params.gap + params.gap_rel * _median(z_box))
-    labels = _regions(z, valid, step)
-    # Step 3: the surface that fills the box and stays in it.
-    inside = np.bincount(labels[in_box & valid], minlength=labels.max() + 1).astype(np.float64)
-    total = np.bincount(labels[valid], minlength=labels.max() + 1).astype(np.float64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        score = np.where(total > 0, inside * (inside / total) ** 2, 0.0)
-    score[0] = 0.0  # label 0: no depth
-    region = (labels == int(np.argmax(score))) & in_box
-    vi, ui = np.nonzero(region)
+    labels, n_labels = _regions(z, valid, step)
+    # Step 3: the surface that fills the box and stays in it. Every label 1..n has a valid
+    # sample (label 0 has none), and one of them is in the box (n_valid > 0): the scores of
+    # 1..n are all defined, and the best is among them.
+    inside = np.bincount(labels[in_box], minlength=n_labels + 1).astype(np.float64)[1:]
+    total = np.bincount(labels[valid], minlength=n_labels + 1).astype(np.float64)[1:]
+    score = inside * (inside / total) ** 2
+    best = int(np.argmax(score)) + 1
+    vi, ui = np.nonzero(labels[r0:r1, c0:c1] == best)
+    vi += r0
+    ui += c0
     zs = z[vi, ui]
     # Step 4: cut to the depth span the box allows, around the region's own median.
     fx, fy = float(K[0, 0]), float(K[1, 1])
@@ -147,7 +154,12 @@ def surface(
     cx1, cx2 = x1 + 0.25 * (x2 - x1), x2 - 0.25 * (x2 - x1)
     cy1, cy2 = y1 + 0.25 * (y2 - y1), y2 - 0.25 * (y2 - y1)
     middle = (u >= cx1) & (u < cx2) & (v >= cy1) & (v < cy2)
-    cam = np.stack(((u - K[0, 2]) * zk / fx, (v - K[1, 2]) * zk / fy, zk))
+    cam = np.empty((3, len(zk)))  # the camera-frame points, row by row (np.stack: 3x the cost)
+    np.multiply(u - K[0, 2], zk, out=cam[0])
+    cam[0] /= fx
+    np.multiply(v - K[1, 2], zk, out=cam[1])
+    cam[1] /= fy
+    cam[2] = zk
     pts = (T_world_cam[:3, :3] @ cam).T + T_world_cam[:3, 3]
     if up is not None and params.support:
         pts = _without_support(pts, middle, np.asarray(up, dtype=np.float64), params)
@@ -183,6 +195,11 @@ def _without_support(
     if _median(centre) <= above:
         return pts
     return pts[~flat]
+
+
+def _first(values: np.ndarray, bound: int) -> int:
+    """Index of the first of the increasing `values` at or above `bound` (len when none)."""
+    return int(np.searchsorted(values, bound))
 
 
 def _median(a: np.ndarray) -> float:
