@@ -1,10 +1,11 @@
 """Lift + map time per frame on real frames: the TUM fr1/rpy desk with real YOLOX-Nano boxes.
 
-python benchmarks/bench_lift.py [--repeats 3]
+python benchmarks/bench_lift.py [--repeats 3] [--sim]
 
 Builds the fr1/rpy ROS2 bag from ../shared/data/tum_fr1_rpy (../shared/tools/fr1_bags.py) in a
 temporary folder, runs YOLOX-Nano once on its 345 frames (640x480), keeps the decoded depth and
-the detections in memory, then times, per frame, what `run` does between the detector and the
+the detections in memory (without that data or model, or with --sim: a rendered 640x480 room
+bag, `objtrack simulate`, 300 frames, with its simulated detections), then times, per frame, what `run` does between the detector and the
 writers: `lift_detections` (the depth in each box -> observations) and `ObjectMap.update`, for
 the paper and the default preset. Prints the median and mean per frame, detections per frame,
 and the time per detection. Best of --repeats passes (a shared VM only ever adds time).
@@ -52,6 +53,23 @@ def frames(tmp: Path):
     return out, dets.class_names, up.vector
 
 
+def sim_frames(tmp: Path):
+    """A rendered room bag's frames and its recorded (simulated) detections."""
+    from objtrack_cli.sim.simulate import SimOptions, simulate
+
+    simulate(tmp / "sim", "ros2-mcap", SimOptions(seed=3, rate=10.0, duration=30.0, drop_rate=0))
+    settings = build_settings(detections_topic="/detections/sim")
+    out = []
+    with (
+        opened(tmp / "sim", settings) as (_, src, dets),
+        closing(frames_with_detections(src, dets, Counter())) as it,
+    ):
+        up, stream = settle_up(preset("robust"), it)
+        for f, d in stream:
+            out.append((f.index, f.stamp_ns, f.camera, f.depth.copy(), d))
+    return out, dets.class_names, up.vector
+
+
 def time_preset(name: str, cached, names, up) -> tuple[float, float, float, float]:
     params = preset(name)
     omap = ObjectMap(params, names, up=up)
@@ -76,14 +94,16 @@ def time_preset(name: str, cached, names, up) -> tuple[float, float, float, floa
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--sim", action="store_true", help="the rendered bag even with TUM data")
     args = ap.parse_args()
-    if not (FR1.exists() and YOLOX.exists()):
-        print(f"skipped: needs {FR1} and {YOLOX}")
-        return
+    sim = args.sim or not (FR1.exists() and YOLOX.exists())
+    if sim and not args.sim:
+        print(f"no {FR1} or {YOLOX}: a rendered bag instead")
     with tempfile.TemporaryDirectory(prefix="objtrack-lift-") as tmp:
-        cached, names, up = frames(Path(tmp))
+        cached, names, up = (sim_frames if sim else frames)(Path(tmp))
     n_det = sum(len(c[4]) for c in cached) / len(cached)
-    print(f"{len(cached)} frames, {n_det:.1f} detections per frame (YOLOX-Nano, score >= 0.3)")
+    what = "simulated detections" if sim else "YOLOX-Nano, score >= 0.3"
+    print(f"{len(cached)} frames, {n_det:.1f} detections per frame ({what})")
     print(
         f"{'preset':8s} {'median ms':>9s} {'mean ms':>8s} {'lift ms':>8s} {'map ms':>7s} {'us/det':>7s}"
     )
