@@ -72,8 +72,9 @@ class _PlainValues:
     Typer (>= 0.2x) coerces every value, an option left out (None) included, through a Pydantic
     TypeAdapter it builds per parameter: importing Pydantic and building the adapters of a
     command's ~15 options cost more than half of `objtrack info`'s own time. An option left
-    out, a string option and a plain path (checked by Typer's own path check) need none of
-    that; any other value goes to the adapter Typer would have built."""
+    out, a number's declared default, a string, a list of strings and a plain path (checked by
+    Typer's own path check) need none of that; any other value goes to the adapter Typer would
+    have built."""
 
     def __init__(self, descriptor) -> None:
         self.descriptor = descriptor
@@ -83,21 +84,35 @@ class _PlainValues:
         multi = param.multiple or param.nargs == -1
         if value is None:  # as Typer's RuntimeParam.coerce
             return () if multi else None
-        desc = self.descriptor
-        info = desc.parameter_info
-        if info.parser is None and not multi and isinstance(value, str):
-            if desc.annotation is str:
-                return value
-            if desc.annotation is Path and not desc.is_file:
-                from typer._param_types import coerce_cli_path
-
-                kind = info.path_type or Path
-                return coerce_cli_path(Path(value), info, path_type=kind, param=param, ctx=ctx)
+        plain = self._plain(value, multi, param, ctx)
+        if plain is not None:
+            return plain
         if self.real is None:
             from typer._coercion import build_runtime_param
 
-            self.real = build_runtime_param(desc)
+            self.real = build_runtime_param(self.descriptor)
         return self.real.coerce(value, param=param, ctx=ctx)
+
+    def _plain(self, value, multi: bool, param, ctx):
+        """The value as Typer's adapter would give it, or None where only the adapter knows."""
+        kind, info = self.descriptor.annotation, self.descriptor.parameter_info
+        if info.parser is not None:
+            return None
+        if multi:  # a BAG... argument, a repeated --format
+            ok = kind == list[str] and all(isinstance(v, str) for v in value)
+            return list(value) if ok else None
+        if kind in (int, float) and type(value) is kind and info.min is None and info.max is None:
+            return value  # a default, as declared
+        if not isinstance(value, str):
+            return None
+        if kind is str:
+            return value
+        if kind is Path and not self.descriptor.is_file:
+            from typer._param_types import coerce_cli_path
+
+            path = info.path_type or Path
+            return coerce_cli_path(Path(value), info, path_type=path, param=param, ctx=ctx)
+        return None
 
 
 def _plain_coercion(params) -> None:
