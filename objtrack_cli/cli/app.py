@@ -13,6 +13,7 @@ import signal
 import sys
 import traceback
 from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -46,6 +47,7 @@ class _OneLineUsage:
     `objtrack: error:` line every other error gets, instead of Typer's boxed panel."""
 
     def parse_args(self, ctx, args):
+        _plain_coercion(self.get_params(ctx))
         try:
             return super().parse_args(ctx, args)
         except _ClickError as err:
@@ -62,6 +64,63 @@ try:  # Typer 0.2x carries its own copy of Click; older ones use Click itself
     from typer._click.exceptions import ClickException as _ClickError
 except ImportError:  # pragma: no cover - depends on the installed Typer
     from click.exceptions import ClickException as _ClickError
+
+
+class _PlainValues:
+    """Typer's coercion of one parameter, without Pydantic where none is needed.
+
+    Typer (>= 0.2x) coerces every value, an option left out (None) included, through a Pydantic
+    TypeAdapter it builds per parameter: importing Pydantic and building the adapters of a
+    command's ~15 options cost more than half of `objtrack info`'s own time. An option left
+    out, a number's declared default, a string, a list of strings and a plain path (checked by
+    Typer's own path check) need none of that; any other value goes to the adapter Typer would
+    have built."""
+
+    def __init__(self, descriptor) -> None:
+        self.descriptor = descriptor
+        self.real = None
+
+    def coerce(self, value, param, ctx):
+        multi = param.multiple or param.nargs == -1
+        if value is None:  # as Typer's RuntimeParam.coerce
+            return () if multi else None
+        plain = self._plain(value, multi, param, ctx)
+        if plain is not None:
+            return plain
+        if self.real is None:
+            from typer._coercion import build_runtime_param
+
+            self.real = build_runtime_param(self.descriptor)
+        return self.real.coerce(value, param=param, ctx=ctx)
+
+    def _plain(self, value, multi: bool, param, ctx):
+        """The value as Typer's adapter would give it, or None where only the adapter knows."""
+        kind, info = self.descriptor.annotation, self.descriptor.parameter_info
+        if info.parser is not None:
+            return None
+        if multi:  # a BAG... argument, a repeated --format
+            ok = kind == list[str] and all(isinstance(v, str) for v in value)
+            return list(value) if ok else None
+        if kind in (int, float) and type(value) is kind and info.min is None and info.max is None:
+            return value  # a default, as declared
+        if not isinstance(value, str):
+            return None
+        if kind is str:
+            return value
+        if kind is Path and not self.descriptor.is_file:
+            from typer._param_types import coerce_cli_path
+
+            path = info.path_type or Path
+            return coerce_cli_path(Path(value), info, path_type=path, param=param, ctx=ctx)
+        return None
+
+
+def _plain_coercion(params) -> None:
+    """Give each Typer parameter not yet coerced a `_PlainValues` (a Typer without the private
+    hook it relies on keeps its own coercion)."""
+    for p in params:
+        if getattr(p, "_runtime_param", False) is None and hasattr(p, "type_descriptor"):
+            p._runtime_param = _PlainValues(p.type_descriptor)
 
 
 def _usage_error(err: Exception, ctx) -> None:
