@@ -641,6 +641,30 @@ def test_lens_coefficients_no_lens_has_are_told_apart(kind, D, w, h, bad):
     assert (why is None) if bad is None else (bad in why), why
 
 
+def test_coefficients_no_lens_has_are_ignored_with_a_warning(tmp_path):
+    """D = 1e10 (a broken driver): warned and ignored, so the object is where the pinhole
+    camera puts it, not moved to the image centre or off the image (it was: no object)."""
+    P = np.array([0.1, 0.05, 1.5])
+    bag, dets = _distortion_bag(tmp_path / "d", "plumb_bob", np.array([0.0, 0, 0, 0, 0]), P)
+    odd = tmp_path / "odd"
+    with BagWriter(odd, "ros2-mcap") as w:
+        from objtrack_cli.io.bags import Bag
+
+        with Bag(bag) as src:
+            for topic in src.topics:
+                w.add(topic, src.topics[topic].msgtype)
+            for raw in src.messages(list(src.topics)):
+                msg = src.decode(raw.topic, raw.data)
+                if raw.topic == "/cam/camera_info":
+                    msg.d = np.array([1e10, 0, 0, 0, 0])
+                w.write(raw.topic, raw.log_ns, msg)
+    r = run(odd, tmp_path / "o", "--detections", dets, "--preset", "paper")
+    notes = r["sync"]["streams"]["notes"]
+    assert any("ignored, no lens has it" in n for n in notes), notes
+    (obj,) = json.loads((tmp_path / "o" / "objects.json").read_text())["objects"]
+    assert np.linalg.norm(np.array(obj["position"]) - P) < 0.02, obj["position"]
+
+
 def test_unknown_distortion_model_is_warned(tmp_path):
     bag, dets = _distortion_bag(
         tmp_path / "d", "plumb_bob", np.array([-0.4, 0.1, 0, 0, 0]), np.array([0.6, 0.45, 1.5])

@@ -84,7 +84,10 @@ class _PlainValues:
         multi = param.multiple or param.nargs == -1
         if value is None:  # as Typer's RuntimeParam.coerce
             return () if multi else None
-        plain = self._plain(value, multi, param, ctx)
+        try:
+            plain = self._plain(value, multi, param, ctx)
+        except (AttributeError, TypeError, ImportError):  # a Typer whose internals moved
+            plain = None
         if plain is not None:
             return plain
         if self.real is None:
@@ -116,8 +119,13 @@ class _PlainValues:
 
 
 def _plain_coercion(params) -> None:
-    """Give each Typer parameter not yet coerced a `_PlainValues` (a Typer without the private
-    hook it relies on keeps its own coercion)."""
+    """Give each Typer parameter not yet coerced a `_PlainValues`. This leans on Typer's
+    private per-parameter hook (`_runtime_param`, filled on first use): a Typer without it, or
+    without the builder `_PlainValues` hands other values to, keeps its own coercion."""
+    try:
+        from typer._coercion import build_runtime_param  # noqa: F401 - the fallback's builder
+    except ImportError:  # pragma: no cover - depends on the installed Typer
+        return
     for p in params:
         if getattr(p, "_runtime_param", False) is None and hasattr(p, "type_descriptor"):
             p._runtime_param = _PlainValues(p.type_descriptor)

@@ -1,11 +1,15 @@
-"""Pure numpy/scipy core: geometry, objectness, map maintenance. No I/O, no rosbags/cv2/onnx.
+"""Pure numpy core: geometry, objectness, map maintenance. No I/O, no rosbags/onnx.
+
+Two library calls where numpy has none: scipy's Hungarian assignment (evaluation) and
+OpenCV's connected components (core/surface.py: 3.5x scipy.ndimage's labelling per box,
+and 0.3 s less import), each imported on first use.
 
 from objtrack_cli.core import ObjectMap, Observation, preset
 omap = ObjectMap(preset("paper"))
 decisions = omap.update(observations, camera)
 
 The names below load on first use (PEP 562): `objtrack --help` and `objtrack info` read the
-parameter registries in core/params.py without paying for scipy, which the map needs.
+parameter registries in core/params.py without importing the map and its geometry.
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@ from objtrack_cli.core.sync import pair_nearest
 from objtrack_cli.core.types import Camera, Detection
 from objtrack_cli.errors import DecodeError, StreamError
 from objtrack_cli.io.bags import Bag
-from objtrack_cli.io.distortion import Undistortion, distortion_of
+from objtrack_cli.io.distortion import Undistortion, distortion_of, implausible
 from objtrack_cli.io.images import compressed_size, decode_color, decode_depth
 from objtrack_cli.io.streams import (
     INFO_TYPE,
@@ -384,7 +384,15 @@ class FrameSource:
             return
         kind, coeffs = got
         w, h = self.size
-        self.undistortion = Undistortion(self.K, coeffs, kind, w, h)
+        undistortion = Undistortion(self.K, coeffs, kind, w, h)
+        why = implausible(undistortion)
+        if why is not None:
+            self.streams.notes.append(
+                f"warning: {self.streams.camera_info}: distortion {model} (D = "
+                f"{', '.join(f'{v:.4g}' for v in D)}) ignored, no lens has it: {why}"
+            )
+            return
+        self.undistortion = undistortion
         self.streams.notes.append(
             f"lens distortion {model} (D = {', '.join(f'{v:.4g}' for v in D)}) honoured: "
             "detection boxes and depth undistorted before the lift"
