@@ -582,7 +582,8 @@ def _no_frames(done: int, drops: Counter) -> list[str]:
 
 
 def summary_line(summary: dict, prefix: str = "", width: int = 80) -> str:
-    """What a run did, wrapped between words to `width` columns (continuation lines indented)."""
+    """What a run did, wrapped between words to `width` columns (continuation lines indented),
+    then its warnings, one each."""
     import textwrap
 
     d = summary["decisions"]
@@ -602,11 +603,16 @@ def summary_line(summary: dict, prefix: str = "", width: int = 80) -> str:
         + (f", {rate:.1f} frames/s" if rate else "")
         + f" -> {summary['out']}"
     )
+    warnings = list(summary.get("warnings") or [])
     problems = summary.get("detection_problems") or {}
     if problems:
-        text += "; warning: " + ", ".join(f"{n} x {why}" for why, n in problems.items())
-    for warning in summary.get("warnings") or []:
-        text += f"; warning: {warning}"
-    return textwrap.fill(
-        text, width, subsequent_indent="  ", break_long_words=False, break_on_hyphens=False
-    )
+        warnings.insert(0, ", ".join(f"{n} x {why}" for why, n in problems.items()))
+
+    def wrap(line: str, indent: str = "  ") -> str:
+        return textwrap.fill(
+            line, width, subsequent_indent=indent, break_long_words=False, break_on_hyphens=False
+        )
+
+    # One line (wrapped) for what was done, then one per warning: easier to read than one
+    # run-on paragraph, and a script can still take the first line.
+    return "\n".join([wrap(text), *(wrap(f"  warning: {w}", "    ") for w in warnings)])

@@ -282,3 +282,31 @@ def test_progress_bar_shows_frames_of_the_planned_total(monkeypatch):
         assert (task.completed, task.total, task.fields["extra"]) == (40, 119, "3 objects")
     with ProgressBar(True, "run", "objects") as tick:  # --quiet: nothing drawn
         tick(1, 2, 0)
+
+
+def test_summary_puts_each_warning_on_its_own_line():
+    """What was done stays first (a script can take it); each warning follows on its own
+    line, wrapped within 80 columns, instead of one run-on paragraph."""
+    from objtrack_cli.pipeline import summary_line
+
+    summary = {
+        "decisions": {"inserted": 3, "kept": 40},
+        "frames_dropped": 2,
+        "tentative_objects": 0,
+        "frames_per_second": 50.0,
+        "bag": "/data/room.mcap",
+        "frames": 100,
+        "detections": 43,
+        "objects": 3,
+        "seconds": 2.0,
+        "out": "/tmp/out",
+        "detection_problems": {"NaN score": 3},
+        "warnings": ["colour and depth stamps more than 20 ms apart on 12 frames, dropped " * 2],
+    }
+    lines = summary_line(summary).splitlines()
+    assert lines[0].startswith("room.mcap: 100 frames (2 dropped)") and all(
+        len(line) <= 80 for line in lines
+    )
+    starts = [i for i, line in enumerate(lines) if line.startswith("  warning: ")]
+    assert len(starts) == 2 and lines[starts[0]] == "  warning: 3 x NaN score"
+    assert lines[starts[1] + 1].startswith("    ")  # a long warning's continuation
