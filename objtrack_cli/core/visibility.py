@@ -16,7 +16,6 @@ same per-object arithmetic, so they give the same answer.
 from __future__ import annotations
 
 import math
-from itertools import chain
 
 import numpy as np
 
@@ -43,7 +42,11 @@ class ViewCounter:
         self._filed = False
         self._block_of: dict[int, int] = {}  # slot -> cube key
         self._blocks: dict[int, set[int]] = {}  # cube key -> slots
-        self._offsets: dict[int, np.ndarray] = {}  # reach in cubes -> cube offsets within it
+        # cube key -> its slots as an array, for one concatenate per frame instead of a Python
+        # pass over every slot; the cubes whose slots changed are rebuilt at the next query
+        self._arrays: dict[int, np.ndarray] = {}
+        self._stale: set[int] = set()
+        self._offsets: dict[int, tuple[np.ndarray, int]] = {}  # see _ball
 
     def set(self, oid: int, xyz, size: float) -> None:
         slot = self._slot.get(oid)
@@ -59,16 +62,18 @@ class ViewCounter:
         self._xyz[slot] = xyz
         self._size[slot] = size
         if self._filed:
-            self._file(slot)
+            self._file(slot, xyz)
 
-    def _file(self, slot: int) -> None:
-        key = _key(*(math.floor(float(c) / BLOCK) for c in self._xyz[slot]))
+    def _file(self, slot: int, xyz) -> None:
+        """File a slot under the cube its centre `xyz` (as stored in `_xyz`) lies in."""
+        key = _key(*(math.floor(float(c) / BLOCK) for c in xyz))
         old = self._block_of.get(slot)
         if old != key:
             if old is not None:
                 self._unfile(old, slot)
             self._block_of[slot] = key
             self._blocks.setdefault(key, set()).add(slot)
+            self._stale.add(key)
 
     def remove(self, oid: int) -> None:
         slot = self._slot.pop(oid, None)
@@ -83,6 +88,19 @@ class ViewCounter:
         block.discard(slot)
         if not block:
             del self._blocks[key]
+        self._stale.add(key)
+
+    def _refresh(self) -> None:
+        """Rebuild the slot arrays of the cubes that changed since the last query (a frame
+        moves a few objects, so this is a few small arrays, not the whole map)."""
+        blocks, arrays = self._blocks, self._arrays
+        for key in self._stale:
+            block = blocks.get(key)
+            if block:
+                arrays[key] = np.fromiter(block, dtype=np.int64, count=len(block))
+            else:
+                arrays.pop(key, None)
+        self._stale.clear()
 
     def _grow(self) -> None:
         n = len(self._oid) * 2
@@ -108,23 +126,30 @@ class ViewCounter:
             if not self._filed:
                 self._filed = True
                 for slot in self._slot.values():
-                    self._file(slot)
+                    self._file(slot, self._xyz[slot])
             idx = self._near(camera, max_depth)
         # Depth first; the projection only for those in range. Written per column (not a
-        # matrix product) so that an object's figures do not depend on which others are checked.
-        R = T[:3, :3]
-        d = self._xyz[idx] - T[:3, 3]
-        z = d[:, 0] * R[0, 2] + d[:, 1] * R[1, 2] + d[:, 2] * R[2, 2]
-        near = (z > 0.1) & (z <= max_depth)
-        idx, d, z = idx[near], d[near], z[near]
-        x = d[:, 0] * R[0, 0] + d[:, 1] * R[1, 0] + d[:, 2] * R[2, 0]
-        y = d[:, 0] * R[0, 1] + d[:, 1] * R[1, 1] + d[:, 2] * R[2, 1]
-        u = camera.K[0, 0] * x / z + camera.K[0, 2]
-        v = camera.K[1, 1] * y / z + camera.K[1, 2]
+        # matrix product) so that an object's figures do not depend on which others are
+        # checked. Rows are gathered with `take` (several times cheaper than fancy indexing
+        # for ~1000 rows), and the camera's figures are plain floats.
+        (r00, r01, r02, tx), (r10, r11, r12, ty), (r20, r21, r22, tz) = T[:3].tolist()
+        fx, fy, cx, cy = camera.fx, camera.fy, float(camera.K[0, 2]), float(camera.K[1, 2])
+        xyz = self._xyz.take(idx, axis=0)
+        dx, dy, dz = xyz[:, 0] - tx, xyz[:, 1] - ty, xyz[:, 2] - tz
+        z = dx * r02 + dy * r12 + dz * r22
+        near = np.flatnonzero((z > 0.1) & (z <= max_depth))
+        idx, z = idx.take(near), z.take(near)
+        dx, dy, dz = dx.take(near), dy.take(near), dz.take(near)
+        x = dx * r00 + dy * r10 + dz * r20
+        y = dx * r01 + dy * r11 + dz * r21
+        u = fx * x / z + cx
+        v = fy * y / z + cy
         ok = (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
-        ok &= self._size[idx] * camera.K[0, 0] / z >= MIN_PIXELS
-        idx, z, u, v = idx[ok], z[ok], u[ok], v[ok]
+        ok &= self._size.take(idx) * fx / z >= MIN_PIXELS
+        ok = np.flatnonzero(ok)
+        idx = idx.take(ok)
         if depth is not None and len(idx):
+            z, u, v = z.take(ok), u.take(ok), v.take(ok)
             dh, dw = depth.shape[:2]
             ui = np.minimum((u * dw / camera.width).astype(np.int64), dw - 1)
             vi = np.minimum((v * dh / camera.height).astype(np.int64), dh - 1)
@@ -143,24 +168,41 @@ class ViewCounter:
         ty = max(K[1, 2], camera.height - K[1, 2]) / K[1, 1]
         half = BLOCK * math.sqrt(3) / 2  # a cube's centre to its corners
         limit = max_depth * math.sqrt(1 + tx * tx + ty * ty) + half
-        reach = math.ceil(limit / BLOCK) + 1
-        offsets = self._offsets.get(reach)
-        if offsets is None:
-            r = np.arange(-reach, reach + 1)
-            offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
-            self._offsets[reach] = offsets
+        offsets, span = self._ball(limit / BLOCK)
         eye = T[:3, 3]
         home = np.floor(eye / BLOCK).astype(np.int64)
         cubes = home + offsets
         rel = (cubes + 0.5) * BLOCK - eye  # cube centres from the camera
         keep = (np.einsum("ij,ij->i", rel, rel) <= limit * limit) & (rel @ T[:3, 2] >= -half)
-        c = np.clip(cubes[keep], -_LIMIT, _LIMIT)
+        c = cubes[keep]
+        if max(map(abs, home.tolist())) + span > _LIMIT:  # else clipping changes nothing
+            c = np.clip(c, -_LIMIT, _LIMIT)
         keys = ((c[:, 0] * _SPAN + c[:, 1]) * _SPAN + c[:, 2]).tolist()
-        blocks = self._blocks
-        found = (blocks.get(k) for k in keys)
-        slots = np.fromiter(chain.from_iterable(b for b in found if b), dtype=np.int64)
+        if self._stale:
+            self._refresh()
+        parts = [a for a in map(self._arrays.get, keys) if a is not None]
+        if not parts:
+            return np.zeros(0, dtype=np.int64)
+        slots = np.concatenate(parts)
         slots.sort()
         return slots
+
+    def _ball(self, radius: float) -> tuple[np.ndarray, int]:
+        """The cube offsets whose cube centre can lie within `radius` cubes of a camera anywhere
+        in the home cube (at most half a diagonal off the home centre): the per-frame test then
+        runs on these ~500 rows, not on a whole block of (2 reach + 1)^3 offsets. Kept by radius
+        in quarter cubes, and widened by a margin, so that it never drops a cube the exact test
+        keeps. Also the largest offset along an axis."""
+        quarters = math.ceil(radius * 4)
+        got = self._offsets.get(quarters)
+        if got is None:
+            bound = quarters / 4 + math.sqrt(3) / 2 + 1e-6
+            span = math.ceil(bound)
+            r = np.arange(-span, span + 1)
+            every = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+            got = every[np.einsum("ij,ij->i", every, every) <= bound * bound], span
+            self._offsets[quarters] = got
+        return got
 
 
 def _key(i: int, j: int, m: int) -> int:
