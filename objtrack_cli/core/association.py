@@ -12,13 +12,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 if TYPE_CHECKING:  # params validates names against this module's registry
     from objtrack_cli.core.params import MapParams
 
 
-@dataclass
+@dataclass(slots=True)
 class Candidate:
     """One stored object a detection was compared with, as decisions.jsonl reports it."""
 
@@ -48,9 +48,11 @@ class Candidate:
         return out
 
 
-@dataclass(frozen=True)
-class Pair:
-    """What a rule may look at: the overlaps of the pair, its distance and its gate."""
+class Pair(NamedTuple):
+    """What a rule may look at: the overlaps of the pair, its distance and its gate.
+
+    A named tuple, not a frozen dataclass: one is made per candidate of every detection, and a
+    frozen dataclass's __init__ (object.__setattr__ per field) cost more than the rule itself."""
 
     iou_2d: float  # re-projected stored box vs detection box
     distance: float  # centre distance, metres

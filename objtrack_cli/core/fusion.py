@@ -30,21 +30,25 @@ PART = 16  # surface points kept per observation (for the object's upright box a
 PARTS = 32  # ... from at most this many observations
 
 
+Vec3 = tuple[float, float, float]
+
+
 class BoxFusion:
-    __slots__ = ("_bounds", "_center", "_hi", "_lo", "_size", "n", "share")
+    __slots__ = ("_bounds", "_box", "_center", "_hi", "_lo", "_size", "n", "share")
 
     def __init__(self, share: int = 10) -> None:
         """`share`: one face value in `share` may be an outlier and is skipped."""
         self.share = share
-        self._bounds: tuple[np.ndarray, np.ndarray] | None = None  # cached until the next add
-        self._center: tuple[float, float, float] | None = None
+        self._box: tuple[Vec3, Vec3] | None = None  # cached until the next add, as are:
+        self._bounds: tuple[np.ndarray, np.ndarray] | None = None
+        self._center: Vec3 | None = None
         self._size: float | None = None
         self.n = 0
         self._lo: list[list[float]] = [[], [], []]  # ascending: smallest (most extreme) first
         self._hi: list[list[float]] = [[], [], []]  # negated, ascending: largest first
 
     def add(self, lo, hi) -> None:
-        self._bounds = self._center = self._size = None
+        self._box = self._bounds = self._center = self._size = None
         self.n += 1
         for axis in range(3):
             _push(self._lo[axis], float(lo[axis]))
@@ -52,7 +56,7 @@ class BoxFusion:
 
     def absorb(self, other: BoxFusion) -> None:
         """Merge another object's observations into this one (duplicates merged)."""
-        self._bounds = self._center = self._size = None
+        self._box = self._bounds = self._center = self._size = None
         self.n += other.n
         for axis in range(3):
             for v in other._lo[axis]:
@@ -60,12 +64,22 @@ class BoxFusion:
             for v in other._hi[axis]:
                 _push(self._hi[axis], v)
 
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._bounds is None:
+    def box(self) -> tuple[Vec3, Vec3]:
+        """The fused box (min, max corners) as plain floats: what the map's per-candidate
+        arithmetic reads (numpy's per-call cost on 3-vectors is several times the arithmetic).
+        A max face below its min face (outliers on both sides) is raised to it."""
+        if self._box is None:
             k = min(1 + self.n // self.share, KEEP)
-            lo = np.array([faces[min(k, len(faces)) - 1] for faces in self._lo])
-            hi = np.array([-faces[min(k, len(faces)) - 1] for faces in self._hi])
-            self._bounds = (lo, np.maximum(hi, lo))
+            lo = tuple(faces[min(k, len(faces)) - 1] for faces in self._lo)
+            hi = tuple(-faces[min(k, len(faces)) - 1] for faces in self._hi)
+            self._box = lo, tuple(a if b < a else b for a, b in zip(lo, hi, strict=True))
+        return self._box
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """`box` as numpy arrays."""
+        if self._bounds is None:
+            lo, hi = self.box()
+            self._bounds = (np.array(lo), np.array(hi))
         return self._bounds
 
     def size(self) -> float:
@@ -74,13 +88,13 @@ class BoxFusion:
             # geometry imports core.types, which imports this module
             from objtrack_cli.core.geometry import box_size
 
-            self._size = box_size(*self.bounds())
+            self._size = box_size(*self.box())
         return self._size
 
-    def center(self) -> tuple[float, float, float]:
+    def center(self) -> Vec3:
         if self._center is None:
-            lo, hi = self.bounds()
-            self._center = tuple(float(v) for v in (lo + hi) / 2)
+            lo, hi = self.box()
+            self._center = tuple((a + b) / 2 for a, b in zip(lo, hi, strict=True))
         return self._center
 
 

@@ -56,6 +56,102 @@ def _reach(position, lo, hi) -> float:
     return math.sqrt(far[0] ** 2 + far[1] ** 2 + far[2] ** 2)
 
 
+Vec3 = tuple[float, float, float]
+# A box as the 3D overlaps count it: min x, y, z, max x, y, z (sides thinner than MIN_SIDE
+# widened to it about their middle), then its volume.
+Slab = tuple[float, float, float, float, float, float, float]
+
+
+def _floats(v) -> list[float]:
+    """A 3-vector (numpy or a sequence) as plain floats, the same values float() gives."""
+    return v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
+
+
+def slab(lo, hi) -> Slab:
+    """The half of `geometry.box_overlap` that depends on one box only (thin sides widened,
+    the volume), done once per box: a stored object's when its box changes, an observation's
+    once, instead of once per (observation, candidate) pair."""
+    out: list[float] = [0.0] * 7
+    vol = 1.0
+    for i in range(3):
+        a0, a1 = float(lo[i]), float(hi[i])
+        if a1 - a0 < geo.MIN_SIDE:
+            m = (a0 + a1) / 2
+            a0, a1 = m - geo.MIN_SIDE / 2, m + geo.MIN_SIDE / 2
+        out[i], out[i + 3] = a0, a1
+        vol *= a1 - a0
+    out[6] = vol
+    return tuple(out)
+
+
+def slab_overlap(a: Slab, b: Slab) -> tuple[float, float, float]:
+    """`geometry.box_overlap` of two boxes from their slabs, with the same arithmetic in the
+    same order (the figures are reported and compared with thresholds, so they must not move
+    by a rounding), unrolled: it runs for every candidate of every detection."""
+    inter, gap2 = 1.0, 0.0
+    e = (a[3] if a[3] <= b[3] else b[3]) - (b[0] if b[0] > a[0] else a[0])
+    if e <= 0:
+        gap2 += e * e
+        inter = 0.0
+    else:
+        inter *= e
+    e = (a[4] if a[4] <= b[4] else b[4]) - (b[1] if b[1] > a[1] else a[1])
+    if e <= 0:
+        gap2 += e * e
+        inter = 0.0
+    else:
+        inter *= e
+    e = (a[5] if a[5] <= b[5] else b[5]) - (b[2] if b[2] > a[2] else a[2])
+    if e <= 0:
+        gap2 += e * e
+        inter = 0.0
+    else:
+        inter *= e
+    if inter == 0.0:
+        return 0.0, 0.0, gap2**0.5
+    va, vb = a[6], b[6]
+    return inter / (va + vb - inter), inter / (vb if vb < va else va), 0.0
+
+
+def _clip(x: float, hi: float) -> float:
+    return 0.0 if x < 0.0 else (hi if x > hi else x)
+
+
+def project_aabbs(boxes: Sequence[tuple[Vec3, Vec3]], camera: Camera) -> list:
+    """`geometry.project_aabbs` of the few candidates of one detection, with the same figures:
+    the rotation of all corners stays one numpy product (BLAS rounds it with fused multiply-adds,
+    which three Python multiplies and adds would not reproduce), the rest is float arithmetic,
+    several times cheaper than numpy's per-call cost on 8 corners a box."""
+    if not boxes:
+        return []
+    proj = camera.projector
+    tx, ty, tz, fx, fy, cx, cy = proj[9:16]
+    rows = [
+        (x - tx, y - ty, z - tz)
+        for lo, hi in boxes
+        for x in (lo[0], hi[0])
+        for y in (lo[1], hi[1])
+        for z in (lo[2], hi[2])
+    ]
+    pc = (np.array(rows, dtype=np.float64) @ camera.T_world_cam[:3, :3]).tolist()
+    w, h = float(camera.width), float(camera.height)
+    near = geo.NEAR_PLANE_M
+    out = []
+    for i in range(0, len(pc), 8):
+        us, vs = [], []
+        for px, py, pz in pc[i : i + 8]:
+            if pz > near:  # corners behind the camera are dropped
+                us.append(fx * px / pz + cx)
+                vs.append(fy * py / pz + cy)
+        if not us:
+            out.append(None)
+            continue
+        a, b = _clip(min(us), w), _clip(min(vs), h)
+        c, d = _clip(max(us), w), _clip(max(vs), h)
+        out.append((a, b, c, d) if c > a and d > b else None)
+    return out
+
+
 def surface_params(params: MapParams) -> SurfaceParams:
     return SurfaceParams(
         min_depth=params.min_depth,
@@ -170,6 +266,7 @@ class ObjectMap:
         self.objects: dict[int, MapObject] = {}
         self._index = SpatialIndex()
         self._aabb: dict[int, tuple] = {}  # world boxes, kept for iou3d with the size extent
+        self._boxes: dict[int, tuple] = {}  # points extent: see `_remember_box`
         self._next_id = 1
         given = parse_up(self.params.up)
         self.up = tuple(map(float, up if up is not None else given or (0.0, 0.0, 1.0)))
@@ -244,8 +341,9 @@ class ObjectMap:
             results[i] = decision
             if decision.object_id is not None:
                 matched.add(decision.object_id)
-                met = touched.setdefault(decision.object_id, set())
-                met.update(c.id for c in decision.candidates)
+                if self.params.merge_duplicates:  # what the merge looks among
+                    met = touched.setdefault(decision.object_id, set())
+                    met.update(c.id for c in decision.candidates)
         decisions = [results[i] for i in range(len(observations))]
         if self.params.merge_duplicates and touched:
             decisions.extend(self._merge(touched, camera, frame_index, stamp_ns))
@@ -306,17 +404,21 @@ class ObjectMap:
         thr = p.iou_threshold
         objects = self.objects
         with_boxes = self._points and obs.has_box
+        boxed = rule.overlap_3d and with_boxes  # the 3D boxes decide (the points extent)
+        position = _floats(obs.position)
         radius = math.inf
-        if rule.overlap_3d and with_boxes:
+        if boxed:
+            lo_new, hi_new = _floats(obs.lo), _floats(obs.hi)
             # Objects whose boxes lie beyond the gate are never candidates (below), so the
             # search stops at the farthest centre that could be within it.
-            radius = p.gate + _reach(obs.position, obs.lo, obs.hi) + self._reach_max
-        neighbours = self._index.nearest(obs.position, p.k, radius)
+            radius = p.gate + _reach(position, lo_new, hi_new) + self._reach_max
+        neighbours = self._index.nearest(position, p.k, radius)
         near = [objects[oid] for oid, _ in neighbours]
-        if rule.overlap_3d and with_boxes:
-            # The 3D boxes first, all candidates in one call; only those within the
-            # gate of the observation are re-projected (farther ones cannot be it).
-            overlap3 = geo.box_overlaps(obs.lo, obs.hi, [o.bounds() for o in near])
+        if boxed:
+            # The 3D boxes first; only those within the gate of the observation are
+            # re-projected (farther ones cannot be it).
+            mine = slab(lo_new, hi_new)
+            overlap3 = [slab_overlap(mine, self._slab(o)) for o in near]
             close = [i for i, (_, _, gap3) in enumerate(overlap3) if gap3 <= p.gate]
             boxes: list = [None] * len(near)
             for i, b in zip(close, self._projected([near[i] for i in close], camera), strict=True):
@@ -332,31 +434,32 @@ class ObjectMap:
         ext_new = _extent(obs.size)
         obs_size: list[float] = []
         shown_3d = rule.name == "iou3d"
+        scaled = rule.gated and rule.name != "centroid"  # hybrid: see `_gate`
+        gate0, gap, drift, stamp = p.gate, p.gap, p.drift, obs.stamp_ns
+        sizes_apart = p.class_compatible
+        one_to_one = p.one_to_one
         best: tuple[float, int, float, float] | None = None
         candidates = []
         for (oid, dist), o, box, (iou3, cont, gap3) in zip(
             neighbours, near, boxes, overlap3, strict=True
         ):
-            if with_boxes and rule.overlap_3d and gap3 > p.gate:  # beyond the gate: not it
+            if boxed and gap3 > gate0:  # beyond the gate: not it
                 candidates.append(
                     Candidate(oid, o.class_name, 0.0, dist, o.s_obj, False, None, iou3, cont)
                 )
                 continue
             iou2 = 0.0 if box is None else geo.iou_2d(box, obs.box)
-            # hybrid scales its gate with the pair's larger extent (see `_gate`)
-            gate = p.gate
-            if rule.gated and rule.name != "centroid":
-                gate = self._gate_extent(max(_extent(o.size), ext_new))
+            gate = self._gate_extent(max(_extent(o.size), ext_new)) if scaled else gate0
             same = o.class_name == det.class_name
             ratio = 1.0 if same else self._size_ratio(o, obs, obs_size)
-            since = max(obs.stamp_ns - o.last_seen_ns, 0) * 1e-9
-            reach = min(p.gate, p.gap + p.drift * math.sqrt(since))
+            since = max(stamp - o.last_seen_ns, 0) * 1e-9
+            reach = min(gate0, gap + drift * math.sqrt(since))
             pair = Pair(iou2, dist, gate, same, iou3, cont, gap3, ratio, reach)
             hit, rank = rule.fn(pair, p, thr)
             ok = (
                 hit
-                and (not p.class_compatible or same or ratio <= p.max_size_ratio)
-                and not (p.one_to_one and oid in matched)
+                and (not sizes_apart or same or ratio <= p.max_size_ratio)
+                and not (one_to_one and oid in matched)
             )
             shown = iou3 if shown_3d else iou2
             candidates.append(
@@ -368,8 +471,8 @@ class ObjectMap:
                     o.s_obj,
                     ok,
                     box,  # the stored object re-projected into this image, or None
-                    iou3 if with_boxes and rule.overlap_3d else None,
-                    cont if with_boxes and rule.overlap_3d else None,
+                    iou3 if boxed else None,
+                    cont if boxed else None,
                 )
             )
             if ok and (best is None or rank > best[0]):
@@ -402,9 +505,33 @@ class ObjectMap:
         """The stored objects re-projected into this image: their 3D boxes' corners with the
         points extent, else (the paper) their metric width and height at the projected centre."""
         if self._points:
-            return geo.project_aabbs([o.bounds() for o in near], camera)
+            return project_aabbs([self._box(o) for o in near], camera)
         xyz = self._index.positions
         return geo.project_boxes([xyz[o.id] for o in near], [o.size for o in near], camera)
+
+    def _box(self, o: MapObject) -> tuple[Vec3, Vec3]:
+        """A stored object's box (`MapObject.bounds`) as plain floats, kept from its last
+        change (see `_track_view`)."""
+        got = self._boxes.get(o.id)
+        return got[:2] if got is not None else self._remember_box(o)[:2]
+
+    def _slab(self, o: MapObject) -> Slab:
+        """A stored object's box as the 3D overlaps count it, kept from its last change."""
+        got = self._boxes.get(o.id)
+        return got[2] if got is not None else self._remember_box(o)[2]
+
+    def _remember_box(self, o: MapObject) -> tuple[Vec3, Vec3, Slab]:
+        """Compute and keep what the candidates' checks read of an object's box: it changes
+        only when an observation is fused into the object, and is read by every detection
+        that has the object among its k nearest."""
+        if o.geometry is not None and o.geometry.n:
+            lo, hi = o.geometry.box()
+        else:
+            a, b = o.bounds()
+            lo, hi = tuple(a.tolist()), tuple(b.tolist())
+        got = (lo, hi, slab(lo, hi))
+        self._boxes[o.id] = got
+        return got
 
     def _size_ratio(self, o: MapObject, obs: Observation, obs_size: list) -> float:
         """How different in size a stored object and an observation are: of the two largest
@@ -490,10 +617,10 @@ class ObjectMap:
             if o.fused_sum is None:
                 o.fused_sum = [0.0] * 5
             fs = o.fused_sum
-            x, y, z = obs.position
-            fs[0] += w * float(x)
-            fs[1] += w * float(y)
-            fs[2] += w * float(z)
+            x, y, z = _floats(obs.position)
+            fs[0] += w * x
+            fs[1] += w * y
+            fs[2] += w * z
             fs[3] += w * obs.size[0]
             fs[4] += w * obs.size[1]
             o.fused_weight += w
@@ -524,11 +651,16 @@ class ObjectMap:
         """After each change of an object's box: its view record and the reach bound."""
         if not self._points and self._views is None:
             return
-        lo, hi = o.bounds()
         if self._points:
-            self._reach_max = max(self._reach_max, _reach(o.position, lo, hi))
+            lo, hi, _ = self._remember_box(o)
+        else:
+            lo_arr, hi_arr = o.bounds()
+            lo, hi = lo_arr.tolist(), hi_arr.tolist()
+        position = _floats(o.position)
+        if self._points:
+            self._reach_max = max(self._reach_max, _reach(position, lo, hi))
         if self._views is not None:
-            self._views.set(o.id, o.position, float(np.max(hi - lo)))
+            self._views.set(o.id, position, max(b - a for a, b in zip(lo, hi, strict=True)))
 
     def _merge(
         self, touched: dict[int, set[int]], camera: Camera, frame_index: int, stamp_ns: int
@@ -626,5 +758,6 @@ class ObjectMap:
             keep.n_view = max(keep.n_view, gone.n_view)
         self._track_view(keep)
         self._aabb.pop(gone.id, None)
+        self._boxes.pop(gone.id, None)
         if self.params.association == "iou3d":
             self._aabb[keep.id] = geo.world_aabb(keep.position, keep.size, camera.T_world_cam)
