@@ -46,7 +46,8 @@ class ViewCounter:
         # pass over every slot; the cubes whose slots changed are rebuilt at the next query
         self._arrays: dict[int, np.ndarray] = {}
         self._stale: set[int] = set()
-        self._offsets: dict[int, tuple[np.ndarray, int]] = {}  # see _ball
+        self._offsets: dict[int, tuple] = {}  # see _ball
+        self._planes: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # see _frustum
 
     def set(self, oid: int, xyz, size: float) -> None:
         slot = self._slot.get(oid)
@@ -161,23 +162,28 @@ class ViewCounter:
         return self._oid[idx]
 
     def _near(self, camera: Camera, max_depth: float) -> np.ndarray:
-        """Slots (ascending) of the objects filed in cubes the camera can see into: within the
-        farthest distance a point at depth `max_depth` inside the image can lie, in front."""
+        """Slots (ascending) of the objects filed in cubes the camera can see into: cubes whose
+        centre lies within half a cube diagonal of the view frustum (in front, within
+        `max_depth`, inside the four planes through the image's edges). Every point of a cube
+        lies that close to its centre, so no cube holding an object `in_view` passes is left
+        out; the frustum keeps a fifth of the cubes a sphere around the camera would."""
         K, T = camera.K, camera.T_world_cam
         tx = max(K[0, 2], camera.width - K[0, 2]) / K[0, 0]
         ty = max(K[1, 2], camera.height - K[1, 2]) / K[1, 1]
         half = BLOCK * math.sqrt(3) / 2  # a cube's centre to its corners
         limit = max_depth * math.sqrt(1 + tx * tx + ty * ty) + half
-        offsets, span = self._ball(limit / BLOCK)
-        eye = T[:3, 3]
-        home = np.floor(eye / BLOCK).astype(np.int64)
-        cubes = home + offsets
-        rel = (cubes + 0.5) * BLOCK - eye  # cube centres from the camera
-        keep = (np.einsum("ij,ij->i", rel, rel) <= limit * limit) & (rel @ T[:3, 2] >= -half)
-        c = cubes[keep]
-        if max(map(abs, home.tolist())) + span > _LIMIT:  # else clipping changes nothing
-            c = np.clip(c, -_LIMIT, _LIMIT)
-        keys = ((c[:, 0] * _SPAN + c[:, 1]) * _SPAN + c[:, 2]).tolist()
+        offsets, centres, steps, span = self._ball(limit / BLOCK)
+        eye = T[:3, 3].tolist()
+        home = [math.floor(e / BLOCK) for e in eye]
+        rel = centres + np.array([[i * BLOCK - e] for i, e in zip(home, eye, strict=True)])
+        normals, bounds = self._frustum(camera, max_depth, half)
+        # plane by plane on rows of ~500 (numpy is several times slower along short rows)
+        keep = np.flatnonzero((normals @ T[:3, :3].T @ rel >= bounds).all(axis=0))
+        if max(map(abs, home)) + span > _LIMIT:  # cube indices to clip (np.clip costs ~8 us)
+            c = np.clip(np.array(home) + offsets.take(keep, axis=0), -_LIMIT, _LIMIT)
+            keys = ((c[:, 0] * _SPAN + c[:, 1]) * _SPAN + c[:, 2]).tolist()
+        else:  # the packed key is linear in the cube indices
+            keys = (steps.take(keep) + _key(*home)).tolist()
         if self._stale:
             self._refresh()
         parts = [a for a in map(self._arrays.get, keys) if a is not None]
@@ -187,12 +193,13 @@ class ViewCounter:
         slots.sort()
         return slots
 
-    def _ball(self, radius: float) -> tuple[np.ndarray, int]:
+    def _ball(self, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         """The cube offsets whose cube centre can lie within `radius` cubes of a camera anywhere
         in the home cube (at most half a diagonal off the home centre): the per-frame test then
         runs on these ~500 rows, not on a whole block of (2 reach + 1)^3 offsets. Kept by radius
-        in quarter cubes, and widened by a margin, so that it never drops a cube the exact test
-        keeps. Also the largest offset along an axis."""
+        in quarter cubes, and widened by a margin, so that it never drops a cube the frustum
+        keeps. With them: their centres' offsets in metres from the home cube's low corner
+        (3 x n), their packed keys, and the largest offset along an axis."""
         quarters = math.ceil(radius * 4)
         got = self._offsets.get(quarters)
         if got is None:
@@ -200,8 +207,35 @@ class ViewCounter:
             span = math.ceil(bound)
             r = np.arange(-span, span + 1)
             every = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
-            got = every[np.einsum("ij,ij->i", every, every) <= bound * bound], span
+            offsets = every[np.einsum("ij,ij->i", every, every) <= bound * bound]
+            steps = (offsets[:, 0] * _SPAN + offsets[:, 1]) * _SPAN + offsets[:, 2]
+            got = offsets, np.ascontiguousarray(((offsets + 0.5) * BLOCK).T), steps, span
             self._offsets[quarters] = got
+        return got
+
+    def _frustum(
+        self, camera: Camera, max_depth: float, margin: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Camera-frame normals (6 x 3, one plane a row) and bounds (6 x 1) of the view
+        frustum's planes, each moved out by `margin` metres (and a micrometre for rounding): a
+        point p (camera frame) lies within `margin` of the frustum only if normals @ p >= bounds.
+        The planes are z >= 0, z <= max_depth and the image's edges: u >= 0 is
+        x + cx / fx * z >= 0, u <= width is (width - cx) / fx * z - x >= 0, v likewise. Kept
+        per intrinsics (a run has one camera)."""
+        key = (*camera.K.ravel().tolist(), camera.width, camera.height, max_depth, margin)
+        got = self._planes.get(key)
+        if got is None:
+            fx, fy = camera.fx, camera.fy
+            cx, cy = float(camera.K[0, 2]), float(camera.K[1, 2])
+            a, b = cx / fx, (camera.width - cx) / fx
+            c, d = cy / fy, (camera.height - cy) / fy
+            rows = [(0, 0, 1), (0, 0, -1), (1, 0, a), (-1, 0, b), (0, 1, c), (0, -1, d)]
+            beyond = [0.0, max_depth, 0.0, 0.0, 0.0, 0.0]
+            bounds = [
+                -o - math.hypot(*r) * margin - 1e-6 for o, r in zip(beyond, rows, strict=True)
+            ]
+            got = np.array(rows, dtype=float), np.array(bounds)[:, None]
+            self._planes[key] = got
         return got
 
 
