@@ -200,6 +200,150 @@ def test_view_count_of_a_large_map_checks_only_the_cubes_in_view(seed, spread):
         assert sorted(culled.tolist()) == sorted(every.tolist())
 
 
+def _random_pose(rng) -> np.ndarray:
+    R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    T = np.eye(4)
+    T[:3, :3] = R * np.sign(np.linalg.det(R))
+    T[:3, 3] = rng.normal(0, 3, 3)
+    return T
+
+
+def _random_box(rng, scale: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """A world box, sometimes flat along an axis (thinner than MIN_SIDE) or a point."""
+    lo = rng.normal(0, scale, 3)
+    side = rng.uniform(0, 1.5, 3) * (rng.uniform(size=3) > 0.2)
+    if rng.uniform() < 0.2:
+        side *= 1e-3
+    return lo, lo + side
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_slab_overlap_equals_box_overlap_bit_for_bit(seed):
+    """The map's overlap of one box with its candidates, split so that each stored box's half
+    is kept, gives geometry.box_overlap's figures exactly (they are reported and thresholded)."""
+    from objtrack_cli.core.objmap import slab, slab_overlap
+
+    rng = np.random.default_rng(seed)
+    for _ in range(50):
+        a, b = _random_box(rng), _random_box(rng)
+        if rng.uniform() < 0.2:
+            b = (a[0] + rng.normal(0, 0.01, 3), a[1] + rng.normal(0, 0.01, 3))  # near-identical
+        want = geo.box_overlap(*a, *b)
+        got = slab_overlap(slab(a[0].tolist(), a[1].tolist()), slab(b[0].tolist(), b[1].tolist()))
+        assert got == want
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(0, 9))
+def test_float_projection_of_boxes_equals_project_aabbs_bit_for_bit(seed, n):
+    """objmap.project_aabbs (plain floats around one numpy rotation) re-projects the candidates
+    exactly as geometry.project_aabbs does: boxes in front, behind, cut by the near plane, and
+    off the image."""
+    from objtrack_cli.core.objmap import project_aabbs
+
+    rng = np.random.default_rng(seed)
+    T = _random_pose(rng)
+    camera = Camera(np.array([[480.0, 0, 300], [0, 470.0, 250], [0, 0, 1]]), 640, 480, T)
+    boxes = []
+    for _ in range(n):
+        lo, hi = _random_box(rng, 4.0)
+        if rng.uniform() < 0.5:  # in front of the camera, 0-6 m away
+            ahead = T[:3, :3] @ np.array([*rng.normal(0, 1, 2), rng.uniform(-0.5, 6)]) + T[:3, 3]
+            lo, hi = lo - lo + ahead, hi - lo + ahead
+        boxes.append((lo, hi))
+    want = geo.project_aabbs(boxes, camera)
+    got = project_aabbs([(tuple(lo.tolist()), tuple(hi.tolist())) for lo, hi in boxes], camera)
+    assert got == want
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    faces=st.lists(
+        st.tuples(*[st.floats(-3, 3, allow_nan=False, width=32)] * 6), min_size=1, max_size=60
+    ),
+    share=st.integers(1, 6),
+)
+def test_fused_box_as_floats_equals_its_numpy_form(faces, share):
+    """BoxFusion's plain-float box, centre and size are the figures its numpy bounds gave:
+    np.maximum(hi, lo) for the corners (outliers may cross the faces), (lo + hi) / 2 and
+    box_size of them."""
+    from objtrack_cli.core.fusion import KEEP, BoxFusion
+
+    f = BoxFusion(share)
+    for v in faces:
+        f.add(v[:3], v[3:])
+    k = min(1 + f.n // share, KEEP)
+    lo = np.array([fs[min(k, len(fs)) - 1] for fs in f._lo])
+    hi = np.maximum(np.array([-fs[min(k, len(fs)) - 1] for fs in f._hi]), lo)
+    got_lo, got_hi = f.bounds()
+    assert got_lo.tolist() == lo.tolist() and got_hi.tolist() == hi.tolist()
+    assert f.box() == (tuple(lo.tolist()), tuple(hi.tolist()))
+    assert f.center() == tuple(float(v) for v in (lo + hi) / 2)
+    assert f.size() == geo.box_size(lo, hi)
+
+
+def _in_view_reference(xyz, size, camera, depth, max_depth):
+    """The per-object check as ViewCounter first wrote it, over every object: what the cubes, the
+    frustum and the column-wise arithmetic must reproduce exactly."""
+    from objtrack_cli.core.visibility import MIN_PIXELS
+
+    T = camera.T_world_cam
+    R = T[:3, :3]
+    d = xyz - T[:3, 3]
+    z = d[:, 0] * R[0, 2] + d[:, 1] * R[1, 2] + d[:, 2] * R[2, 2]
+    near = (z > 0.1) & (z <= max_depth)
+    idx, d, z = np.nonzero(near)[0], d[near], z[near]
+    x = d[:, 0] * R[0, 0] + d[:, 1] * R[1, 0] + d[:, 2] * R[2, 0]
+    y = d[:, 0] * R[0, 1] + d[:, 1] * R[1, 1] + d[:, 2] * R[2, 1]
+    u = camera.K[0, 0] * x / z + camera.K[0, 2]
+    v = camera.K[1, 1] * y / z + camera.K[1, 2]
+    ok = (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
+    ok &= size[idx] * camera.K[0, 0] / z >= MIN_PIXELS
+    idx, z, u, v = idx[ok], z[ok], u[ok], v[ok]
+    if depth is not None and len(idx):
+        dh, dw = depth.shape[:2]
+        ui = np.minimum((u * dw / camera.width).astype(np.int64), dw - 1)
+        vi = np.minimum((v * dh / camera.height).astype(np.int64), dh - 1)
+        seen = np.asarray(depth[vi, ui], dtype=np.float64)
+        margin = np.maximum(0.15, 0.5 * size[idx])
+        with np.errstate(invalid="ignore"):
+            hidden = np.isfinite(seen) & (seen > 0) & (seen < z - margin)
+        idx = idx[~hidden]
+    return set(idx.tolist())
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), spread=st.sampled_from([20.0, 200.0, 3e7]))
+def test_view_count_equals_the_first_per_object_check(seed, spread):
+    """Old vs new: a large map's frame check (cubes in the frustum, rows gathered by take, the
+    camera as floats) names exactly the objects the original check over all objects named,
+    objects at the frustum's edges included, and far out where cube indices are clipped."""
+    from objtrack_cli.core import visibility
+
+    rng = np.random.default_rng(seed)
+    views = visibility.ViewCounter()
+    centre = rng.uniform(-spread, spread, 3)
+    pts = centre + rng.uniform(-15, 15, (5000, 3))
+    size = rng.uniform(0.05, 2.0, len(pts))
+    K2 = np.array([[400.0, 0, 100], [0, 380.0, 200], [0, 0, 1]])  # off-centre, not square
+    T = _random_pose(rng)
+    T[:3, 3] = centre + rng.normal(0, 3, 3)
+    camera = Camera(K2, 320, 240, T)
+    # and objects at the edges of what the camera sees: image borders, near max_depth
+    uv = np.column_stack([rng.choice([0.0, 319.999], 300), rng.uniform(0, 240, 300)])
+    z = rng.uniform(0.1, 10.0, 300)
+    edge = np.column_stack([(uv[:, 0] - 100) / 400 * z, (uv[:, 1] - 200) / 380 * z, z])
+    pts = np.vstack([pts, edge @ T[:3, :3].T + T[:3, 3]])
+    size = np.concatenate([size, np.full(300, 1.0)])
+    for i, (p, sz) in enumerate(zip(pts, size, strict=True)):
+        views.set(i, p, float(sz))
+    depth = rng.uniform(0.2, 12, (24, 32)) if rng.uniform() < 0.5 else None
+    got = views.in_view(camera, depth, 10.0)
+    assert views._filed  # the cubes were used
+    assert set(got.tolist()) == _in_view_reference(pts, size, camera, depth, 10.0)
+
+
 def test_spatial_index_refuses_a_bad_cell():
     with pytest.raises(ValueError):
         SpatialIndex(0.0)
