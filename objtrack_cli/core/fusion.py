@@ -50,6 +50,9 @@ class BoxFusion:
     def add(self, lo, hi) -> None:
         self._box = self._bounds = self._center = self._size = None
         self.n += 1
+        # a tolist each, not six numpy scalars (this runs at every fusion)
+        lo = lo.tolist() if isinstance(lo, np.ndarray) else lo
+        hi = hi.tolist() if isinstance(hi, np.ndarray) else hi
         for axis in range(3):
             _push(self._lo[axis], float(lo[axis]))
             _push(self._hi[axis], -float(hi[axis]))

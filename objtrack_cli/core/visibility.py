@@ -67,7 +67,10 @@ class ViewCounter:
 
     def _file(self, slot: int, xyz) -> None:
         """File a slot under the cube its centre `xyz` (as stored in `_xyz`) lies in."""
-        key = _key(*(math.floor(float(c) / BLOCK) for c in xyz))
+        x, y, z = xyz
+        key = _key(
+            math.floor(float(x) / BLOCK), math.floor(float(y) / BLOCK), math.floor(float(z) / BLOCK)
+        )
         old = self._block_of.get(slot)
         if old != key:
             if old is not None:
@@ -241,5 +244,8 @@ class ViewCounter:
 
 def _key(i: int, j: int, m: int) -> int:
     """One int per cube, as `_near` computes them in int64 (cubes beyond _LIMIT share a key)."""
-    i, j, m = (max(-_LIMIT, min(_LIMIT, v)) for v in (i, j, m))
+    lim = _LIMIT  # written out: this runs at every move of an object in a large map
+    i = -lim if i < -lim else (lim if i > lim else i)
+    j = -lim if j < -lim else (lim if j > lim else j)
+    m = -lim if m < -lim else (lim if m > lim else m)
     return (i * _SPAN + j) * _SPAN + m
