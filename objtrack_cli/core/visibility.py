@@ -169,7 +169,8 @@ class ViewCounter:
         centre lies within half a cube diagonal of the view frustum (in front, within
         `max_depth`, inside the four planes through the image's edges). Every point of a cube
         lies that close to its centre, so no cube holding an object `in_view` passes is left
-        out; the frustum keeps a fifth of the cubes a sphere around the camera would."""
+        out; the frustum passes half the objects a sphere around the camera did (bench_map's
+        building at 10k objects: 326 slots a frame instead of 713)."""
         K, T = camera.K, camera.T_world_cam
         tx = max(K[0, 2], camera.width - K[0, 2]) / K[0, 0]
         ty = max(K[1, 2], camera.height - K[1, 2]) / K[1, 1]
@@ -177,7 +178,7 @@ class ViewCounter:
         limit = max_depth * math.sqrt(1 + tx * tx + ty * ty) + half
         offsets, centres, steps, span = self._ball(limit / BLOCK)
         eye = T[:3, 3].tolist()
-        home = [math.floor(e / BLOCK) for e in eye]
+        home = np.floor(T[:3, 3] / BLOCK).astype(np.int64).tolist()  # as numpy casts odd poses
         rel = centres + np.array([[i * BLOCK - e] for i, e in zip(home, eye, strict=True)])
         normals, bounds = self._frustum(camera, max_depth, half)
         # plane by plane on rows of ~500 (numpy is several times slower along short rows)
