@@ -16,7 +16,6 @@ same per-object arithmetic, so they give the same answer.
 from __future__ import annotations
 
 import math
-from itertools import chain
 
 import numpy as np
 
@@ -43,7 +42,12 @@ class ViewCounter:
         self._filed = False
         self._block_of: dict[int, int] = {}  # slot -> cube key
         self._blocks: dict[int, set[int]] = {}  # cube key -> slots
-        self._offsets: dict[int, np.ndarray] = {}  # reach in cubes -> cube offsets within it
+        # cube key -> its slots as an array, for one concatenate per frame instead of a Python
+        # pass over every slot; the cubes whose slots changed are rebuilt at the next query
+        self._arrays: dict[int, np.ndarray] = {}
+        self._stale: set[int] = set()
+        self._offsets: dict[int, tuple] = {}  # see _ball
+        self._planes: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # see _frustum
 
     def set(self, oid: int, xyz, size: float) -> None:
         slot = self._slot.get(oid)
@@ -59,16 +63,21 @@ class ViewCounter:
         self._xyz[slot] = xyz
         self._size[slot] = size
         if self._filed:
-            self._file(slot)
+            self._file(slot, xyz)
 
-    def _file(self, slot: int) -> None:
-        key = _key(*(math.floor(float(c) / BLOCK) for c in self._xyz[slot]))
+    def _file(self, slot: int, xyz) -> None:
+        """File a slot under the cube its centre `xyz` (as stored in `_xyz`) lies in."""
+        x, y, z = xyz
+        key = _key(
+            math.floor(float(x) / BLOCK), math.floor(float(y) / BLOCK), math.floor(float(z) / BLOCK)
+        )
         old = self._block_of.get(slot)
         if old != key:
             if old is not None:
                 self._unfile(old, slot)
             self._block_of[slot] = key
             self._blocks.setdefault(key, set()).add(slot)
+            self._stale.add(key)
 
     def remove(self, oid: int) -> None:
         slot = self._slot.pop(oid, None)
@@ -83,6 +92,19 @@ class ViewCounter:
         block.discard(slot)
         if not block:
             del self._blocks[key]
+        self._stale.add(key)
+
+    def _refresh(self) -> None:
+        """Rebuild the slot arrays of the cubes that changed since the last query (a frame
+        moves a few objects, so this is a few small arrays, not the whole map)."""
+        blocks, arrays = self._blocks, self._arrays
+        for key in self._stale:
+            block = blocks.get(key)
+            if block:
+                arrays[key] = np.fromiter(block, dtype=np.int64, count=len(block))
+            else:
+                arrays.pop(key, None)
+        self._stale.clear()
 
     def _grow(self) -> None:
         n = len(self._oid) * 2
@@ -108,23 +130,30 @@ class ViewCounter:
             if not self._filed:
                 self._filed = True
                 for slot in self._slot.values():
-                    self._file(slot)
+                    self._file(slot, self._xyz[slot])
             idx = self._near(camera, max_depth)
         # Depth first; the projection only for those in range. Written per column (not a
-        # matrix product) so that an object's figures do not depend on which others are checked.
-        R = T[:3, :3]
-        d = self._xyz[idx] - T[:3, 3]
-        z = d[:, 0] * R[0, 2] + d[:, 1] * R[1, 2] + d[:, 2] * R[2, 2]
-        near = (z > 0.1) & (z <= max_depth)
-        idx, d, z = idx[near], d[near], z[near]
-        x = d[:, 0] * R[0, 0] + d[:, 1] * R[1, 0] + d[:, 2] * R[2, 0]
-        y = d[:, 0] * R[0, 1] + d[:, 1] * R[1, 1] + d[:, 2] * R[2, 1]
-        u = camera.K[0, 0] * x / z + camera.K[0, 2]
-        v = camera.K[1, 1] * y / z + camera.K[1, 2]
+        # matrix product) so that an object's figures do not depend on which others are
+        # checked. Rows are gathered with `take` (several times cheaper than fancy indexing
+        # for ~1000 rows), and the camera's figures are plain floats.
+        (r00, r01, r02, tx), (r10, r11, r12, ty), (r20, r21, r22, tz) = T[:3].tolist()
+        fx, fy, cx, cy = camera.fx, camera.fy, float(camera.K[0, 2]), float(camera.K[1, 2])
+        xyz = self._xyz.take(idx, axis=0)
+        dx, dy, dz = xyz[:, 0] - tx, xyz[:, 1] - ty, xyz[:, 2] - tz
+        z = dx * r02 + dy * r12 + dz * r22
+        near = np.flatnonzero((z > 0.1) & (z <= max_depth))
+        idx, z = idx.take(near), z.take(near)
+        dx, dy, dz = dx.take(near), dy.take(near), dz.take(near)
+        x = dx * r00 + dy * r10 + dz * r20
+        y = dx * r01 + dy * r11 + dz * r21
+        u = fx * x / z + cx
+        v = fy * y / z + cy
         ok = (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
-        ok &= self._size[idx] * camera.K[0, 0] / z >= MIN_PIXELS
-        idx, z, u, v = idx[ok], z[ok], u[ok], v[ok]
+        ok &= self._size.take(idx) * fx / z >= MIN_PIXELS
+        ok = np.flatnonzero(ok)
+        idx = idx.take(ok)
         if depth is not None and len(idx):
+            z, u, v = z.take(ok), u.take(ok), v.take(ok)
             dh, dw = depth.shape[:2]
             ui = np.minimum((u * dw / camera.width).astype(np.int64), dw - 1)
             vi = np.minimum((v * dh / camera.height).astype(np.int64), dh - 1)
@@ -136,34 +165,88 @@ class ViewCounter:
         return self._oid[idx]
 
     def _near(self, camera: Camera, max_depth: float) -> np.ndarray:
-        """Slots (ascending) of the objects filed in cubes the camera can see into: within the
-        farthest distance a point at depth `max_depth` inside the image can lie, in front."""
+        """Slots (ascending) of the objects filed in cubes the camera can see into: cubes whose
+        centre lies within half a cube diagonal of the view frustum (in front, within
+        `max_depth`, inside the four planes through the image's edges). Every point of a cube
+        lies that close to its centre, so no cube holding an object `in_view` passes is left
+        out; the frustum passes half the objects a sphere around the camera did (bench_map's
+        building at 10k objects: 326 slots a frame instead of 713)."""
         K, T = camera.K, camera.T_world_cam
         tx = max(K[0, 2], camera.width - K[0, 2]) / K[0, 0]
         ty = max(K[1, 2], camera.height - K[1, 2]) / K[1, 1]
         half = BLOCK * math.sqrt(3) / 2  # a cube's centre to its corners
         limit = max_depth * math.sqrt(1 + tx * tx + ty * ty) + half
-        reach = math.ceil(limit / BLOCK) + 1
-        offsets = self._offsets.get(reach)
-        if offsets is None:
-            r = np.arange(-reach, reach + 1)
-            offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
-            self._offsets[reach] = offsets
-        eye = T[:3, 3]
-        home = np.floor(eye / BLOCK).astype(np.int64)
-        cubes = home + offsets
-        rel = (cubes + 0.5) * BLOCK - eye  # cube centres from the camera
-        keep = (np.einsum("ij,ij->i", rel, rel) <= limit * limit) & (rel @ T[:3, 2] >= -half)
-        c = np.clip(cubes[keep], -_LIMIT, _LIMIT)
-        keys = ((c[:, 0] * _SPAN + c[:, 1]) * _SPAN + c[:, 2]).tolist()
-        blocks = self._blocks
-        found = (blocks.get(k) for k in keys)
-        slots = np.fromiter(chain.from_iterable(b for b in found if b), dtype=np.int64)
+        offsets, centres, steps, span = self._ball(limit / BLOCK)
+        eye = T[:3, 3].tolist()
+        home = np.floor(T[:3, 3] / BLOCK).astype(np.int64).tolist()  # as numpy casts odd poses
+        rel = centres + np.array([[i * BLOCK - e] for i, e in zip(home, eye, strict=True)])
+        normals, bounds = self._frustum(camera, max_depth, half)
+        # plane by plane on rows of ~500 (numpy is several times slower along short rows)
+        keep = np.flatnonzero((normals @ T[:3, :3].T @ rel >= bounds).all(axis=0))
+        if max(map(abs, home)) + span > _LIMIT:  # cube indices to clip (np.clip costs ~8 us)
+            c = np.clip(np.array(home) + offsets.take(keep, axis=0), -_LIMIT, _LIMIT)
+            keys = ((c[:, 0] * _SPAN + c[:, 1]) * _SPAN + c[:, 2]).tolist()
+        else:  # the packed key is linear in the cube indices
+            keys = (steps.take(keep) + _key(*home)).tolist()
+        if self._stale:
+            self._refresh()
+        parts = [a for a in map(self._arrays.get, keys) if a is not None]
+        if not parts:
+            return np.zeros(0, dtype=np.int64)
+        slots = np.concatenate(parts)
         slots.sort()
         return slots
+
+    def _ball(self, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """The cube offsets whose cube centre can lie within `radius` cubes of a camera anywhere
+        in the home cube (at most half a diagonal off the home centre): the per-frame test then
+        runs on these ~500 rows, not on a whole block of (2 reach + 1)^3 offsets. Kept by radius
+        in quarter cubes, and widened by a margin, so that it never drops a cube the frustum
+        keeps. With them: their centres' offsets in metres from the home cube's low corner
+        (3 x n), their packed keys, and the largest offset along an axis."""
+        quarters = math.ceil(radius * 4)
+        got = self._offsets.get(quarters)
+        if got is None:
+            bound = quarters / 4 + math.sqrt(3) / 2 + 1e-6
+            span = math.ceil(bound)
+            r = np.arange(-span, span + 1)
+            every = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+            offsets = every[np.einsum("ij,ij->i", every, every) <= bound * bound]
+            steps = (offsets[:, 0] * _SPAN + offsets[:, 1]) * _SPAN + offsets[:, 2]
+            got = offsets, np.ascontiguousarray(((offsets + 0.5) * BLOCK).T), steps, span
+            self._offsets[quarters] = got
+        return got
+
+    def _frustum(
+        self, camera: Camera, max_depth: float, margin: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Camera-frame normals (6 x 3, one plane a row) and bounds (6 x 1) of the view
+        frustum's planes, each moved out by `margin` metres (and a micrometre for rounding): a
+        point p (camera frame) lies within `margin` of the frustum only if normals @ p >= bounds.
+        The planes are z >= 0, z <= max_depth and the image's edges: u >= 0 is
+        x + cx / fx * z >= 0, u <= width is (width - cx) / fx * z - x >= 0, v likewise. Kept
+        per intrinsics (a run has one camera)."""
+        key = (*camera.K.ravel().tolist(), camera.width, camera.height, max_depth, margin)
+        got = self._planes.get(key)
+        if got is None:
+            fx, fy = camera.fx, camera.fy
+            cx, cy = float(camera.K[0, 2]), float(camera.K[1, 2])
+            a, b = cx / fx, (camera.width - cx) / fx
+            c, d = cy / fy, (camera.height - cy) / fy
+            rows = [(0, 0, 1), (0, 0, -1), (1, 0, a), (-1, 0, b), (0, 1, c), (0, -1, d)]
+            beyond = [0.0, max_depth, 0.0, 0.0, 0.0, 0.0]
+            bounds = [
+                -o - math.hypot(*r) * margin - 1e-6 for o, r in zip(beyond, rows, strict=True)
+            ]
+            got = np.array(rows, dtype=float), np.array(bounds)[:, None]
+            self._planes[key] = got
+        return got
 
 
 def _key(i: int, j: int, m: int) -> int:
     """One int per cube, as `_near` computes them in int64 (cubes beyond _LIMIT share a key)."""
-    i, j, m = (max(-_LIMIT, min(_LIMIT, v)) for v in (i, j, m))
+    lim = _LIMIT  # written out: this runs at every move of an object in a large map
+    i = -lim if i < -lim else (lim if i > lim else i)
+    j = -lim if j < -lim else (lim if j > lim else j)
+    m = -lim if m < -lim else (lim if m > lim else m)
     return (i * _SPAN + j) * _SPAN + m
