@@ -41,10 +41,14 @@ def frames(tmp: Path):
         check=True,
         stdout=subprocess.DEVNULL,
     )
-    settings = build_settings(model=str(YOLOX))
+    return frames_of(tmp / "fr1_rpy_ros2", build_settings(model=str(YOLOX)))
+
+
+def frames_of(bag: Path, settings):
+    """The bag's frames (index, stamp, camera, depth, detections), its classes and up."""
     out = []
     with (
-        opened(tmp / "fr1_rpy_ros2", settings) as (_, src, dets),
+        opened(bag, settings) as (_, src, dets),
         closing(frames_with_detections(src, dets, Counter())) as it,
     ):
         up, stream = settle_up(preset("robust"), it)
@@ -58,16 +62,7 @@ def sim_frames(tmp: Path):
     from objtrack_cli.sim.simulate import SimOptions, simulate
 
     simulate(tmp / "sim", "ros2-mcap", SimOptions(seed=3, rate=10.0, duration=30.0, drop_rate=0))
-    settings = build_settings(detections_topic="/detections/sim")
-    out = []
-    with (
-        opened(tmp / "sim", settings) as (_, src, dets),
-        closing(frames_with_detections(src, dets, Counter())) as it,
-    ):
-        up, stream = settle_up(preset("robust"), it)
-        for f, d in stream:
-            out.append((f.index, f.stamp_ns, f.camera, f.depth.copy(), d))
-    return out, dets.class_names, up.vector
+    return frames_of(tmp / "sim", build_settings(detections_topic="/detections/sim"))
 
 
 def time_preset(name: str, cached, names, up) -> tuple[float, float, float, float]:

@@ -641,23 +641,29 @@ def test_lens_coefficients_no_lens_has_are_told_apart(kind, D, w, h, bad):
     assert (why is None) if bad is None else (bad in why), why
 
 
+def _with_camera_info(src: Path, dst: Path, change) -> Path:
+    """`src` rewritten with `change(msg)` applied to each CameraInfo message."""
+    from objtrack_cli.io.bags import Bag
+
+    with BagWriter(dst, "ros2-mcap") as w, Bag(src) as bag:
+        for topic in bag.topics:
+            w.add(topic, bag.topics[topic].msgtype)
+        for raw in bag.messages(list(bag.topics)):
+            msg = bag.decode(raw.topic, raw.data)
+            if raw.topic == "/cam/camera_info":
+                change(msg)
+            w.write(raw.topic, raw.log_ns, msg)
+    return dst
+
+
 def test_coefficients_no_lens_has_are_ignored_with_a_warning(tmp_path):
     """D = 1e10 (a broken driver): warned and ignored, so the object is where the pinhole
     camera puts it, not moved to the image centre or off the image (it was: no object)."""
     P = np.array([0.1, 0.05, 1.5])
     bag, dets = _distortion_bag(tmp_path / "d", "plumb_bob", np.array([0.0, 0, 0, 0, 0]), P)
-    odd = tmp_path / "odd"
-    with BagWriter(odd, "ros2-mcap") as w:
-        from objtrack_cli.io.bags import Bag
-
-        with Bag(bag) as src:
-            for topic in src.topics:
-                w.add(topic, src.topics[topic].msgtype)
-            for raw in src.messages(list(src.topics)):
-                msg = src.decode(raw.topic, raw.data)
-                if raw.topic == "/cam/camera_info":
-                    msg.d = np.array([1e10, 0, 0, 0, 0])
-                w.write(raw.topic, raw.log_ns, msg)
+    odd = _with_camera_info(
+        bag, tmp_path / "odd", lambda m: setattr(m, "d", np.array([1e10, 0, 0, 0, 0]))
+    )
     r = run(odd, tmp_path / "o", "--detections", dets, "--preset", "paper")
     notes = r["sync"]["streams"]["notes"]
     assert any("ignored, no lens has it" in n for n in notes), notes
@@ -670,20 +676,9 @@ def test_unknown_distortion_model_is_warned(tmp_path):
         tmp_path / "d", "plumb_bob", np.array([-0.4, 0.1, 0, 0, 0]), np.array([0.6, 0.45, 1.5])
     )
     # The same bag with a model objtrack does not know.
-    from objtrack_cli.io.bags import Bag  # noqa: F401
-
-    odd = tmp_path / "odd"
-    with BagWriter(odd, "ros2-mcap") as w:
-        from objtrack_cli.io.bags import Bag as B
-
-        with B(bag) as src:
-            for topic in src.topics:
-                w.add(topic, src.topics[topic].msgtype)
-            for raw in src.messages(list(src.topics)):
-                msg = src.decode(raw.topic, raw.data)
-                if raw.topic == "/cam/camera_info":
-                    msg.distortion_model = "tilted_lens"
-                w.write(raw.topic, raw.log_ns, msg)
+    odd = _with_camera_info(
+        bag, tmp_path / "odd", lambda m: setattr(m, "distortion_model", "tilted_lens")
+    )
     res = runner.invoke(
         app, ["run", str(odd), "-o", str(tmp_path / "o"), "--detections", str(dets), "--no-plot"]
     )
