@@ -41,7 +41,9 @@ def imported(tmp_path: Path, *args: str) -> set[str]:
 @pytest.mark.parametrize("args", [["--help"], ["run", "--help"], ["compare", "--help"]])
 def test_help_imports_no_heavy_library(tmp_path, args):
     mods = imported(tmp_path, *args)
-    assert not NEVER_AT_START & mods, f"objtrack {' '.join(args)}: {sorted(NEVER_AT_START & mods)}"
+    # numpy too: a third of --help's 0.3 s budget, and help needs only the registries' names
+    heavy = NEVER_AT_START | {"numpy"}
+    assert not heavy & mods, f"objtrack {' '.join(args)}: {sorted(heavy & mods)}"
 
 
 def test_info_imports_no_heavy_library(tmp_path):

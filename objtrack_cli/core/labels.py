@@ -10,10 +10,10 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from objtrack_cli.core.types import Detection, MapObject
+if TYPE_CHECKING:  # the registry is read by --help, which should not import numpy (0.1 s)
+    from objtrack_cli.core.types import Detection, MapObject
 
 DEFAULT_NUM_CLASSES = 80
 LOG_FLOOR = 1e-6
@@ -94,6 +94,8 @@ def detection_log_probs(det: Detection, class_names: Sequence[str] | None) -> di
     """A detection's class log probabilities: its full vector when it has one, else its score
     for its class and the rest spread evenly over the other classes."""
     if det.probs is not None and class_names and len(det.probs) == len(class_names):
+        import numpy as np
+
         probs = np.clip(np.asarray(det.probs, dtype=float), LOG_FLOOR, 1.0)
         out = {
             name: float(np.log(pv))
