@@ -217,19 +217,84 @@ def _random_box(rng, scale: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
     return lo, lo + side
 
 
+def _box_overlap_loop(alo, ahi, blo, bhi) -> tuple[float, float, float]:
+    """The reference: box_overlap as one plain loop over the axes (the code before the map
+    kept each stored box's half of it)."""
+    inter = va = vb = 1.0
+    gap2 = 0.0
+    for i in range(3):
+        a0, a1, b0, b1 = float(alo[i]), float(ahi[i]), float(blo[i]), float(bhi[i])
+        if a1 - a0 < geo.MIN_SIDE:
+            m = (a0 + a1) / 2
+            a0, a1 = m - geo.MIN_SIDE / 2, m + geo.MIN_SIDE / 2
+        if b1 - b0 < geo.MIN_SIDE:
+            m = (b0 + b1) / 2
+            b0, b1 = m - geo.MIN_SIDE / 2, m + geo.MIN_SIDE / 2
+        e = min(a1, b1) - max(a0, b0)
+        if e <= 0:
+            gap2 += e * e
+            inter = 0.0
+        else:
+            inter *= e
+        va *= a1 - a0
+        vb *= b1 - b0
+    if inter == 0.0:
+        return 0.0, 0.0, gap2**0.5
+    return inter / (va + vb - inter), inter / min(va, vb), 0.0
+
+
+_CORNER_PICK = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=bool)
+
+
+def _project_aabbs_numpy(boxes, camera) -> list:
+    """The reference: project_aabbs as one numpy pass over all corners (the code before the
+    float version)."""
+    if not boxes:
+        return []
+    lo = np.array([b[0] for b in boxes], dtype=np.float64)
+    hi = np.array([b[1] for b in boxes], dtype=np.float64)
+    corners = np.where(_CORNER_PICK[None, :, :], hi[:, None, :], lo[:, None, :]).reshape(-1, 3)
+    T = camera.T_world_cam
+    pc = (corners - T[:3, 3]) @ T[:3, :3]
+    z = pc[:, 2]
+    front = z > geo.NEAR_PLANE_M
+    zs = np.where(front, z, 1.0)
+    u = (camera.K[0, 0] * pc[:, 0] / zs + camera.K[0, 2]).reshape(-1, 8)
+    v = (camera.K[1, 1] * pc[:, 1] / zs + camera.K[1, 2]).reshape(-1, 8)
+    front = front.reshape(-1, 8)
+    x1 = np.where(front, u, np.inf).min(axis=1)
+    y1 = np.where(front, v, np.inf).min(axis=1)
+    x2 = np.where(front, u, -np.inf).max(axis=1)
+    y2 = np.where(front, v, -np.inf).max(axis=1)
+    w, h = float(camera.width), float(camera.height)
+
+    def clip(x, top):
+        return min(max(float(x), 0.0), top)
+
+    out = []
+    for i in range(len(boxes)):
+        if not front[i].any():
+            out.append(None)
+            continue
+        a, b, c, d = clip(x1[i], w), clip(y1[i], h), clip(x2[i], w), clip(y2[i], h)
+        out.append((a, b, c, d) if c > a and d > b else None)
+    return out
+
+
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_slab_overlap_equals_box_overlap_bit_for_bit(seed):
     """The map's overlap of one box with its candidates, split so that each stored box's half
-    is kept, gives geometry.box_overlap's figures exactly (they are reported and thresholded)."""
-    from objtrack_cli.core.objmap import slab, slab_overlap
+    is kept, gives the plain loop's figures exactly (they are reported and thresholded)."""
+    from objtrack_cli.core.geometry import slab, slab_overlap
 
     rng = np.random.default_rng(seed)
     for _ in range(50):
         a, b = _random_box(rng), _random_box(rng)
         if rng.uniform() < 0.2:
             b = (a[0] + rng.normal(0, 0.01, 3), a[1] + rng.normal(0, 0.01, 3))  # near-identical
-        want = geo.box_overlap(*a, *b)
+        want = _box_overlap_loop(*a, *b)
+        assert geo.box_overlap(*a, *b) == want
         got = slab_overlap(slab(a[0].tolist(), a[1].tolist()), slab(b[0].tolist(), b[1].tolist()))
         assert got == want
 
@@ -237,10 +302,10 @@ def test_slab_overlap_equals_box_overlap_bit_for_bit(seed):
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(0, 9))
 def test_float_projection_of_boxes_equals_project_aabbs_bit_for_bit(seed, n):
-    """objmap.project_aabbs (plain floats around one numpy rotation) re-projects the candidates
-    exactly as geometry.project_aabbs does: boxes in front, behind, cut by the near plane, and
-    off the image."""
-    from objtrack_cli.core.objmap import project_aabbs
+    """geometry.project_aabbs (plain floats around one numpy rotation) re-projects the
+    candidates exactly as one numpy pass over all corners does: boxes in front, behind, cut by
+    the near plane, and off the image."""
+    from objtrack_cli.core.geometry import project_aabbs
 
     rng = np.random.default_rng(seed)
     T = _random_pose(rng)
@@ -252,7 +317,7 @@ def test_float_projection_of_boxes_equals_project_aabbs_bit_for_bit(seed, n):
             ahead = T[:3, :3] @ np.array([*rng.normal(0, 1, 2), rng.uniform(-0.5, 6)]) + T[:3, 3]
             lo, hi = lo - lo + ahead, hi - lo + ahead
         boxes.append((lo, hi))
-    want = geo.project_aabbs(boxes, camera)
+    want = _project_aabbs_numpy(boxes, camera)
     got = project_aabbs([(tuple(lo.tolist()), tuple(hi.tolist())) for lo, hi in boxes], camera)
     assert got == want
 

@@ -256,72 +256,101 @@ def iou_3d(a, b) -> float:
     return vi / (va + vb - vi)
 
 
-def project_aabbs(boxes: Sequence[tuple[np.ndarray, np.ndarray]], camera: Camera) -> list:
-    """The image boxes that world axis-aligned boxes cover: their 8 corners projected, clipped.
+Vec3 = tuple[float, float, float]
+# A box as the 3D overlaps count it: min x, y, z, max x, y, z (sides thinner than MIN_SIDE
+# widened to it about their middle), then its volume.
+Slab = tuple[float, float, float, float, float, float, float]
+
+
+def project_aabbs(boxes: Sequence[tuple], camera: Camera) -> list:
+    """The image boxes that world axis-aligned boxes (lo, hi corners) cover: their 8 corners
+    projected, clipped.
 
     Corners behind the camera are dropped (the box is then cut by the near plane, which only
     makes it smaller); None where no corner is in front or the box lies outside the image.
-    All corners of all boxes go through one numpy projection (the k candidates of a detection)."""
+    It runs for the few candidates of every detection: the rotation of all corners is one
+    numpy product (the map's figures depend on its BLAS rounding, fused multiply-adds), the
+    rest plain float arithmetic, several times cheaper than numpy's per-call cost on 8
+    corners a box."""
     if not boxes:
         return []
-    lo = np.array([b[0] for b in boxes], dtype=np.float64)
-    hi = np.array([b[1] for b in boxes], dtype=np.float64)
-    corners = np.where(_CORNER_PICK[None, :, :], hi[:, None, :], lo[:, None, :]).reshape(-1, 3)
-    T = camera.T_world_cam
-    pc = (corners - T[:3, 3]) @ T[:3, :3]
-    z = pc[:, 2]
-    front = z > NEAR_PLANE_M
-    zs = np.where(front, z, 1.0)
-    u = (camera.K[0, 0] * pc[:, 0] / zs + camera.K[0, 2]).reshape(-1, 8)
-    v = (camera.K[1, 1] * pc[:, 1] / zs + camera.K[1, 2]).reshape(-1, 8)
-    front = front.reshape(-1, 8)
-    big = np.inf
-    x1 = np.where(front, u, big).min(axis=1)
-    y1 = np.where(front, v, big).min(axis=1)
-    x2 = np.where(front, u, -big).max(axis=1)
-    y2 = np.where(front, v, -big).max(axis=1)
+    proj = camera.projector
+    tx, ty, tz, fx, fy, cx, cy = proj[9:16]
+    rows = [
+        (x - tx, y - ty, z - tz)
+        for lo, hi in boxes
+        for x in (lo[0], hi[0])
+        for y in (lo[1], hi[1])
+        for z in (lo[2], hi[2])
+    ]
+    pc = (np.array(rows, dtype=np.float64) @ camera.T_world_cam[:3, :3]).tolist()
     w, h = float(camera.width), float(camera.height)
     out = []
-    for i in range(len(boxes)):
-        if not front[i].any():
+    for i in range(0, len(pc), 8):
+        us, vs = [], []
+        for px, py, pz in pc[i : i + 8]:
+            if pz > NEAR_PLANE_M:  # corners behind the camera are dropped
+                us.append(fx * px / pz + cx)
+                vs.append(fy * py / pz + cy)
+        if not us:
             out.append(None)
             continue
-        a, b = _clip(float(x1[i]), w), _clip(float(y1[i]), h)
-        c, d = _clip(float(x2[i]), w), _clip(float(y2[i]), h)
+        a, b = _clip(min(us), w), _clip(min(vs), h)
+        c, d = _clip(max(us), w), _clip(max(vs), h)
         out.append((a, b, c, d) if c > a and d > b else None)
     return out
-
-
-_CORNER_PICK = np.array(
-    [[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=bool
-)  # which corner takes hi (True) or lo along each axis
 
 
 def box_overlap(alo, ahi, blo, bhi) -> tuple[float, float, float]:
     """(3D IoU, intersection over the smaller volume, gap) of two axis-aligned boxes; the gap
     is the distance between them (0 where they touch or overlap). A box of zero thickness
     along an axis counts as MIN_SIDE thick there, so that a flat face still overlaps."""
-    inter = va = vb = 1.0
-    gap2 = 0.0
+    return slab_overlap(slab(alo, ahi), slab(blo, bhi))
+
+
+def slab(lo, hi) -> Slab:
+    """The half of `box_overlap` that depends on one box only (thin sides widened, the
+    volume): the map keeps it per stored box, instead of redoing it per candidate pair."""
+    out: list[float] = [0.0] * 7
+    vol = 1.0
     for i in range(3):
-        a0, a1, b0, b1 = float(alo[i]), float(ahi[i]), float(blo[i]), float(bhi[i])
+        a0, a1 = float(lo[i]), float(hi[i])
         if a1 - a0 < MIN_SIDE:
             m = (a0 + a1) / 2
             a0, a1 = m - MIN_SIDE / 2, m + MIN_SIDE / 2
-        if b1 - b0 < MIN_SIDE:
-            m = (b0 + b1) / 2
-            b0, b1 = m - MIN_SIDE / 2, m + MIN_SIDE / 2
-        e = min(a1, b1) - max(a0, b0)
-        if e <= 0:
-            gap2 += e * e
-            inter = 0.0
-        else:
-            inter *= e
-        va *= a1 - a0
-        vb *= b1 - b0
+        out[i], out[i + 3] = a0, a1
+        vol *= a1 - a0
+    out[6] = vol
+    return tuple(out)
+
+
+def slab_overlap(a: Slab, b: Slab) -> tuple[float, float, float]:
+    """`box_overlap` of two boxes from their slabs, unrolled: it runs for every candidate of
+    every detection (the figures are reported and thresholded, so the arithmetic and its
+    order are fixed; tests/test_core.py checks them against a plain loop)."""
+    inter, gap2 = 1.0, 0.0
+    e = (a[3] if a[3] <= b[3] else b[3]) - (b[0] if b[0] > a[0] else a[0])
+    if e <= 0:
+        gap2 += e * e
+        inter = 0.0
+    else:
+        inter *= e
+    e = (a[4] if a[4] <= b[4] else b[4]) - (b[1] if b[1] > a[1] else a[1])
+    if e <= 0:
+        gap2 += e * e
+        inter = 0.0
+    else:
+        inter *= e
+    e = (a[5] if a[5] <= b[5] else b[5]) - (b[2] if b[2] > a[2] else a[2])
+    if e <= 0:
+        gap2 += e * e
+        inter = 0.0
+    else:
+        inter *= e
     if inter == 0.0:
         return 0.0, 0.0, gap2**0.5
-    return inter / (va + vb - inter), inter / min(va, vb), 0.0
+    va, vb = a[6], b[6]
+    return inter / (va + vb - inter), inter / (vb if vb < va else va), 0.0
 
 
 @dataclass(frozen=True)
@@ -377,15 +406,6 @@ def upright_box(points: np.ndarray, up, quantile: float = 0.02) -> UprightBox | 
     a0, b0 = c * mid[0] - s * mid[1], s * mid[0] + c * mid[1]
     center = a0 * e1 + b0 * e2 + mid[2] * u
     return UprightBox(center, hi - lo, yaw, u, e1)
-
-
-def box_overlaps(lo, hi, others: Sequence[tuple[np.ndarray, np.ndarray]]) -> list:
-    """`box_overlap` of one box with several (the k candidates of a detection).
-
-    Plain float arithmetic, not one numpy pass: for the few boxes of one detection numpy's
-    per-call cost dominates (5 boxes: 29 us in numpy, 11 us this way)."""
-    a0, a1 = np.asarray(lo, float).tolist(), np.asarray(hi, float).tolist()
-    return [box_overlap(a0, a1, b0, b1) for b0, b1 in others]
 
 
 def box_size(lo, hi) -> float:

@@ -56,100 +56,9 @@ def _reach(position, lo, hi) -> float:
     return math.sqrt(far[0] ** 2 + far[1] ** 2 + far[2] ** 2)
 
 
-Vec3 = tuple[float, float, float]
-# A box as the 3D overlaps count it: min x, y, z, max x, y, z (sides thinner than MIN_SIDE
-# widened to it about their middle), then its volume.
-Slab = tuple[float, float, float, float, float, float, float]
-
-
 def _floats(v) -> list[float]:
     """A 3-vector (numpy or a sequence) as plain floats, the same values float() gives."""
     return v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
-
-
-def slab(lo, hi) -> Slab:
-    """The half of `geometry.box_overlap` that depends on one box only (thin sides widened,
-    the volume), done once per box: a stored object's when its box changes, an observation's
-    once, instead of once per (observation, candidate) pair."""
-    out: list[float] = [0.0] * 7
-    vol = 1.0
-    for i in range(3):
-        a0, a1 = float(lo[i]), float(hi[i])
-        if a1 - a0 < geo.MIN_SIDE:
-            m = (a0 + a1) / 2
-            a0, a1 = m - geo.MIN_SIDE / 2, m + geo.MIN_SIDE / 2
-        out[i], out[i + 3] = a0, a1
-        vol *= a1 - a0
-    out[6] = vol
-    return tuple(out)
-
-
-def slab_overlap(a: Slab, b: Slab) -> tuple[float, float, float]:
-    """`geometry.box_overlap` of two boxes from their slabs, with the same arithmetic in the
-    same order (the figures are reported and compared with thresholds, so they must not move
-    by a rounding), unrolled: it runs for every candidate of every detection."""
-    inter, gap2 = 1.0, 0.0
-    e = (a[3] if a[3] <= b[3] else b[3]) - (b[0] if b[0] > a[0] else a[0])
-    if e <= 0:
-        gap2 += e * e
-        inter = 0.0
-    else:
-        inter *= e
-    e = (a[4] if a[4] <= b[4] else b[4]) - (b[1] if b[1] > a[1] else a[1])
-    if e <= 0:
-        gap2 += e * e
-        inter = 0.0
-    else:
-        inter *= e
-    e = (a[5] if a[5] <= b[5] else b[5]) - (b[2] if b[2] > a[2] else a[2])
-    if e <= 0:
-        gap2 += e * e
-        inter = 0.0
-    else:
-        inter *= e
-    if inter == 0.0:
-        return 0.0, 0.0, gap2**0.5
-    va, vb = a[6], b[6]
-    return inter / (va + vb - inter), inter / (vb if vb < va else va), 0.0
-
-
-def _clip(x: float, hi: float) -> float:
-    return 0.0 if x < 0.0 else (hi if x > hi else x)
-
-
-def project_aabbs(boxes: Sequence[tuple[Vec3, Vec3]], camera: Camera) -> list:
-    """`geometry.project_aabbs` of the few candidates of one detection, with the same figures:
-    the rotation of all corners stays one numpy product (BLAS rounds it with fused multiply-adds,
-    which three Python multiplies and adds would not reproduce), the rest is float arithmetic,
-    several times cheaper than numpy's per-call cost on 8 corners a box."""
-    if not boxes:
-        return []
-    proj = camera.projector
-    tx, ty, tz, fx, fy, cx, cy = proj[9:16]
-    rows = [
-        (x - tx, y - ty, z - tz)
-        for lo, hi in boxes
-        for x in (lo[0], hi[0])
-        for y in (lo[1], hi[1])
-        for z in (lo[2], hi[2])
-    ]
-    pc = (np.array(rows, dtype=np.float64) @ camera.T_world_cam[:3, :3]).tolist()
-    w, h = float(camera.width), float(camera.height)
-    near = geo.NEAR_PLANE_M
-    out = []
-    for i in range(0, len(pc), 8):
-        us, vs = [], []
-        for px, py, pz in pc[i : i + 8]:
-            if pz > near:  # corners behind the camera are dropped
-                us.append(fx * px / pz + cx)
-                vs.append(fy * py / pz + cy)
-        if not us:
-            out.append(None)
-            continue
-        a, b = _clip(min(us), w), _clip(min(vs), h)
-        c, d = _clip(max(us), w), _clip(max(vs), h)
-        out.append((a, b, c, d) if c > a and d > b else None)
-    return out
 
 
 def surface_params(params: MapParams) -> SurfaceParams:
@@ -417,8 +326,8 @@ class ObjectMap:
         if boxed:
             # The 3D boxes first; only those within the gate of the observation are
             # re-projected (farther ones cannot be it).
-            mine = slab(lo_new, hi_new)
-            overlap3 = [slab_overlap(mine, self._slab(o)) for o in near]
+            mine = geo.slab(lo_new, hi_new)
+            overlap3 = [geo.slab_overlap(mine, self._slab(o)) for o in near]
             close = [i for i, (_, _, gap3) in enumerate(overlap3) if gap3 <= p.gate]
             boxes: list = [None] * len(near)
             for i, b in zip(close, self._projected([near[i] for i in close], camera), strict=True):
@@ -505,22 +414,22 @@ class ObjectMap:
         """The stored objects re-projected into this image: their 3D boxes' corners with the
         points extent, else (the paper) their metric width and height at the projected centre."""
         if self._points:
-            return project_aabbs([self._box(o) for o in near], camera)
+            return geo.project_aabbs([self._box(o) for o in near], camera)
         xyz = self._index.positions
         return geo.project_boxes([xyz[o.id] for o in near], [o.size for o in near], camera)
 
-    def _box(self, o: MapObject) -> tuple[Vec3, Vec3]:
+    def _box(self, o: MapObject) -> tuple[geo.Vec3, geo.Vec3]:
         """A stored object's box (`MapObject.bounds`) as plain floats, kept from its last
         change (see `_track_view`)."""
         got = self._boxes.get(o.id)
         return got[:2] if got is not None else self._remember_box(o)[:2]
 
-    def _slab(self, o: MapObject) -> Slab:
+    def _slab(self, o: MapObject) -> geo.Slab:
         """A stored object's box as the 3D overlaps count it, kept from its last change."""
         got = self._boxes.get(o.id)
         return got[2] if got is not None else self._remember_box(o)[2]
 
-    def _remember_box(self, o: MapObject) -> tuple[Vec3, Vec3, Slab]:
+    def _remember_box(self, o: MapObject) -> tuple[geo.Vec3, geo.Vec3, geo.Slab]:
         """Compute and keep what the candidates' checks read of an object's box: it changes
         only when an observation is fused into the object, and is read by every detection
         that has the object among its k nearest."""
@@ -529,7 +438,7 @@ class ObjectMap:
         else:
             a, b = o.bounds()
             lo, hi = tuple(a.tolist()), tuple(b.tolist())
-        got = (lo, hi, slab(lo, hi))
+        got = (lo, hi, geo.slab(lo, hi))
         self._boxes[o.id] = got
         return got
 

@@ -38,6 +38,21 @@ def distortion_of(model: str, D: np.ndarray) -> tuple[str, np.ndarray] | None:
     raise ValueError(f"distortion model {model or '(none)'!r} with {D.size} coefficients")
 
 
+def _outline(x1: float, y1: float, x2: float, y2: float, n: int) -> np.ndarray:
+    """(4 n, 2) points along a rectangle's sides: top, bottom, left, right, n on each (corners
+    included): distortion bends straight edges, so a box is followed along them."""
+    s = np.linspace(0.0, 1.0, n)
+    xs, ys = x1 + s * (x2 - x1), y1 + s * (y2 - y1)
+    return np.concatenate(
+        [
+            np.stack([xs, np.full_like(xs, y1)], 1),
+            np.stack([xs, np.full_like(xs, y2)], 1),
+            np.stack([np.full_like(ys, x1), ys], 1),
+            np.stack([np.full_like(ys, x2), ys], 1),
+        ]
+    )
+
+
 @dataclass
 class Undistortion:
     """Moves pixels of the distorted image to the pinhole image with the same K."""
@@ -67,17 +82,7 @@ class Undistortion:
 
     def box(self, box) -> tuple[float, float, float, float]:
         x1, y1, x2, y2 = (float(v) for v in box)
-        s = np.linspace(0.0, 1.0, SAMPLES_PER_EDGE)
-        xs, ys = x1 + s * (x2 - x1), y1 + s * (y2 - y1)
-        outline = np.concatenate(
-            [
-                np.stack([xs, np.full_like(xs, y1)], 1),
-                np.stack([xs, np.full_like(xs, y2)], 1),
-                np.stack([np.full_like(ys, x1), ys], 1),
-                np.stack([np.full_like(ys, x2), ys], 1),
-            ]
-        )
-        p = self.points(outline)
+        p = self.points(_outline(x1, y1, x2, y2, SAMPLES_PER_EDGE))
         if not np.isfinite(p).all():
             return (x1, y1, x2, y2)
         return (
@@ -141,15 +146,8 @@ def implausible(und: Undistortion) -> str | None:
 
     w, h = und.width, und.height
     s = np.linspace(0.0, 1.0, 9)
-    xy = np.concatenate(
-        [
-            np.stack([s * (w - 1), np.zeros_like(s)], 1),
-            np.stack([s * (w - 1), np.full_like(s, h - 1)], 1),
-            np.stack([np.zeros_like(s), s * (h - 1)], 1),
-            np.stack([np.full_like(s, w - 1), s * (h - 1)], 1),
-            np.stack([s * (w - 1), s * (h - 1)], 1),
-        ]
-    )
+    diagonal = np.stack([s * (w - 1), s * (h - 1)], 1)
+    xy = np.concatenate([_outline(0.0, 0.0, w - 1.0, h - 1.0, len(s)), diagonal])
     K = und.K
     with np.errstate(all="ignore"):
         flat = und.points(xy)
