@@ -151,6 +151,43 @@ def test_upright_box_recovers_size_and_yaw(yaw, length, ratio, height, axis):
     assert abs(math.sin(box.yaw - yaw)) < 0.05  # an axis, not a direction
 
 
+def _upright_reference(points, up, quantile=0.02):
+    """upright_box as first written, with np.cov and np.quantile: its bit-for-bit reference."""
+    pts = np.asarray(points, dtype=float)
+    u = np.asarray(up, dtype=float)
+    u = u / np.linalg.norm(u)
+    e1, e2 = geo.horizontal_axes(u)
+    a, b, hgt = pts @ e1, pts @ e2, pts @ u
+    vals, vecs = np.linalg.eigh(np.cov(np.stack((a - a.mean(), b - b.mean()))))
+    major = vecs[:, int(np.argmax(vals))]
+    yaw = float(np.arctan2(major[1], major[0]))
+    yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2
+    c, s = np.cos(yaw), np.sin(yaw)
+    along, across = c * a + s * b, -s * a + c * b
+    lo = np.quantile(np.stack((along, across, hgt)), quantile, axis=1)
+    hi = np.quantile(np.stack((along, across, hgt)), 1.0 - quantile, axis=1)
+    mid = (lo + hi) / 2
+    a0, b0 = c * mid[0] - s * mid[1], s * mid[0] + c * mid[1]
+    return a0 * e1 + b0 * e2 + mid[2] * u, hi - lo, yaw
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    n=st.integers(3, 600),
+    seed=st.integers(0, 2**32 - 1),
+    quantile=st.sampled_from([0.0, 0.02, 0.05, 0.25, 0.5, 0.49999]),
+    up=st.sampled_from([(0, 0, 1.0), (0, -1.0, 0), (0.04, -0.02, 0.999), (1.0, 1.0, 0)]),
+)
+def test_upright_box_is_np_quantile_and_cov_bit_for_bit(n, seed, quantile, up):
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(size=(n, 3)) * rng.uniform(0.01, 3, 3) + rng.uniform(-5, 5, 3)
+    box = geo.upright_box(pts, up, quantile)
+    center, size, yaw = _upright_reference(pts, up, quantile)
+    assert box.yaw == yaw
+    assert box.center.tobytes() == center.tobytes()
+    assert box.size.tobytes() == size.tobytes()
+
+
 boxes3 = st.tuples(st.tuples(*[st.floats(-3, 3)] * 3), st.tuples(*[st.floats(0.0, 2.0)] * 3)).map(
     lambda t: (np.array(t[0]), np.array(t[0]) + np.array(t[1]))
 )

@@ -46,6 +46,15 @@ def test_sample_run_outputs_agree_and_are_deterministic(tmp_path):
     assert (a / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_info_prints_a_note_shared_by_topics_once(tmp_path):
+    out = tmp_path / "m"
+    assert run_cli("run", SAMPLE, "-o", out, "-q", "--no-plot").exit_code == 0
+    res = runner.invoke(app, ["info", str(out / "objtrack.mcap")], terminal_width=200)
+    note = "protobuf encoding is not decoded by objtrack"
+    assert res.output.count(note) == 1, res.output  # under the table, pointed to by (1)
+    assert res.output.count("(1)") >= 3
+
+
 def test_mcap_has_foxglove_channels(tmp_path):
     from mcap.reader import make_reader
 

@@ -93,6 +93,11 @@ def _print_info(out: dict) -> None:
     table.add_column("count", justify="right")
     table.add_column("Hz", justify="right")
     notes = [t["note"] or ("" if t["decodable"] else "not decoded") for t in out["topics"]]
+    # A note shared by several topics ("protobuf encoding is not decoded ...") is printed once
+    # under the table, and its topics point to it, instead of one run-on cell per topic.
+    shared = [n for n in dict.fromkeys(notes) if n and notes.count(n) > 1]
+    marks = {n: f"({i})" for i, n in enumerate(shared, 1)}
+    notes = [marks.get(n, n) for n in notes]
     if any(notes):
         table.add_column("note", overflow="fold")
     for t, note in zip(out["topics"], notes, strict=True):
@@ -101,6 +106,8 @@ def _print_info(out: dict) -> None:
         row = [esc(t["topic"]), esc(kind), str(t["count"]), str(t["rate_hz"] or "")]
         table.add_row(*row, *([esc(note)] if any(notes) else []))
     con.print(table)
+    for note, mark in marks.items():
+        con.print(f"  [dim]{mark} {esc(note)}[/]")
     ot = out["objtrack"]
     if "error" in ot:
         con.print(f"[yellow]objtrack cannot use this bag as is:[/] {esc(ot['error'])}")

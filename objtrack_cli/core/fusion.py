@@ -73,9 +73,24 @@ class BoxFusion:
         A max face below its min face (outliers on both sides) is raised to it."""
         if self._box is None:
             k = min(1 + self.n // self.share, KEEP)
-            lo = tuple(faces[min(k, len(faces)) - 1] for faces in self._lo)
-            hi = tuple(-faces[min(k, len(faces)) - 1] for faces in self._hi)
-            self._box = lo, tuple(a if b < a else b for a, b in zip(lo, hi, strict=True))
+            # Unrolled over the three axes: called after every fusion, and the generator
+            # expressions this replaced were most of its cost.
+            lx, ly, lz = self._lo
+            hx, hy, hz = self._hi
+            x0 = lx[min(k, len(lx)) - 1]
+            y0 = ly[min(k, len(ly)) - 1]
+            z0 = lz[min(k, len(lz)) - 1]
+            x1 = -hx[min(k, len(hx)) - 1]
+            y1 = -hy[min(k, len(hy)) - 1]
+            z1 = -hz[min(k, len(hz)) - 1]
+            self._box = (
+                (x0, y0, z0),
+                (
+                    x0 if x1 < x0 else x1,
+                    y0 if y1 < y0 else y1,
+                    z0 if z1 < z0 else z1,
+                ),
+            )
         return self._box
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -96,8 +111,8 @@ class BoxFusion:
 
     def center(self) -> Vec3:
         if self._center is None:
-            lo, hi = self.box()
-            self._center = tuple((a + b) / 2 for a, b in zip(lo, hi, strict=True))
+            (x0, y0, z0), (x1, y1, z1) = self.box()
+            self._center = ((x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2)
         return self._center
 
 

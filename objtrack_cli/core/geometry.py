@@ -9,6 +9,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -375,6 +376,13 @@ class UprightBox:
 def horizontal_axes(up) -> tuple[np.ndarray, np.ndarray]:
     """Two horizontal unit axes (e1, e2) with e1 x e2 = up: e1 is the world axis most
     perpendicular to up, made horizontal (x for a z-up world, so yaw is the usual one)."""
+    e1, e2 = _horizontal_axes(tuple(float(v) for v in np.asarray(up, dtype=float).reshape(3)))
+    return e1.copy(), e2.copy()
+
+
+@lru_cache(maxsize=16)
+def _horizontal_axes(up: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """`horizontal_axes`, kept per up vector (a bag has one; read for every upright box)."""
     u = np.asarray(up, dtype=float)
     u = u / np.linalg.norm(u)
     axis = np.eye(3)[int(np.argmin(np.abs(u)))]
@@ -385,27 +393,51 @@ def horizontal_axes(up) -> tuple[np.ndarray, np.ndarray]:
 
 def upright_box(points: np.ndarray, up, quantile: float = 0.02) -> UprightBox | None:
     """The upright box of surface points: its yaw from the principal axis of their footprint
-    (a 2D PCA across up), its extent from the [q, 1 - q] quantiles along its own axes."""
+    (a 2D PCA across up), its extent from the [q, 1 - q] quantiles along its own axes.
+
+    The arithmetic is np.cov's and np.quantile's (linear), step for step, so the numbers are
+    theirs bit for bit (tests/test_geometry3d.py checks it); done here because the two calls'
+    own set-up was two thirds of the time, and the MCAP writer asks for an object's upright
+    box each time a view is fused into it."""
     pts = np.asarray(points, dtype=float)
     if len(pts) < 3:
         return None
     u = np.asarray(up, dtype=float)
     u = u / np.linalg.norm(u)
-    e1, e2 = horizontal_axes(u)
+    e1, e2 = _horizontal_axes(tuple(u.tolist()))
     a, b, hgt = pts @ e1, pts @ e2, pts @ u
-    cov = np.cov(np.stack((a - a.mean(), b - b.mean())))
+    n = len(pts)
+    foot = np.stack((a - a.mean(), b - b.mean()))  # np.cov of these: centred once more, / n-1
+    foot -= foot.mean(axis=1)[:, None]
+    cov = np.dot(foot, foot.T)
+    cov *= np.true_divide(1, n - 1)
     vals, vecs = np.linalg.eigh(cov)
     major = vecs[:, int(np.argmax(vals))]
     yaw = float(np.arctan2(major[1], major[0]))
     yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2  # a box's axis has no direction: (-90, 90]
     c, s = np.cos(yaw), np.sin(yaw)
-    along, across = c * a + s * b, -s * a + c * b
-    lo = np.quantile(np.stack((along, across, hgt)), quantile, axis=1)
-    hi = np.quantile(np.stack((along, across, hgt)), 1.0 - quantile, axis=1)
+    ordered = np.stack((c * a + s * b, -s * a + c * b, hgt))
+    ordered.sort(axis=1)
+    lo, hi = _quantile(ordered, quantile), _quantile(ordered, 1.0 - quantile)
     mid = (lo + hi) / 2
     a0, b0 = c * mid[0] - s * mid[1], s * mid[0] + c * mid[1]
     center = a0 * e1 + b0 * e2 + mid[2] * u
     return UprightBox(center, hi - lo, yaw, u, e1)
+
+
+def _quantile(ordered: np.ndarray, q: float) -> np.ndarray:
+    """np.quantile(rows, q, axis=1) (method linear) of rows already sorted, NaN-free."""
+    n = ordered.shape[1]
+    virtual = (n - 1) * q  # numpy's virtual index for linear, the same operation
+    if virtual >= n - 1:
+        return ordered[:, -1].copy()
+    if virtual < 0:
+        return ordered[:, 0].copy()
+    below = int(np.floor(virtual))
+    gamma = virtual - below
+    a, b = ordered[:, below], ordered[:, below + 1]
+    diff = b - a
+    return b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma
 
 
 def box_size(lo, hi) -> float:
