@@ -28,7 +28,33 @@ BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 
 
 def is_url(text: object) -> bool:
-    return isinstance(text, str) and bool(_URL.match(text))
+    """A URL objtrack must copy from or upload to (a file:// URL is a local path: see
+    `plain`)."""
+    return isinstance(text, str) and bool(_URL.match(text)) and not _is_file_url(text)
+
+
+def _is_file_url(text: str) -> bool:
+    return text[:7].lower() == "file://"
+
+
+def plain(given):
+    """A file:// URL as the local path it names (file:///data/bag -> /data/bag), anything else
+    as given. A local file named by a URL is the same file as its path: it must meet the same
+    checks (an output never replaces an input) and needs no copy."""
+    if not (isinstance(given, str) and _is_file_url(given)):
+        return given
+    from urllib.parse import unquote, urlsplit
+
+    parts = urlsplit(given)
+    if parts.netloc not in ("", "localhost"):
+        raise ConfigError(
+            f"{given}: a file:// URL of another host ({parts.netloc}); "
+            "name the file as this machine sees it"
+        )
+    path = unquote(parts.path)
+    if not path:
+        raise ConfigError(f"{given}: a file:// URL without a path")
+    return path
 
 
 def url_name(url: str) -> str:
@@ -38,11 +64,13 @@ def url_name(url: str) -> str:
 
 def join(root: str | Path, name: str) -> str | Path:
     """`root/name` for a folder path or a URL (a URL keeps its '//')."""
+    root = plain(root)
     return f"{root.rstrip('/')}/{name}" if is_url(root) else Path(root) / name
 
 
 def bag_stem(given: str) -> str:
     """The name a bag's outputs take: a folder's name, a file's name without its suffix."""
+    given = plain(given)
     if is_url(given):
         name = url_name(given)
         return name.rsplit(".", 1)[0] if name.endswith(BAG_SUFFIXES) else name
@@ -90,6 +118,7 @@ def local_input(given: str | Path, cwd: str | None = None) -> Iterator[Path]:
     """The bag as a local path: a plain path as is (relative to `cwd` when given), a URL
     copied into a temporary folder (removed when the block ends, whatever happens). Errors
     name the bag as given."""
+    given = plain(given)
     if not is_url(given):
         local = resolved(given, cwd)
         with renamed(local, str(Path(given))):
@@ -124,11 +153,15 @@ def local_output(
     kind: str = "dir",
     cwd: str | None = None,
     owned=None,
+    inputs: tuple = (),
+    command: str | None = None,
 ) -> Iterator[Path]:
     """Where to write the output `target`: a plain path as is (relative to `cwd` when given;
     io/outdir.atomic_output does the rest), a URL as a local path in a temporary folder whose
     result is uploaded when the block succeeds. Refuses an existing URL target without
-    `force` before any work."""
+    `force`, and one that is, holds or lies inside an input URL (`inputs`: the command's
+    inputs as given), before any work."""
+    target = plain(target)
     if not is_url(target):
         local = resolved(target, cwd)
         with renamed(local, str(Path(target))):
@@ -138,17 +171,46 @@ def local_output(
     path = path.rstrip("/")
     if "/" not in path:  # a bucket itself: an output is a folder inside one
         raise OutputError(f"{target}: name a folder inside it for the output (-o {target}/out)")
-    _check_remote(fs, path, str(target), force, kind, owned)
+    _check_remote_inputs(str(target), inputs)
+    _check_remote(fs, path, str(target), force, kind, owned, command)
     scratch = _scratch("stage")
     try:
         local = scratch / url_name(str(target))
         yield local
-        upload(fs, local, path, str(target), force, kind)
+        upload(fs, local, path, str(target), force, kind, owned, command)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def _check_remote(fs, path: str, shown: str, force: bool, kind: str, owned=None) -> None:
+def _url_key(url: str) -> str:
+    """A URL compared as a place: scheme lower-cased, no trailing slash."""
+    scheme, rest = url.split("://", 1)
+    return f"{scheme.lower()}://{rest.rstrip('/')}"
+
+
+def _check_remote_inputs(target: str, inputs) -> None:
+    """The rule io/outdir.check_target applies to local paths, for an output URL: it never
+    replaces an input, a folder holding one, or a place inside an input bag folder."""
+    out = _url_key(target)
+    for given in inputs:
+        if not is_url(given):
+            continue
+        src = _url_key(str(given))
+        if out == src or src.startswith(out + "/"):
+            what = "is" if out == src else "holds"
+            raise OutputError(
+                f"{target}: {what} the input {given}; objtrack never writes over its inputs, "
+                "choose another output with -o"
+            )
+        if out.startswith(src + "/"):
+            raise OutputError(
+                f"{target}: lies inside the input {given}; choose an output outside the bag folder"
+            )
+
+
+def _check_remote(
+    fs, path: str, shown: str, force: bool, kind: str, owned=None, command: str | None = None
+) -> None:
     try:
         exists = fs.exists(path)
     except OSError as err:
@@ -162,6 +224,14 @@ def _check_remote(fs, path: str, shown: str, force: bool, kind: str, owned=None)
             f"{shown} was not written by objtrack (it has no {MARKER} marker); --force "
             "replaces only objtrack's own output folders: move it away or choose another output"
         )
+    if kind == "dir" and command:
+        by = _marker_command(fs, f"{path}/{MARKER}")
+        if by and by != command:
+            what = "a simulated bag" if by == "simulate" else f"the output of objtrack {by}"
+            raise OutputError(
+                f"{shown} holds {what}; --force replaces only what objtrack {command} wrote: "
+                "move it away or choose another output"
+            )
     if kind == "file" and fs.isdir(path):
         raise OutputError(f"{shown} is a folder; give a file name for the output")
     if kind == "file":
@@ -169,6 +239,19 @@ def _check_remote(fs, path: str, shown: str, force: bool, kind: str, owned=None)
 
         with fs.open(path, "rb") as f:
             check_owned(f, owned, shown)
+
+
+def _marker_command(fs, path: str) -> str:
+    """The command an output folder's marker names ("" when it names none or is unreadable)."""
+    import json
+
+    try:
+        with fs.open(path, "rb") as f:
+            data = json.loads(f.read(1 << 16))
+    except (OSError, ValueError, RecursionError):
+        return ""
+    command = data.get("command") if isinstance(data, dict) else None
+    return command if isinstance(command, str) else ""
 
 
 # ---------------------------------------------------------------- what killed runs left
@@ -207,11 +290,21 @@ def _clean_stale_uploads(fs, parent: str, name: str) -> None:
                 fs.rm(entry, recursive=True)
 
 
-def upload(fs, local: Path, path: str, shown: str, force: bool, kind: str) -> None:
+def upload(
+    fs,
+    local: Path,
+    path: str,
+    shown: str,
+    force: bool,
+    kind: str,
+    owned=None,
+    command: str | None = None,
+) -> None:
     """Put the finished local output at `path`: uploaded beside it under a temporary name,
     then moved into place (the old one, with --force, goes only after); on failure the
     temporary upload is removed and the target is as it was."""
-    _check_remote(fs, path, shown, force, kind)  # again: another run may have written it since
+    # again: another run may have written it since
+    _check_remote(fs, path, shown, force, kind, owned, command)
     parent, name = path.rsplit("/", 1)
     _clean_stale_uploads(fs, parent, name)
     tag = f"{_HOST}.{os.getpid()}.{uuid.uuid4().hex[:8]}"

@@ -248,3 +248,15 @@ def test_compare_counts_its_settings_on_a_terminal(monkeypatch, tmp_path):
     res = cli("compare", str(sample), "--alpha", "0:1:0.25", "-o", str(tmp_path / "c"))
     assert res.exit_code == 0, res.output
     assert seen == [(i, 5, "settings") for i in range(1, 6)], seen
+
+
+def test_an_output_url_never_replaces_an_input_url(tmp_path, memfs):
+    bags = three_bags(tmp_path / "bags")
+    memfs.put(str(bags[0]), f"/bags/{bags[0].name}")
+    url = f"memory://bags/{bags[0].name}"
+    before = memfs.cat(f"/bags/{bags[0].name}")
+    for out in (url, "memory://bags", f"{url}/inside"):
+        res = cli("run", url, "-o", out, "--force", "-q", "--no-plot")
+        assert res.exit_code == 6, (out, res.output)
+        assert "input" in res.output, res.output
+    assert memfs.cat(f"/bags/{bags[0].name}") == before

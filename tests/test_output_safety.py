@@ -18,6 +18,7 @@ from conftest import ROOT, fails
 from typer.testing import CliRunner
 
 from objtrack_cli.cli import app
+from objtrack_cli.errors import OutputError
 from objtrack_cli.io.outdir import MARKER, atomic_output, clean_stale
 
 SAMPLE = ROOT / "sample_data" / "room_loop"
@@ -231,3 +232,101 @@ def test_simulate_force_replaces_only_what_it_simulated(tmp_path, monkeypatch):
     for _ in range(2):  # its own bag and sidecar it replaces
         res = CliRunner().invoke(app, ["simulate", "r.bag", "--format", "ros1", *small])
         assert res.exit_code == 0, res.output
+
+
+# ---------------------------------------------------------------- found by a hostile-input hunt
+@pytest.mark.parametrize(
+    "args",
+    [
+        lambda bag: (f"file://{bag.resolve()}", "-o", bag.resolve(), "--force"),
+        lambda bag: (bag, "-o", f"file://{bag.resolve()}", "--force"),
+        lambda bag: (f"file://{bag.resolve()}", "-o", bag.resolve() / "out"),
+        lambda bag: (f"file://{bag.resolve()}", "-o", f"file://{bag.resolve().parent}", "--force"),
+    ],
+    ids=["url-in-path-out", "path-in-url-out", "url-in-inside-out", "url-both-parent"],
+)
+def test_a_file_url_is_the_same_input_as_its_path(bag, args):
+    before = _tree_digest(bag.parent)
+    res = _run("run", *args(bag), "-q", "--no-plot")
+    assert res.exit_code == 6, res.output
+    assert "never writes over its inputs" in res.output or "inside the input" in res.output
+    assert _tree_digest(bag.parent) == before
+
+
+def test_a_file_url_bag_runs_and_is_read_in_place(bag, tmp_path):
+    res = _run("run", f"file://{bag.resolve()}", "-o", tmp_path / "o", "-q", "--no-plot")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "o" / "objects.json").is_file()
+    info = _run("info", f"file://{bag.resolve()}")
+    assert info.exit_code == 0 and str(bag.resolve()) in info.output, info.output
+
+
+def test_force_replaces_only_what_the_same_command_wrote(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    sim = ("simulate", "sim", "--width", "32", "--height", "24", "--duration", "1", "-q")
+    assert _run(*sim).exit_code == 0
+    before = _tree_digest(tmp_path / "sim")
+    res = _run("run", SAMPLE, "-o", "sim", "--force", "-q", "--no-plot")
+    assert res.exit_code == 6 and "simulated bag" in res.output, res.output
+    assert _tree_digest(tmp_path / "sim") == before
+    assert _run("run", SAMPLE, "-o", "out", "-q", "--no-plot").exit_code == 0
+    res = _run("simulate", "out", "--force", "-q", "--width", "32", "--height", "24")
+    assert res.exit_code == 6 and "output of objtrack run" in res.output, res.output
+    assert (tmp_path / "out" / "objects.json").is_file()
+    # the same command replaces its own
+    assert _run("run", SAMPLE, "-o", "out", "--force", "-q", "--no-plot").exit_code == 0
+
+
+def test_what_appears_at_the_output_while_writing_is_kept(tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(OutputError) as err, atomic_output(out, force=False) as tmp:
+        (tmp / "objects.json").write_text("{}")
+        out.mkdir()  # another program makes the folder meanwhile
+        (out / "thesis.tex").write_text("mine\n")
+    assert (out / "thesis.tex").read_text() == "mine\n" and len(list(out.iterdir())) == 1
+    kept = tmp_path / "out.kept-1"
+    assert (kept / "objects.json").read_text() == "{}" and str(kept) in str(err.value)
+    # with --force, an objtrack output that appeared meanwhile is replaced as usual
+    shutil.rmtree(out)
+    with atomic_output(out, force=True, marker={"command": "run"}) as tmp:
+        shutil.copytree(kept, out)
+        (tmp / "objects.json").write_text("[]")
+    assert (out / "objects.json").read_text() == "[]"
+
+
+def test_an_empty_folder_is_a_fine_output(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "results").mkdir()
+    res = _run("run", SAMPLE, "-o", "results", "-q", "--no-plot")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "results" / "objects.json").is_file()
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs named pipes")
+def test_loops_pipes_and_long_names_are_one_line_errors(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    os.symlink("loopb", "loopa")
+    os.symlink("loopa", "loopb")
+    os.mkfifo("pipe.mcap")
+    os.mkfifo("pipe.jsonl")
+    long = "a" * 300
+    cases = [
+        (("run", SAMPLE, "-o", "loopa"), 6, "symbolic link loop"),
+        (("run", "loopa", "-o", "x"), 3, "symbolic link loop"),
+        (("info", "loopa"), 3, "symbolic link loop"),
+        (("run", SAMPLE, "--detections", "loopa", "-o", "x"), 5, "symbolic link loop"),
+        (("info", "pipe.mcap"), 3, "named pipe"),
+        (("run", SAMPLE, "--detections", "pipe.jsonl", "-o", "x"), 5, "named pipe"),
+        (("detect", SAMPLE, "-m", "pipe.jsonl", "-o", "d.jsonl"), 5, "named pipe"),
+        (("run", SAMPLE, "-o", long), 6, "too long"),
+    ]
+    for args, code, words in cases:
+        # a subprocess with a timeout: a pipe that blocks the open must fail the test, not hang it
+        res = subprocess.run(
+            [sys.executable, "-m", "objtrack_cli", *map(str, args)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert res.returncode == code, (args, res.stderr)
+        assert words in res.stderr and "internal error" not in res.stderr, (args, res.stderr)

@@ -149,15 +149,15 @@ def compare(
     jobs = jobs_for(jobs, settings_count)
     d = settings.detection
     from objtrack_cli.executors import executor_for
-    from objtrack_cli.remote import is_url, local_output
+    from objtrack_cli.remote import is_url, local_output, plain
 
     pieces = max(settings_count, len(bags))  # a piece per bag, then per chunk of settings
-    local = [b for b in bags if not is_url(b)]
+    local = [Path(plain(b)) for b in bags if not is_url(b)]
     inputs = [*local, gt, config, *(Path(p) for p in (d.model, d.labels, d.detections) if p)]
     marker = {"written_by": "objtrack", "version": __version__, "command": "compare"}
     execute = execution.options(jobs, settings, debug_of(ctx))
     with (
-        local_output(out, force) as target,
+        local_output(out, force, inputs=(*bags, gt, config), command="compare") as target,
         atomic_output(target, force, inputs, marker=marker) as tmp,
         executor_for(execute, pieces) as ex,
     ):

@@ -109,7 +109,9 @@ def detect_one(
 
     try:
         with (
-            local_output(output, force, kind="file", cwd=cwd, owned=is_detections_file) as target,
+            local_output(
+                output, force, "file", cwd, is_detections_file, (given, detector.model)
+            ) as target,
             local_input(given, cwd) as bag,
         ):
             done = _detect(bag, target, force, quiet, detector, settings)

@@ -10,13 +10,13 @@ import typer
 
 from objtrack_cli.cli.app import command
 from objtrack_cli.cli.options import StreamFlags, option, settings_from
-from objtrack_cli.errors import ObjtrackError
+from objtrack_cli.errors import ConfigError, ObjtrackError
 
 
 @command()
 def info(
     bag: Annotated[
-        Path,
+        str,
         typer.Argument(metavar="BAG", help="ROS1 .bag, ROS2 bag folder, .db3 or .mcap file."),
     ],
     json_out: Annotated[bool, option("--json", help="Print one JSON object for scripts.")] = False,
@@ -30,9 +30,13 @@ def info(
     from objtrack_cli.io.bags import Bag
     from objtrack_cli.io.frames import FrameSource
     from objtrack_cli.io.recorded import detection_topics
+    from objtrack_cli.remote import is_url, plain
 
     settings = settings_from(None, None, streams)
     code = 0
+    if is_url(bag):
+        raise ConfigError(f"{bag}: info reads local bags; copy it here first (run reads URLs)")
+    bag = Path(plain(bag))
     with Bag(bag) as b:
         dur = (b.end_ns - b.start_ns) / 1e9
         topics = []

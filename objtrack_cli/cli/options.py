@@ -415,10 +415,11 @@ class ExecutorFlags(OptionGroup):
 
 
 def path_or_url(value: str | None) -> Path | str | None:
-    """A path argument that may also be a URL (s3://...), which Path would mangle."""
-    from objtrack_cli.remote import is_url
+    """A path argument that may also be a URL (s3://...), which Path would mangle; a file://
+    URL is the local path it names."""
+    from objtrack_cli.remote import is_url, plain
 
-    return value if value is None or is_url(value) else Path(value)
+    return value if value is None or is_url(value) else Path(plain(value))
 
 
 def paths_or_urls(values: list[str] | None) -> list[Path | str] | None:

@@ -148,16 +148,18 @@ def run_one(given: str, out, settings, outputs, debug: bool, tick=None, cwd=None
     as a URL is copied here first, or uploaded after (remote.py); relative paths are taken
     from the command's folder `cwd` on a worker that runs elsewhere."""
     from objtrack_cli.pipeline import run_bag
-    from objtrack_cli.remote import is_url, local_input, local_output
+    from objtrack_cli.remote import is_url, local_input, local_output, plain
 
     try:
+        d = settings.detection
+        inputs = (given, d.model, d.labels, d.detections)
         with (
-            local_output(out, outputs.force, cwd=cwd) as target,
+            local_output(out, outputs.force, cwd=cwd, inputs=inputs, command="run") as target,
             local_input(given, cwd) as bag,
         ):
             shown = None  # what run.json and objtrack.mcap record: the paths as a local run does
-            if cwd or is_url(given) or is_url(out):
-                shown = (given if is_url(given) else str(Path(given)), str(out))
+            if cwd or is_url(given) or is_url(out) or plain(given) != given:
+                shown = (given if is_url(given) else str(Path(plain(given))), str(plain(out)))
             summary = run_bag(bag, target, settings, outputs, tick, shown=shown)
     except Exception as err:  # one bag's failure, bug or not, must not stop the others
         if debug:
@@ -175,8 +177,9 @@ def _summary(result: dict, where: str) -> str:
 def out_dirs(bags: list[str], out: str | None) -> list[Path | str]:
     """The output of each bag: OUT itself for one bag, OUT/<bag name> for several (a URL
     stays a URL)."""
-    from objtrack_cli.remote import bag_stem, is_url, join
+    from objtrack_cli.remote import bag_stem, is_url, join, plain
 
+    out = plain(out)
     names = [bag_stem(b) for b in bags]
     if len(set(names)) != len(names):
         names = [f"{i:02d}_{n}" for i, n in enumerate(names)]

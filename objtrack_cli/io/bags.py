@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from objtrack_cli.errors import BagError, DecodeError, ObjtrackError, StreamError, reason
+from objtrack_cli.io.inputs import check_input
 
 ROS1_MAGIC = b"#ROSBAG V2.0"
 MCAP_MAGIC = b"\x89MCAP"
@@ -132,6 +133,7 @@ def normalize_msgtype(name: str) -> str:
 
 def sniff(path: Path) -> str:
     """Container kind from the bytes, not the suffix: ros1 | ros2-dir | mcap | db3."""
+    check_input(path, "", BagError, folders=True)  # a pipe would block here, and bags seek
     if not path.exists():
         raise BagError(f"{path}: no such file or directory")
     if path.is_dir():

@@ -22,6 +22,7 @@ import numpy as np
 from objtrack_cli.config import MODEL_FORMATS as FORMATS
 from objtrack_cli.core.types import Detection
 from objtrack_cli.errors import DetectorError
+from objtrack_cli.io.inputs import check_input
 from objtrack_cli.io.labels import COCO80, coco91, name_of, names_from, read_labels
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
@@ -484,6 +485,7 @@ def load_detector(
         raise DetectorError(
             f"unknown --model-format {model_format!r}; choose one of {', '.join(FORMATS)}"
         )
+    check_input(path, "--model", DetectorError)
     if not path.is_file():
         raise DetectorError(f"--model {path}: no such file")
     opts = ort.SessionOptions()

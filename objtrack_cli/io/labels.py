@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import stat
 from pathlib import Path
 
 from objtrack_cli.errors import ConfigError, ObjtrackError
+from objtrack_cli.io.inputs import check_input
 from objtrack_cli.numbers import BadNumber, number
 
 COCO80 = (
@@ -37,12 +35,9 @@ MAX_CLASS_ID = 1 << 20  # an {id: name} mapping beyond this is a damaged file, n
 
 
 def not_a_device(p: Path, what: str, error: type[ObjtrackError] = ConfigError) -> None:
-    """Refuse a device (/dev/zero, a disk) where a file is read whole: it never ends. Pipes
-    (`--config <(...)`) are fine."""
-    with contextlib.suppress(OSError):  # a missing file is reported by the read itself
-        mode = os.stat(p).st_mode
-        if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
-            raise error(f"{what} {p}: a device, not a file")
+    """Refuse a device (/dev/zero, a disk), a folder or a socket where a file is read whole:
+    io/inputs.check_input. Pipes (`--config <(...)`) are fine."""
+    check_input(p, what, error, pipes=True)
 
 
 def read_text(p: Path, what: str) -> str:

@@ -3,10 +3,14 @@
 Every command that writes (run, detect, compare, simulate) goes through `atomic_output`:
 - results are written into a temporary sibling and renamed into place only when the command
   succeeded, so a failed or interrupted run leaves the previous results or nothing;
-- an existing output is replaced only with `--force`, and then only when objtrack wrote it
-  (a folder holding the `.objtrack` marker, or the `run.json` of an older objtrack; a file
-  whose content the writing command recognises as its own: a detections JSONL, a simulated
-  bag, a ground-truth sidecar);
+- an existing output is replaced only with `--force`, and then only when the same command
+  of objtrack wrote it (a folder holding the `.objtrack` marker of that command, or the
+  `run.json` of an older objtrack's run; a file whose content the writing command recognises
+  as its own: a detections JSONL, a simulated bag, a ground-truth sidecar). An empty folder
+  holds nothing to lose and is taken as it is;
+- the check is made again just before the results move in: whatever appeared at the output
+  while the command ran (another program, another run) is kept, and the results are left
+  beside it under a name the error gives;
 - never, with or without `--force`, an input of the command, a folder that holds an input,
   a folder inside an input bag, the current folder or one above it, the home folder or `/`;
 - temporaries left by a killed run (SIGKILL, power loss) of the same output are removed by
@@ -33,7 +37,17 @@ _HOST = socket.gethostname().replace(".", "_").replace("-", "_") or "host"
 
 
 def _resolved(p: Path) -> Path:
-    return Path(os.path.abspath(Path(p).expanduser())).resolve()
+    """The absolute path with symbolic links resolved. Raises OSError for what cannot be
+    resolved (a symbolic link loop, a name too long): Python 3.11 raises RuntimeError for a
+    loop, made an OSError here so that callers handle one kind."""
+    try:
+        return Path(os.path.abspath(Path(p).expanduser())).resolve()
+    except RuntimeError as err:  # "Symlink loop from ..."
+        raise OSError(errno.ELOOP, "a symbolic link loop", str(p)) from err
+
+
+def _unusable(out: Path, err: OSError) -> OutputError:
+    return OutputError(f"{out}: cannot be used as the output: {err.strerror or err}")
 
 
 def _inside(child: Path, parent: Path) -> bool:
@@ -42,7 +56,10 @@ def _inside(child: Path, parent: Path) -> bool:
 
 def check_target(out: Path, inputs: Iterable[Path] = ()) -> Path:
     """Refuse outputs that would overwrite or delete what the user must keep; the resolved path."""
-    target = _resolved(out)
+    try:
+        target = _resolved(out)
+    except OSError as err:
+        raise _unusable(out, err) from err
     protected = {Path("/"): "the root folder", _resolved(Path.home()): "your home folder"}
     cwd = _resolved(Path.cwd())
     if _inside(cwd, target):
@@ -56,7 +73,10 @@ def check_target(out: Path, inputs: Iterable[Path] = ()) -> Path:
     for given in inputs:
         if given is None:
             continue
-        src = _resolved(Path(given))
+        try:
+            src = _resolved(Path(given))
+        except OSError:  # a loop or a bad name is no file to protect; its reader says why
+            continue
         if _inside(src, target):
             what = "is" if src == target else "holds"
             raise OutputError(
@@ -70,18 +90,34 @@ def check_target(out: Path, inputs: Iterable[Path] = ()) -> Path:
     return target
 
 
-def written_by_objtrack(folder: Path) -> bool:
-    """A folder objtrack made: its marker, or the run.json of a version before the marker."""
-    if (folder / MARKER).is_file():
-        return True
+def written_by(folder: Path) -> str | None:
+    """Which command of objtrack made a folder ("run", "compare", "simulate"; "" for a marker
+    that does not say), or None when objtrack did not make it. A folder of a version before
+    the marker is a run's when its run.json says objtrack wrote it."""
+    marker = folder / MARKER
+    if marker.is_file():
+        try:
+            data = json.loads(marker.read_text()) if marker.stat().st_size < 1 << 16 else {}
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+            data = {}
+        command = data.get("command") if isinstance(data, dict) else None
+        return command if isinstance(command, str) else ""
     run = folder / "run.json"
     if not run.is_file() or run.stat().st_size > 1 << 24:
-        return False
+        return None
     try:
         data = json.loads(run.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return None
+    ok = isinstance(data, dict) and "objtrack" in (data.get("versions") or {})
+    return "run" if ok else None
+
+
+def _empty_folder(p: Path) -> bool:
+    try:
+        return p.is_dir() and not p.is_symlink() and next(os.scandir(p), None) is None
+    except OSError:
         return False
-    return isinstance(data, dict) and "objtrack" in (data.get("versions") or {})
 
 
 def _temp_prefix(name: str, kind: str) -> str:
@@ -137,8 +173,16 @@ def check_owned(read: BinaryIO, owned: Owned | None, shown: str) -> None:
         )
 
 
-def _check_replace(out: Path, force: bool, kind: str, owned: Owned | None = None) -> None:
-    if not (out.exists() or out.is_symlink()):
+def _check_replace(
+    out: Path, force: bool, kind: str, owned: Owned | None = None, command: str | None = None
+) -> None:
+    """Refuse to replace `out` unless `force` and objtrack's `command` wrote it (see the
+    module's docstring); an absent output or an empty folder passes."""
+    try:
+        there = out.exists() or out.is_symlink()
+    except OSError as err:  # a name too long, a loop: no output can go there
+        raise _unusable(out, err) from err
+    if not there or (kind == "dir" and _empty_folder(out)):
         return
     if not force:
         raise OutputError(f"{out} exists; pass --force to replace it")
@@ -149,10 +193,17 @@ def _check_replace(out: Path, force: bool, kind: str, owned: Owned | None = None
     if kind == "dir":
         if not out.is_dir():
             raise OutputError(f"{out} exists and is not a folder; choose another output")
-        if not written_by_objtrack(out):
+        by = written_by(out)
+        if by is None:
             raise OutputError(
                 f"{out} was not written by objtrack (it has no {MARKER} marker); --force replaces "
                 "only objtrack's own output folders: move it away or choose another output"
+            )
+        if command and by and by != command:
+            what = "a simulated bag" if by == "simulate" else f"the output of objtrack {by}"
+            raise OutputError(
+                f"{out} holds {what}; --force replaces only what objtrack {command} wrote: "
+                "move it away or choose another output"
             )
     elif out.is_dir():
         raise OutputError(f"{out} is a folder; give a file name for the output")
@@ -178,7 +229,8 @@ def atomic_output(
     `--force` replaces a folder holding objtrack's marker, or a file `owned` recognises."""
     out = Path(out)
     target = check_target(out, inputs)
-    _check_replace(out, force, kind, owned)
+    command = (marker or {}).get("command")
+    _check_replace(out, force, kind, owned, command)
     parent, name = target.parent, target.name
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -192,7 +244,11 @@ def atomic_output(
         if kind == "dir":
             (tmp / MARKER).write_text(json.dumps(marker or {"written_by": "objtrack"}) + "\n")
             tmp.chmod(0o755)  # mkdtemp makes it private; results are ordinary files
-        _replace(work, target, parent, name)
+        try:  # again: something may have appeared there while the command ran
+            _check_replace(out, force, kind, owned, command)
+            _replace(work, target, parent, name)
+        except (OutputError, OSError) as err:
+            raise _kept_aside(work, out, parent, name, err) from err
     except BaseException as err:
         shutil.rmtree(tmp, ignore_errors=True)
         if isinstance(err, OSError) and _while_writing(err, tmp, target):
@@ -203,6 +259,25 @@ def atomic_output(
     finally:
         if kind == "file":
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _kept_aside(work: Path, out: Path, parent: Path, name: str, err: Exception) -> OutputError:
+    """The finished results could not move in (what is at `out` now may not be replaced):
+    keep them beside it under a new name rather than lose the run."""
+    for i in range(1, 1000):
+        kept = parent / f"{name}.kept-{i}"
+        if kept.exists() or kept.is_symlink():
+            continue
+        try:
+            os.rename(work, kept)
+        except OSError:
+            break
+        cause = str(err) if isinstance(err, OutputError) else (err.strerror or str(err))
+        return OutputError(
+            f"{out} appeared while objtrack was writing and was left as it is; the results "
+            f"are in {kept} ({cause})"
+        )
+    return err if isinstance(err, OutputError) else _unusable(out, err)
 
 
 # Errors only writing can give: a full disk or quota, a file too large, a read-only file system.

@@ -18,7 +18,8 @@ import numpy as np
 from objtrack_cli.core.types import Detection
 from objtrack_cli.errors import DecodeError, DetectorError
 from objtrack_cli.io.bags import BUNDLED_NOTE, Bag
-from objtrack_cli.io.labels import COCO80, name_of, not_a_device
+from objtrack_cli.io.inputs import check_input
+from objtrack_cli.io.labels import COCO80, name_of
 from objtrack_cli.numbers import INT64_MAX, INT64_MIN, finite_array, number, numbers
 from objtrack_cli.numbers import stamp as numbers_stamp
 
@@ -292,7 +293,7 @@ def from_jsonl(path: str | Path, labels: list[str] | None = None) -> RecordedDet
     stamps, starts, lengths = array("q"), array("q"), array("q")
     lines = 0
     try:
-        not_a_device(path, "--detections", DetectorError)
+        check_input(path, "--detections", DetectorError)  # read again per frame: no pipe
         with path.open("rb") as f:
             head = f.read(4)
             for bom, enc in BOMS.items():
