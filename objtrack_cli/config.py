@@ -163,6 +163,10 @@ def _typed(cls, key: str, value, source: str, flag: bool = False):
                     raise BadNumber(f"{what} must be true or false, got {value!r}")
                 if kind.startswith("str") and not isinstance(value, str):
                     raise BadNumber(f"{what} must be text, got {value!r}")
+                if kind.startswith("str") and not value.strip():
+                    # "" is no topic, file or frame: a path of "" is the current folder, a
+                    # topic of "" silently meant "choose one", neither what was asked
+                    raise BadNumber(f"{what} is empty: give a value or leave it out")
             except BadNumber as err:
                 raise ConfigError(str(err)) from None
             return value

@@ -32,7 +32,7 @@ from objtrack_cli.io.bags import Bag
 from objtrack_cli.io.frames import Frame, FrameSource
 from objtrack_cli.io.labels import COCO80, read_labels
 from objtrack_cli.io.outdir import atomic_output
-from objtrack_cli.io.recorded import detection_topics, from_jsonl, from_topic
+from objtrack_cli.io.recorded import RecordedDetections, detection_topics, from_jsonl, from_topic
 from objtrack_cli.io.writers import (
     DecisionLog,
     McapSink,
@@ -60,6 +60,7 @@ class DetectionSource:
     detector: object = None
     problems: Counter = field(default_factory=Counter)
     prepare: Callable[[Frame], object] | None = None
+    recorded: RecordedDetections | None = None  # detections read from a file or a topic
 
 
 def load_model(opts: DetectionOptions):
@@ -132,6 +133,7 @@ def open_detections(bag: Bag, opts: DetectionOptions, model=None) -> DetectionSo
         lambda f, _: rec.for_stamp(f.stamp_ns, int(opts.match_tolerance_ms * 1e6)),
         None,
         rec.problems,
+        recorded=rec,
     )
     return src
 
@@ -148,7 +150,30 @@ def opened(
             model.result()  # a model that failed to load stops the run before pass 1
         source = FrameSource(bag, settings.streams)
         detector = interrupts.result(model) if model is not None else None
-        yield bag, source, open_detections(bag, settings.detection, detector)
+        dets = open_detections(bag, settings.detection, detector)
+        _refuse_detections_of_another_bag(dets, source, settings.detection)
+        yield bag, source, dets
+
+
+def _refuse_detections_of_another_bag(
+    dets: DetectionSource, source: FrameSource, opts: DetectionOptions
+) -> None:
+    """Recorded detections none of whose stamps is near a frame of this bag belong to another
+    bag (or another clock): a map of nothing, said before any work (exit 5)."""
+    rec, stamps = dets.recorded, source.plan.stamps
+    tol = int(opts.match_tolerance_ms * 1e6)
+    if rec is None or not len(stamps) or rec.span() is None or rec.matched(stamps, tol):
+        return
+
+    def when(a: int, b: int) -> str:
+        return f"{a / 1e9:.3f}-{b / 1e9:.3f} s"
+
+    first, last = rec.span()
+    raise DetectorError(
+        f"{rec.source}: no detections within {opts.match_tolerance_ms:g} ms of any frame of "
+        f"{source.bag.path}: they are stamped {when(first, last)}, the frames "
+        f"{when(int(stamps[0]), int(stamps[-1]))} (detections of another bag?)"
+    )
 
 
 def file_digest(path: Path) -> dict:
@@ -518,7 +543,7 @@ def _run_bag(
                 for n in source.streams.notes
                 if n.startswith("warning:")
             ]
-            + _no_frames(done, source.drops),
+            + no_frames(done, source.drops),
         }
         run = {
             "summary": summary,
@@ -573,7 +598,7 @@ def plural(n: int, word: str) -> str:
     return f"{n} {word}" if n == 1 else f"{n} {word}s"
 
 
-def _no_frames(done: int, drops: Counter) -> list[str]:
+def no_frames(done: int, drops: Counter) -> list[str]:
     """A run that used no frame says why, on the summary line, not only in run.json."""
     if done or not drops:
         return []

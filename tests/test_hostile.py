@@ -23,7 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from conftest import ROOT, fails, objtrack_command
+from conftest import ROOT, YOLOX, fails, need, objtrack_command
 from typer.testing import CliRunner
 
 from objtrack_cli.cli import app
@@ -1149,3 +1149,73 @@ def test_a_model_format_from_a_config_file_is_checked_too(tmp_path):
     config.write_text('[detection]\nmodel_format = "nope"\n')
     out = tmp_path / "o"
     fails(["run", SAMPLE, "--config", config, "-o", out], 2, "model_format must be one of", out=out)
+
+
+# ====================================================================== hunt of this round
+def test_detect_that_decodes_no_frame_says_why(tmp_path):
+    need(YOLOX)
+    bag = tmp_path / "b"
+
+    def bad_step(w, i, t):
+        msg = w.image(t, "cam", np.full((48, 64, 3), 90, np.uint8), "rgb8")
+        msg.step = 10
+        return msg
+
+    rgbd_bag(bag, 4, image=bad_step)
+    res = runner.invoke(
+        app, ["detect", str(bag), "-m", str(YOLOX), "-o", str(tmp_path / "d.jsonl")]
+    )
+    assert res.exit_code == 0 and "Traceback" not in res.output, res.output
+    assert "no frame could be used" in " ".join(res.output.split()), res.output
+
+
+def test_detections_of_another_bag_are_refused(tmp_path):
+    bag = rgbd_bag(tmp_path / "b")
+    other = tmp_path / "other.jsonl"
+    rows = [{"stamp_ns": 10**12 + i, "detections": []} for i in range(3)]
+    other.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    res = runner.invoke(
+        app, ["run", str(bag), "--detections", str(other), "-o", str(tmp_path / "o")]
+    )
+    assert res.exit_code == 5, res.output
+    assert "another bag" in res.output and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    "flag", ["--detections", "--labels", "--model", "--rgb-topic", "--world-frame", "--base-frame"]
+)
+def test_an_empty_flag_value_is_exit_2(tmp_path, flag):
+    res = runner.invoke(app, ["run", str(SAMPLE), flag, "", "-o", str(tmp_path / "o")])
+    assert res.exit_code == 2 and f"{flag} is empty" in res.output, res.output
+
+
+def test_numbers_that_overflow_are_taken_or_named(tmp_path):
+    bag = rgbd_bag(tmp_path / "b")
+    got = run(bag, tmp_path / "o", "--up", "1e308,1e308,0")
+    assert got["up"]["vector"] == pytest.approx([2**-0.5, 2**-0.5, 0.0])
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[map]\ngate_scale = -5.0\n")
+    res = runner.invoke(app, ["run", str(bag), "-c", str(cfg), "-o", str(tmp_path / "x")])
+    assert res.exit_code == 2 and "'gate_scale'" in res.output, res.output
+
+
+def test_an_mcap_with_thousands_of_channels_lists_them_plainly(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "many.mcap"
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema(name="std_msgs/msg/String", encoding="ros2msg", data=b"string data")
+        for k in range(2000):
+            cid = w.register_channel(f"/t{k}", "cdr", sid)
+            w.add_message(
+                cid, log_time=k, data=b"\x00\x01\x00\x00\x02\x00\x00\x00a\x00", publish_time=k
+            )
+        w.finish()
+    res = runner.invoke(app, ["info", str(path)])
+    assert res.exit_code == 4 and "Traceback" not in res.output  # no images: run's exit code
+    assert "/t1999\tstd_msgs/msg/String\t1" in res.output
+    code, report = info_json(path)
+    assert code == 4
+    assert len(report["topics"]) == 2000 and all(t["decodable"] for t in report["topics"])

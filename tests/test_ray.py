@@ -126,9 +126,9 @@ def test_a_killed_worker_costs_one_retry_and_no_output(cluster, bags, tmp_path):
 
 
 def test_url_bags_and_outputs_through_ray_workers(cluster, bags, tmp_path):
-    """file:// URLs: each worker copies its bag into a temporary folder and uploads its
-    output; objects and decisions as from the paths (memory:// is one process's own, see
-    test_fleet.py)."""
+    """file:// URLs through Ray workers: each reads its bag in place (a file:// URL is the
+    path it names) and writes its output there; objects and decisions as from the paths, and
+    run.json names the URLs as given (memory:// is one process's own, see test_fleet.py)."""
     pytest.importorskip("fsspec", reason="URLs need the [remote] extra (fsspec)")
     urls = [b.as_uri() for b in bags]
     root = (tmp_path / "remote").as_uri()

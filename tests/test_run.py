@@ -146,9 +146,11 @@ def test_failing_runs_leave_no_output_and_one_line(tmp_path):
     res = run_cli("run", SAMPLE, "-o", out, "--rgb-topic", "/nope")
     assert res.exit_code == 4 and "no topic" in res.output  # a stream asked for, not there
     assert not out.exists() and not list(tmp_path.glob(".o.partial-*"))
-    (out).mkdir()
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")  # an empty folder would be taken as the output
     res = run_cli("run", SAMPLE, "-o", out)
     assert res.exit_code == 6 and "--force" in res.output
+    assert [p.name for p in out.iterdir()] == ["notes.txt"]
 
 
 def test_config_file_and_flag_precedence(tmp_path):

@@ -128,7 +128,7 @@ def _detect(bag: Path, output: Path, force: bool, quiet: bool, detector, setting
 
     from objtrack_cli.io.outdir import atomic_output
     from objtrack_cli.io.recorded import detection_to_json, is_detections_file
-    from objtrack_cli.pipeline import frames_with_detections, opened
+    from objtrack_cli.pipeline import frames_with_detections, no_frames, opened
 
     inputs = [bag, detector.model, detector.labels]
     with (
@@ -159,13 +159,15 @@ def _detect(bag: Path, output: Path, force: bool, quiet: bool, detector, setting
         "frames_dropped": sum(src.drops.values()),
         "detections": n,
         "model_ms_per_frame": round(1000 * t["model"] / max(t["frames"], 1), 3),
+        "warnings": no_frames(t["frames"], src.drops),
     }
 
 
 def _line(result: dict, where: str) -> str:
     name = Path(str(result["bag"])).name
-    return (
+    line = (
         f"{where}{name}: {result['frames']} frames ({result['frames_dropped']} dropped), "
         f"{result['detections']} detections, {result['model_ms_per_frame']:.1f} ms/frame in the "
         f"model -> {result['out']}"
     )
+    return "\n".join([line, *(f"  warning: {w}" for w in result.get("warnings") or [])])

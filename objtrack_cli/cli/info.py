@@ -83,20 +83,49 @@ def _print_info(out: dict) -> None:
     """The report for a terminal. Everything the bag, a file name or a flag spelled goes
     through esc() (cli/term.py): `[red]` in a path or a topic prints as written."""
     from rich.console import Console
-    from rich.table import Table
 
     from objtrack_cli.cli.term import esc
 
     con = Console()
     con.print(f"[bold]{esc(out['path'])}[/] ({esc(out['kind'])}), {out['duration_s']} s")
+    if len(out["topics"]) > PLAIN_ABOVE:
+        _print_plain_topics(out["topics"])
+    else:
+        _print_topic_table(con, out["topics"])
+    _print_usability(con, out)
+
+
+PLAIN_ABOVE = 300  # topics; rich lays a table out in ~1 ms a row: 10 000 topics took 8 s
+
+
+def _print_plain_topics(topics: list[dict]) -> None:
+    """One tab-separated line per topic (topic, type, count, Hz, note), for bags with more
+    topics than a table is worth reading (and laying out)."""
+    from objtrack_cli.cli.term import visible
+
+    lines = ["topic\ttype\tcount\tHz\tnote"]
+    for t in topics:
+        note = t["note"] or ("" if t["decodable"] else "not decoded")
+        cells = (t["topic"], t["type"], t["count"], t["rate_hz"] or "", note)
+        lines.append(
+            "\t".join(visible(str(c)).replace("\t", "\\t").replace("\n", "\\n") for c in cells)
+        )
+    typer.echo("\n".join(lines))
+
+
+def _print_topic_table(con, topics: list[dict]) -> None:
+    from rich.table import Table
+
+    from objtrack_cli.cli.term import esc
+
     # Topic names are what the flags take: they keep their width, the other columns give way.
     table = Table(show_edge=False)
-    longest = max((len(t["topic"]) for t in out["topics"]), default=5)
+    longest = max((len(t["topic"]) for t in topics), default=5)
     table.add_column("topic", no_wrap=True, min_width=min(longest, max(con.width - 30, 20)))
     table.add_column("type", overflow="fold")
     table.add_column("count", justify="right")
     table.add_column("Hz", justify="right")
-    notes = [t["note"] or ("" if t["decodable"] else "not decoded") for t in out["topics"]]
+    notes = [t["note"] or ("" if t["decodable"] else "not decoded") for t in topics]
     # A note shared by several topics ("protobuf encoding is not decoded ...") is printed once
     # under the table, and its topics point to it, instead of one run-on cell per topic.
     shared = [n for n in dict.fromkeys(notes) if n and notes.count(n) > 1]
@@ -104,7 +133,7 @@ def _print_info(out: dict) -> None:
     notes = [marks.get(n, n) for n in notes]
     if any(notes):
         table.add_column("note", overflow="fold")
-    for t, note in zip(out["topics"], notes, strict=True):
+    for t, note in zip(topics, notes, strict=True):
         types = list(t.get("types") or {t["type"]: t["count"]})
         kind = ", ".join(k.replace("/msg/", "/", 1) for k in types)  # as ROS tools print them
         row = [esc(t["topic"]), esc(kind), str(t["count"]), str(t["rate_hz"] or "")]
@@ -112,6 +141,11 @@ def _print_info(out: dict) -> None:
     con.print(table)
     for note, mark in marks.items():
         con.print(f"  [dim]{mark} {esc(note)}[/]")
+
+
+def _print_usability(con, out: dict) -> None:
+    from objtrack_cli.cli.term import esc
+
     ot = out["objtrack"]
     if "error" in ot:
         con.print(f"[yellow]objtrack cannot use this bag as is:[/] {esc(ot['error'])}")

@@ -178,7 +178,7 @@ class StreamFlags(OptionGroup):
 @dataclass(frozen=True)
 class DetectorFlags(OptionGroup):
     model: Annotated[
-        Path | None,
+        str | None,  # text, not Path: Path("") is the current folder, and "" is a mistake
         _detector(
             "--model", "-m", metavar="MODEL.onnx", help="ONNX detector to run on the colour images."
         ),
@@ -192,7 +192,7 @@ class DetectorFlags(OptionGroup):
         ),
     ] = "auto"
     labels: Annotated[
-        Path | None,
+        str | None,  # text, not Path: Path("") is the current folder, and "" is a mistake
         _detector(
             "--labels",
             metavar="FILE",
@@ -238,7 +238,7 @@ class RecordedFlags(OptionGroup):
         ),
     ] = None
     detections: Annotated[
-        Path | None,
+        str | None,  # text, not Path: Path("") is the current folder, and "" is a mistake
         _detector(
             "--detections",
             metavar="FILE.jsonl",

@@ -159,7 +159,11 @@ def run_one(given: str, out, settings, outputs, debug: bool, tick=None, cwd=None
         ):
             shown = None  # what run.json and objtrack.mcap record: the paths as a local run does
             if cwd or is_url(given) or is_url(out) or plain(given) != given:
-                shown = (given if is_url(given) else str(Path(plain(given))), str(plain(out)))
+                # a URL as given (file:// too: it names the same file), a path as Path prints it
+                shown = (
+                    given if plain(given) != given or is_url(given) else str(Path(given)),
+                    str(out),
+                )
             summary = run_bag(bag, target, settings, outputs, tick, shown=shown)
     except Exception as err:  # one bag's failure, bug or not, must not stop the others
         if debug:

@@ -13,7 +13,7 @@ import re
 _CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f]")
 
 
-def _visible(text: str) -> str:
+def visible(text: str) -> str:
     """Control characters (ESC, BEL, ...) as `\\x1b`, so that they print instead of acting."""
     return _CONTROL.sub(lambda m: f"\\x{ord(m.group()):02x}", text)
 
@@ -22,7 +22,7 @@ def esc(value) -> str:
     """`value` as rich markup that prints it literally."""
     from rich.markup import escape
 
-    return escape(_visible(str(value)))
+    return escape(visible(str(value)))
 
 
 def one_line(text: str, limit: int = 600) -> str:
@@ -30,7 +30,7 @@ def one_line(text: str, limit: int = 600) -> str:
     quotes) become ' / ', runs of spaces one, control characters visible; a very long message
     is cut, saying so."""
     parts = [" ".join(part.split()) for part in str(text).splitlines()]
-    line = _visible(" / ".join(p for p in parts if p))
+    line = visible(" / ".join(p for p in parts if p))
     if len(line) > limit:
         line = line[: limit - 20].rstrip() + " ... (message cut)"
     return line

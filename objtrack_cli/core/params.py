@@ -85,8 +85,10 @@ class MapParams:
             raise bad("iou", f"must be in [0, 1], got {self.iou}")
         if self.k < 1:
             raise bad("k", f"must be >= 1, got {self.k}")
-        if self.gate <= 0 or self.gate_scale < 0:
-            raise bad("gate", "must be positive")
+        if self.gate <= 0:
+            raise bad("gate", f"must be positive, got {self.gate}")
+        if self.gate_scale < 0:
+            raise bad("gate_scale", f"must be >= 0, got {self.gate_scale}")
         if self.gap < 0:
             raise bad("gap", f"must be >= 0, got {self.gap}")
         if self.drift < 0:
@@ -143,6 +145,10 @@ def parse_up(text: str) -> tuple[float, float, float] | None:
         v = [float(x) for x in t.split(",")]
     except ValueError:
         v = []
+    if len(v) == 3 and all(map(math.isfinite, v)):
+        # scaled by its largest component first: squares of 1e308 overflow, of 1e-200 vanish
+        big = max(map(abs, v))
+        v = [x / big for x in v] if big > 0 else v
     n = math.sqrt(sum(x * x for x in v)) if len(v) == 3 else 0.0
     if not (len(v) == 3 and all(map(math.isfinite, v)) and n > 1e-9):
         raise ConfigError(

@@ -471,13 +471,21 @@ class Bag:
         ros1_store = None
         by_topic: dict[str, dict[str, list[int]]] = {}
         decodable: dict[int, tuple[bool, str]] = {}
+        # Channels sharing a schema and an encoding share its parsed definition: parsed and
+        # registered once (a file with 50 000 channels of one schema took 40 s otherwise).
+        seen: dict[tuple[int, str], tuple[object, bool, str]] = {}
         for cid, ch in sorted(got.channels.items()):
             schema = got.schemas.get(ch.schema_id)
             enc = ch.message_encoding
             msgtype = normalize_msgtype(schema.name) if schema else "(no schema)"
             by_topic.setdefault(ch.topic, {}).setdefault(msgtype, []).append(cid)
             ok, note = False, ""
-            if enc in ("cdr", "ros1") and schema is not None:
+            known = seen.get((ch.schema_id, enc)) if schema is not None else None
+            if known is not None:
+                store, ok, note = known
+                if ok:
+                    self._stores[ch.topic] = store
+            elif enc in ("cdr", "ros1") and schema is not None:
                 try:
                     text = schema.data.decode()
                     if schema.encoding == "ros2idl":
@@ -499,6 +507,8 @@ class Bag:
                 except (*definition_errors(), UnicodeDecodeError, ValueError) as err:
                     first = str(err).strip().splitlines()[0] if str(err).strip() else ""
                     note = f"cannot parse its message definition ({first[:120]})"
+                    store = None
+                seen[(ch.schema_id, enc)] = (store, ok, note)
             elif schema is None and ch.schema_id:
                 note = f"its schema (id {ch.schema_id}) is not in the file"
             else:

@@ -71,6 +71,22 @@ class RecordedDetections:
             self._cache[stamp] = got
         return got
 
+    def matched(self, stamps: np.ndarray, tolerance_ns: int) -> int:
+        """How many of the frame `stamps` (sorted) have detections within `tolerance_ns`."""
+        mine = self._stamps
+        if not len(mine) or not len(stamps):
+            return 0
+        i = np.clip(np.searchsorted(mine, stamps), 1, len(mine) - 1) if len(mine) > 1 else None
+        if i is None:
+            gap = np.abs(stamps - mine[0])
+        else:
+            gap = np.minimum(np.abs(stamps - mine[i - 1]), np.abs(stamps - mine[i]))
+        return int(np.count_nonzero(gap <= tolerance_ns))
+
+    def span(self) -> tuple[int, int] | None:
+        """The first and last stamp with detections, ns."""
+        return (int(self._stamps[0]), int(self._stamps[-1])) if len(self._stamps) else None
+
     def for_stamp(self, stamp_ns: int, tolerance_ns: int = 25_000_000) -> list[Detection] | None:
         if not len(self._stamps):
             return None
@@ -249,7 +265,9 @@ def parse_detection(obj, names: list[str]) -> Detection:
         name = name_of(names, cid)
     probs = obj.get("probs")
     if probs is not None:
-        probs = finite_array(probs, "'probs'").astype(np.float32)
+        # probabilities: what lies outside [0, 1] is clipped as the label policies clip it
+        # anyway (and 1e300 would overflow float32)
+        probs = np.clip(finite_array(probs, "'probs'"), 0.0, 1.0).astype(np.float32)
     return Detection(box, cid, name, score, probs)
 
 
