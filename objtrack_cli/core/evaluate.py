@@ -20,6 +20,7 @@ difficult objects like any other.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -84,57 +85,111 @@ def pair_quality(o: MapEntry, g: GtEntry) -> tuple[float, float, float]:
     return float(np.sqrt(spatial * label)), spatial, label
 
 
+# Pairs scored per numpy pass in omq's quality table: bounds its temporaries (a few
+# float64 arrays of this many elements, times 3) whatever the map and ground-truth sizes.
+_CHUNK_PAIRS = 1 << 18
+
+
+def _boxes(entries) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(min corners, max corners, volumes) of entries' boxes, the volume multiplied axis by
+    axis in iou_3d's order so the table below repeats its arithmetic bit for bit."""
+    lo = np.array([e.aabb[0] for e in entries], dtype=float).reshape(-1, 3)
+    hi = np.array([e.aabb[1] for e in entries], dtype=float).reshape(-1, 3)
+    side = hi - lo
+    return lo, hi, side[:, 0] * side[:, 1] * side[:, 2]
+
+
+def _positive_quality(
+    objects: list[MapEntry], gt: list[GtEntry]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(gt index, object index, float32 cost 1 - quality) of every pair of positive quality.
+
+    iou_3d and pair_quality vectorised over a block of ground-truth rows at a time: only the
+    pairs that can be matched with quality > 0 are kept, so memory follows the overlaps, not
+    the product of the two sizes. The cost is rounded to float32 as BenchBot's table is.
+    """
+    olo, ohi, ovol = _boxes(objects)
+    glo, ghi, gvol = _boxes(gt)
+    names = sorted({g.class_name for g in gt})
+    column = {k: i for i, k in enumerate(names)}
+    # p(gt class) of every object as a sparse (objects x gt classes) table: a dict lookup per
+    # stored probability, not per pair
+    at: list[int] = []
+    of: list[int] = []
+    value: list[float] = []
+    for r, o in enumerate(objects):
+        for k, v in o.label_probs.items():
+            if k in column and v:
+                at.append(r)
+                of.append(column[k])
+                value.append(v)
+    from scipy.sparse import csc_matrix
+
+    probs = csc_matrix(
+        (np.array(value, float), (np.array(at, int), np.array(of, int))),
+        shape=(len(objects), len(names)),
+    )
+    gcol = np.array([column[g.class_name] for g in gt])
+    found: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    step = max(1, _CHUNK_PAIRS // max(1, len(objects)))
+    for c0 in range(0, len(gt), step):
+        c1 = min(len(gt), c0 + step)
+        edge = np.minimum(ohi[None], ghi[c0:c1, None]) - np.maximum(olo[None], glo[c0:c1, None])
+        c, r = np.nonzero((edge > 0).all(axis=2))
+        if not len(c):
+            continue
+        e = edge[c, r]
+        inter = e[:, 0] * e[:, 1] * e[:, 2]
+        spatial = inter / (ovol[r] + gvol[c0 + c] - inter)
+        label = np.asarray(probs[:, gcol[c0:c1]].toarray().T[c, r]).ravel()
+        cost = (1.0 - np.sqrt(spatial * label)).astype(np.float32)
+        keep = cost < 1.0  # quality 1 - float32 cost > 0
+        found.append((c[keep] + c0, r[keep], cost[keep]))
+    if not found:
+        return np.zeros(0, int), np.zeros(0, int), np.zeros(0, np.float32)
+    return tuple(np.concatenate(a) for a in zip(*found, strict=True))  # type: ignore[return-value]
+
+
 def omq(objects: list[MapEntry], gt: list[GtEntry]) -> dict:
-    """BenchBot's object map quality of one map, with the counts and averages it reports."""
+    """BenchBot's object map quality of one map, with the counts and averages it reports.
+
+    BenchBot pads its (ground truth x map) table to a square with zero-quality pairs; every
+    pairing of zero quality leaves the assignment's value alone, so the Hungarian runs on
+    the rectangle of ground-truth and map objects that have some pair of positive quality,
+    and the objects outside any positive pair are the false negatives and false positives.
+    """
     fp_cost_of = [max((v for k, v in o.label_probs.items() if k != "background"), default=0.0)
                   for o in objects]  # fmt: skip
-    if not objects or not gt:
-        return {
-            "omq": 0.0,
-            "tp": 0,
-            "fp": len(objects),
-            "fn": len(gt),
-            "fp_cost": float(sum(fp_cost_of)),
-            "avg_pairwise": 0.0,
-            "avg_spatial": 0.0,
-            "avg_label": 0.0,
-            "pairs": {},
-        }
-    n = max(len(objects), len(gt))
-    overall = np.zeros((n, n))
-    spatial = np.zeros((n, n))
-    label = np.zeros((n, n))
-    for c, g in enumerate(gt):
-        for r, o in enumerate(objects):
-            overall[c, r], spatial[c, r], label[c, r] = pair_quality(o, g)
-    # BenchBot builds its cost table in float32; keep that so ties break the same way.
-    cost = (1.0 - overall).astype(np.float32)
-    from scipy.optimize import linear_sum_assignment
-
-    rows, cols = linear_sum_assignment(cost)
-    quality = 1.0 - cost.astype(np.float64)
-    tp = fp = fn = 0
-    fp_cost = total = tot_spatial = tot_label = 0.0
     pairs: dict[int, tuple[int, float]] = {}  # gt index -> (object index, quality)
-    for c, r in zip(rows, cols, strict=True):
-        q = float(quality[c, r])
-        total += q
-        if q > 0:
-            tp += 1
-            tot_spatial += spatial[c, r]
-            tot_label += label[c, r]
-            pairs[int(c)] = (int(r), q)
-            continue
-        if c < len(gt):
-            fn += 1
-        if r < len(objects):
-            fp += 1
-            fp_cost += fp_cost_of[r]
+    total = tot_spatial = tot_label = 0.0
+    cs, rs, costs = _positive_quality(objects, gt) if objects and gt else ([], [], [])
+    if len(cs):
+        from scipy.optimize import linear_sum_assignment
+
+        grows, ocols = np.unique(cs), np.unique(rs)
+        cost = np.ones((len(grows), len(ocols)), np.float32)
+        cost[np.searchsorted(grows, cs), np.searchsorted(ocols, rs)] = costs
+        rows, cols = linear_sum_assignment(cost)
+        # in ground-truth order, the order BenchBot sums in
+        for i, j in sorted(zip(rows.tolist(), cols.tolist(), strict=True)):
+            q = 1.0 - float(cost[i, j])
+            if q <= 0:
+                continue
+            c, r = int(grows[i]), int(ocols[j])
+            _, spatial, label = pair_quality(objects[r], gt[c])
+            total += q
+            tot_spatial += spatial
+            tot_label += label
+            pairs[c] = (r, q)
+    tp, fn = len(pairs), len(gt) - len(pairs)
+    matched = {r for r, _ in pairs.values()}
+    # fsum: the false positives' order is the assignment's, which ties leave open
+    fp_cost = math.fsum(v for r, v in enumerate(fp_cost_of) if r not in matched)
     denom = tp + fn + fp_cost
     return {
         "omq": total / denom if denom > 0 else 0.0,
         "tp": tp,
-        "fp": fp,
+        "fp": len(objects) - tp,
         "fn": fn,
         "fp_cost": fp_cost,
         "avg_pairwise": total / tp if tp else 0.0,
@@ -263,6 +318,12 @@ def self_duplicates(objects: list[MapEntry], gate: float) -> int:
     """Pairs of map objects within the gate of each other (what can be known without ground truth)."""
     if len(objects) < 2:
         return 0
-    P = np.array([o.center for o in objects])
-    D = np.linalg.norm(P[:, None] - P[None], axis=2)
-    return int((np.triu(gate >= D, 1)).sum())
+    from scipy.spatial import cKDTree
+
+    P = np.array([o.center for o in objects], dtype=float)
+    # The tree compares squared distances with its own rounding: ask it for a slightly wider
+    # radius and decide each candidate pair with the centre distance as the matching uses it.
+    ij = cKDTree(P).query_pairs(gate * (1 + 1e-9), output_type="ndarray")
+    if not len(ij):
+        return 0
+    return int((gate >= np.linalg.norm(P[ij[:, 0]] - P[ij[:, 1]], axis=1)).sum())
