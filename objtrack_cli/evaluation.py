@@ -79,14 +79,60 @@ def _box(o: dict, what: str) -> tuple[np.ndarray, np.ndarray | None]:
     return np.stack([c - e / 2, c + e / 2]), c
 
 
-def _class_of(o: dict, classes: list | None, what: str) -> str:
+def _class_of(o: dict, classes, what: str) -> str:
+    """The object's class name; where it has none usable, an error saying what is wrong with
+    the class it gives (its own name, or a class_id into the top-level class_list)."""
     for key in ("class", "class_name", "label"):
         if isinstance(o.get(key), str) and o[key]:
             return o[key]
     cid = o.get("class_id")
-    if classes and isinstance(cid, int) and not isinstance(cid, bool) and 0 <= cid < len(classes):
+    if isinstance(classes, list) and _whole(cid) and 0 <= cid < len(classes):
         return str(classes[cid])
-    raise ConfigError(f"{what} has no class ('class', 'class_name', 'label' or 'class_id')")
+    problems = [
+        f"'{key}' must be a non-empty string, got {o[key]!r}"
+        for key in ("class", "class_name", "label")
+        if key in o and o[key] is not None
+    ]
+    if "class_id" in o and cid is not None:
+        if not _whole(cid):
+            problems.append(f"'class_id' must be a whole number, got {cid!r}")
+        elif classes is None:
+            problems.append(f"'class_id' {cid} needs a top-level 'class_list'")
+        elif not isinstance(classes, list):
+            problems.append(f"'class_list' must be a list, got {type(classes).__name__}")
+        else:
+            problems.append(
+                f"'class_id' {cid} is outside 'class_list' ({len(classes)} classes, ids 0 to "
+                f"{len(classes) - 1})"
+                if classes
+                else f"'class_id' {cid} is outside 'class_list', which is empty"
+            )
+    if not problems:
+        raise ConfigError(f"{what} has no class ('class', 'class_name', 'label' or 'class_id')")
+    raise ConfigError(f"{what}: {'; '.join(problems)}"[:300])
+
+
+def _whole(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+_YES = {"true", "yes", "1"}
+_NO = {"false", "no", "0"}
+
+
+def _flag(o: dict, key: str, what: str) -> bool:
+    """A yes/no field: JSON true/false, 0/1, or the words true/false, yes/no, 1/0 in any case;
+    absent or null is no. Anything else is refused: `bool("no")` would read it as yes."""
+    value = o.get(key)
+    if value is None or isinstance(value, bool):
+        return bool(value)
+    if _whole(value) and value in (0, 1):
+        return value == 1
+    if isinstance(value, str) and value.strip().lower() in _YES | _NO:
+        return value.strip().lower() in _YES
+    raise ConfigError(
+        f"{what}: '{key}' must be true or false (or yes/no, 1/0), got {value!r}"[:300]
+    )
 
 
 def _objects(data, path: Path, what: str) -> list:
@@ -199,9 +245,8 @@ def load_gt(path: Path) -> list[GtEntry]:
         gid = o.get("id", i + 1)
         if not isinstance(gid, (int, str)) or isinstance(gid, bool):
             gid = str(gid)
-        out.append(
-            GtEntry(gid, _class_of(o, classes, what), aabb, bool(o.get("difficult", False)), centre)
-        )
+        label = _class_of(o, classes, what)
+        out.append(GtEntry(gid, label, aabb, _flag(o, "difficult", what), centre))
     if not out:
         raise ConfigError(f"--gt {path}: no objects in ground truth")
     return out

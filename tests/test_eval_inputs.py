@@ -1,15 +1,108 @@
-"""`objtrack eval`'s OMQ and duplicate counts against brute-force references on random small
-maps."""
+"""`objtrack eval` on awkward ground truth (yes/no flags, unusable classes), and its OMQ and
+duplicate counts against brute-force references on random small maps."""
 
 from __future__ import annotations
 
 import itertools
+import json
 
 import numpy as np
 import pytest
+from conftest import fails
 from scipy.optimize import linear_sum_assignment
 
 from objtrack_cli.core.evaluate import GtEntry, MapEntry, omq, pair_quality, self_duplicates
+
+MAP = {"objects": [{"id": 1, "class": "cup", "position": [0.5, 0.5, 0.5], "size": [1, 1]}]}
+
+
+def _eval(tmp_path, gt_objects: list[dict], **extra) -> dict:
+    """`objtrack eval --json` of a one-cup map against the given ground-truth objects."""
+    from typer.testing import CliRunner
+
+    from objtrack_cli.cli import app
+
+    (tmp_path / "objects.json").write_text(json.dumps(MAP))
+    (tmp_path / "gt.json").write_text(json.dumps({"objects": gt_objects, **extra}))
+    res = CliRunner().invoke(
+        app, ["eval", str(tmp_path), "--gt", str(tmp_path / "gt.json"), "--json"]
+    )
+    assert res.exit_code == 0, res.output
+    return json.loads(res.output)
+
+
+def _cup(**kw) -> dict:
+    return {"id": "cup_1", "class": "cup", "aabb": [[0, 0, 0], [1, 1, 1]], **kw}
+
+
+@pytest.mark.parametrize(
+    "value, difficult",
+    [
+        (False, False),
+        (True, True),
+        (0, False),
+        (1, True),
+        ("no", False),
+        ("No", False),
+        ("false", False),
+        ("FALSE", False),
+        ("0", False),
+        ("yes", True),
+        ("True", True),
+        ("1", True),
+        (None, False),
+    ],
+)
+def test_difficult_spellings(tmp_path, value, difficult):
+    """`"difficult": "no"` is an ordinary object: the cup is matched and scored."""
+    m = _eval(tmp_path, [_cup(difficult=value)])
+    assert m["per_object"][0]["difficult"] is difficult
+    assert (m["ground_truth"], m["matched"]) == ((0, 0) if difficult else (1, 1))
+    assert m["matched_difficult"] == (1 if difficult else 0)
+
+
+@pytest.mark.parametrize("value", ["maybe", "", 2, -1, 0.5, 1.0, [], {"a": 1}])
+def test_unreadable_difficult_is_one_line(tmp_path, value):
+    (tmp_path / "objects.json").write_text(json.dumps(MAP))
+    (tmp_path / "gt.json").write_text(json.dumps({"objects": [_cup(difficult=value)]}))
+    res = fails(["eval", tmp_path, "--gt", tmp_path / "gt.json"], 2, "cup_1", "'difficult'")
+    assert repr(value) in " ".join(res.output.split())
+    assert len(res.output.strip().splitlines()) == 1, res.output
+
+
+@pytest.mark.parametrize(
+    "obj, extra, words",
+    [
+        ({"class": 5}, {}, ["'class' must be a non-empty string, got 5"]),
+        ({"class": ""}, {}, ["'class' must be a non-empty string, got ''"]),
+        ({"label": ["cup"]}, {}, ["'label' must be a non-empty string"]),
+        ({"class_id": 1}, {}, ["'class_id' 1 needs a top-level 'class_list'"]),
+        ({"class_id": 3}, {"class_list": ["cup", "tv"]}, ["'class_id' 3 is outside", "0 to 1"]),
+        ({"class_id": -1}, {"class_list": ["cup"]}, ["'class_id' -1 is outside"]),
+        ({"class_id": 0}, {"class_list": []}, ["'class_list', which is empty"]),
+        ({"class_id": "1"}, {"class_list": ["cup", "tv"]}, ["must be a whole number, got '1'"]),
+        ({"class_id": True}, {"class_list": ["cup", "tv"]}, ["whole number, got True"]),
+        ({"class_id": 0}, {"class_list": "cup"}, ["'class_list' must be a list, got str"]),
+    ],
+)
+def test_unusable_class_says_what_is_wrong(tmp_path, obj, extra, words):
+    gt = {"objects": [{"id": "g1", "aabb": [[0, 0, 0], [1, 1, 1]], **obj}], **extra}
+    (tmp_path / "objects.json").write_text(json.dumps(MAP))
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    res = fails(["eval", tmp_path, "--gt", tmp_path / "gt.json"], 2, "g1", *words)
+    assert "no class" not in res.output
+
+
+def test_class_id_into_class_list_still_works(tmp_path):
+    m = _eval(tmp_path, [{"class_id": 1, "aabb": [[0, 0, 0], [1, 1, 1]]}], class_list=["tv", "cup"])
+    assert m["per_object"][0]["gt_class"] == "cup" and m["matched"] == 1
+
+
+def test_missing_class_still_says_so(tmp_path):
+    (tmp_path / "objects.json").write_text(json.dumps(MAP))
+    (tmp_path / "gt.json").write_text(json.dumps({"objects": [{"aabb": [[0, 0, 0], [1, 1, 1]]}]}))
+    fails(["eval", tmp_path, "--gt", tmp_path / "gt.json"], 2, "has no class")
+
 
 # --- OMQ and self_duplicates against brute force
 
