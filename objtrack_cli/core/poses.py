@@ -6,6 +6,8 @@ import math
 from array import array
 from collections import deque
 from dataclasses import dataclass, field
+from graphlib import CycleError, TopologicalSorter
+from itertools import pairwise
 
 import numpy as np
 
@@ -81,6 +83,16 @@ def slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
+def valid_samples(t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which (N, 3) translations and (N, 4) quaternions make a pose, and the quaternions'
+    norms: all finite, and a norm that is neither zero nor overflows (a component of 1e300
+    squares to inf: kept, it divides to a zero quaternion and NaN poses)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        norm = np.linalg.norm(q, axis=1)
+    ok = np.isfinite(t).all(axis=1) & np.isfinite(q).all(axis=1) & np.isfinite(norm) & (norm > 1e-6)
+    return ok, norm
+
+
 @dataclass
 class PoseSeries:
     """Time-stamped transforms parent <- child. Bad samples (NaN, zero quaternions) are dropped."""
@@ -90,15 +102,15 @@ class PoseSeries:
     q: np.ndarray  # (N, 4) xyzw unit
     dropped: int = 0
     renormalised: int = 0  # kept samples whose quaternion was not unit length
+    invalid: int = 0  # of the dropped: NaN or infinite values, a zero or overflowing quaternion
 
     @classmethod
     def from_samples(cls, stamps, t, q) -> PoseSeries:
         stamps = np.asarray(stamps, dtype=np.int64)
         t = np.asarray(t, dtype=float).reshape(-1, 3)
         q = np.asarray(q, dtype=float).reshape(-1, 4)
-        norm = np.linalg.norm(q, axis=1)
-        ok = np.isfinite(t).all(axis=1) & np.isfinite(q).all(axis=1) & (norm > 1e-6)
-        dropped = int((~ok).sum())
+        ok, norm = valid_samples(t, q)
+        dropped = invalid = int((~ok).sum())
         renormalised = int((ok & (np.abs(norm - 1) > 1e-3)).sum())
         stamps, t, q = stamps[ok], t[ok], q[ok] / norm[ok, None]
         order = np.argsort(stamps, kind="stable")
@@ -106,7 +118,7 @@ class PoseSeries:
         keep = np.ones(len(stamps), dtype=bool)
         keep[1:] = stamps[1:] != stamps[:-1]  # repeated stamps: keep the first
         dropped += int((~keep).sum())
-        return cls(stamps[keep], t[keep], q[keep], dropped, renormalised)
+        return cls(stamps[keep], t[keep], q[keep], dropped, renormalised, invalid)
 
     def __len__(self) -> int:
         return len(self.stamps)
@@ -170,9 +182,11 @@ class TfTree:
     dynamic: dict[tuple[str, str], TfSamples] = field(default_factory=dict)
     static: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)
     _series: dict[tuple[str, str], PoseSeries] = field(default_factory=dict)
+    _order: dict[tuple[str, str], int] = field(default_factory=dict)  # edge -> first seen
 
     def add(self, parent: str, child: str, stamp_ns: int, t, q, is_static: bool) -> None:
         parent, child = parent.lstrip("/"), child.lstrip("/")
+        self._order.setdefault((parent, child), len(self._order))
         if is_static:
             self.static[(parent, child)] = (
                 make_transform(t, q) if np.linalg.norm(q) > 1e-6 else np.eye(4)
@@ -195,6 +209,35 @@ class TfTree:
             )
             self._series[edge] = s
         return s
+
+    def break_cycles(self) -> list[str]:
+        """Remove the edges that close a cycle (a -> b -> c -> a: tf must be a tree, and a path
+        through the cycle takes a shortcut no robot has), each the edge of its cycle that
+        appeared last in the bag; one note per cycle. graphlib finds the cycles."""
+        notes = []
+        while True:
+            graph: dict[str, set[str]] = {}
+            for p, c in list(self.static) + list(self.dynamic):
+                graph.setdefault(c, set()).add(p)
+            try:
+                TopologicalSorter(graph).prepare()
+            except CycleError as err:
+                cycle = err.args[1]  # each frame a parent of the next, the first one repeated
+                edges = list(pairwise(cycle))
+                last = max(edges, key=lambda e: self._order.get(e, -1))
+                self.static.pop(last, None)
+                self.dynamic.pop(last, None)
+                self._series.pop(last, None)
+                notes.append(
+                    f"tf has a cycle {' -> '.join(cycle)}: tf must be a tree; the transform "
+                    f"{last[0]} -> {last[1]} (the last of the cycle to appear) is not used"
+                )
+            else:
+                return notes
+
+    def series_used(self) -> dict[tuple[str, str], PoseSeries]:
+        """The dynamic edges' series built so far (those a lookup went through)."""
+        return dict(self._series)
 
     @property
     def frames(self) -> set[str]:

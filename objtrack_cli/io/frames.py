@@ -26,7 +26,7 @@ from objtrack_cli.core.types import Camera, Detection
 from objtrack_cli.errors import DecodeError, StreamError
 from objtrack_cli.io.bags import Bag
 from objtrack_cli.io.distortion import Undistortion, distortion_of, implausible
-from objtrack_cli.io.images import compressed_size, decode_color, decode_depth
+from objtrack_cli.io.images import compressed_size, decode_color, decode_depth, refuse_size
 from objtrack_cli.io.streams import (
     INFO_TYPE,
     POSE_TYPES,
@@ -37,12 +37,18 @@ from objtrack_cli.io.streams import (
     add_tf,
     distortion_model,
     intrinsics_of,
+    k_problem,
     msg_stamp,
     pose_of,
     read_tf,
     topic_namespace,
     usable_k,
 )
+
+# A depth camera may have another resolution than colour (and colour another than its
+# CameraInfo, a republish), but an image declaring more than this many times the pixels of
+# the stream's sizes is damaged or hostile: refused before it is decoded (io/images.py).
+MAX_PIXEL_RATIO = 4
 
 
 @dataclass
@@ -115,8 +121,28 @@ class Plan:
         )
 
 
+NO_HEADER = -1  # pass 1's stamp of a message too short to hold a header
+NEGATIVE_STAMP = -2  # and of one stamped before 1970 (a negative sec)
+
+
 def _int64(values) -> np.ndarray:
     return np.array(values, dtype=np.int64)
+
+
+def _series_notes(series: PoseSeries, source: str = "", repeated: bool = True) -> list[str]:
+    """What PoseSeries dropped or normalised, for the run's notes: of a pose topic (`source`
+    empty), or of one tf edge; `repeated`: count repeated stamps too (tf repeats its stamps
+    harmlessly, a pose topic should not)."""
+    notes = []
+    dropped = series.dropped if repeated else series.invalid
+    if dropped:
+        why = "NaN or infinite values, zero quaternion" + (" or repeated stamp" if repeated else "")
+        notes.append(f"{source}{dropped} pose samples dropped ({why})")
+    if series.renormalised:
+        notes.append(
+            f"{source}{series.renormalised} pose quaternions were not unit length: normalised"
+        )
+    return notes
 
 
 class _PoseBytes:
@@ -169,8 +195,9 @@ class FrameSource:
         images = {t for t, k in self.kinds.items() if k in ("color", "depth", "mono")}
         self.tf = TfTree()
         self._tf_notes: list[str] = []
-        # One stamp per message, in bag order (pass 2 counts messages the same way); -1 for a
-        # payload too short to hold a header, left out of the pairing.
+        # One stamp per message, in bag order (pass 2 counts messages the same way); NO_HEADER
+        # for a payload too short to hold a header, NEGATIVE_STAMP for a stamp before 1970,
+        # both left out of the pairing.
         self._stamps: dict[str, array] = {t: array("q") for t in images}
         # Each pose topic's messages as bytes in one buffer (streams are chosen after this
         # pass, and only the chosen topic is decoded: decoding every Odometry here cost 5 %
@@ -180,11 +207,18 @@ class FrameSource:
             topic = raw.topic
             if topic in images:
                 stamp = bag.header_stamp(topic, raw.data)
-                self._stamps[topic].append(-1 if stamp is None else (stamp or raw.log_ns))
+                self._stamps[topic].append(
+                    NO_HEADER
+                    if stamp is None
+                    else NEGATIVE_STAMP
+                    if stamp < 0
+                    else (stamp or raw.log_ns)
+                )
             elif topic in tf_topics:
                 add_tf(self.tf, bag, raw, self._tf_notes)
             else:
                 self._pose[topic].add(raw)
+        self._tf_notes.extend(self.tf.break_cycles())
 
     def _pose_samples(self, topic: str) -> tuple[list[int], list[tuple], list[tuple]]:
         """Stamps, translations and quaternions of one pose topic, in bag order."""
@@ -208,8 +242,13 @@ class FrameSource:
         too short for a header, or lost in a damaged MCAP chunk, is counted here)."""
         stamps = _int64(self._stamps[topic])
         ok = np.flatnonzero(stamps >= 0)
-        if len(ok) < len(stamps):
-            self.drops[f"{what} message too short to hold a header"] += len(stamps) - len(ok)
+        for code, why in (
+            (NO_HEADER, "message too short to hold a header"),
+            (NEGATIVE_STAMP, "header stamp before 1970 (negative)"),
+        ):
+            n = int((stamps == code).sum())
+            if n:
+                self.drops[f"{what} {why}"] += n
         lost = self.bag.damaged_messages(topic)
         if lost:
             self.drops[f"{what} message in a damaged MCAP chunk (CRC mismatch)"] += lost
@@ -223,8 +262,10 @@ class FrameSource:
         first_depth = self._first.get(s.depth)
         self.counts = {"rgb": len(rgb), "depth": len(dep)}
         if not len(rgb_ok) or not len(dep_ok):
+            what = "colour" if not len(rgb_ok) else "depth"
+            why = ", ".join(f"{n} {k}" for k, n in sorted(self.drops.items()) if k.startswith(what))
             raise StreamError(
-                f"{bag.path}: {'no colour' if not len(rgb_ok) else 'no depth'} messages to pair"
+                f"{bag.path}: no {what} messages to pair" + (f" ({why})" if why else "")
             )
         self._intrinsics()
         self._probe_size(self._first[s.rgb])
@@ -259,6 +300,8 @@ class FrameSource:
             dep[ok_depth[keep]][order],
             np.ascontiguousarray(T[keep][order]),
         )
+        for (parent, child), series in sorted(self.tf.series_used().items()):
+            s.notes.extend(_series_notes(series, f"tf {parent} -> {child}: ", repeated=False))
         # Pass 1's stamps and tf samples are not needed again: the plan holds the poses.
         self._stamps = {}
         self.tf = TfTree()
@@ -275,17 +318,10 @@ class FrameSource:
         series = PoseSeries.from_samples(st, ts, qs)
         if st and not len(series):
             raise StreamError(
-                f"{s.pose}: none of its {len(st)} poses is usable (NaN values or zero "
+                f"{s.pose}: none of its {len(st)} poses is usable (NaN or infinite values, zero "
                 "quaternions); pick another source with --pose-topic"
             )
-        if series.dropped:
-            s.notes.append(
-                f"{series.dropped} pose samples dropped (NaN, zero quaternion or repeated stamp)"
-            )
-        if series.renormalised:
-            s.notes.append(
-                f"{series.renormalised} pose quaternions were not unit length: normalised"
-            )
+        s.notes.extend(_series_notes(series))
         T_wb, code = series.at(stamps, gap, slack)
         T_bc = self._extrinsic(stamps, gap, slack)
         return T_wb @ T_bc, code
@@ -318,6 +354,7 @@ class FrameSource:
         o, s, bag = self.options, self.streams, self.bag
         self._size_checked = False
         self._distortion = None
+        self._info_size: tuple[int, int] | None = None
         if o.intrinsics is not None:
             fx, fy, cx, cy = o.intrinsics
             self.K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
@@ -325,6 +362,7 @@ class FrameSource:
             self.size = None
             return
         seen, undecodable, unusable = 0, 0, 0
+        why_unusable = ""
         for raw in bag.messages([s.camera_info]):
             seen += 1
             try:
@@ -334,11 +372,14 @@ class FrameSource:
                 undecodable += 1
                 last = err
                 continue
-            if not usable_k(K):
+            problem = k_problem(K)
+            if problem is not None:
                 unusable += 1
+                why_unusable = why_unusable or f"; the first: {problem}"
                 continue
             self.K, self.D = K, D
             self.size = (w, h) if w > 0 and h > 0 else None
+            self._info_size = self.size
             if self.size is None:
                 s.notes.append(
                     f"{s.camera_info} gives no image size ({w}x{h}): K taken for the images' size"
@@ -357,13 +398,13 @@ class FrameSource:
             raise StreamError(
                 f"{s.camera_info}: none of its {seen} CameraInfo messages has a usable K "
                 "(focal lengths of 1 to 1e6 pixels, a centre within 5 focal lengths, all "
-                f"finite); {flag}"
+                f"finite, a pinhole matrix{why_unusable}); {flag}"
             )
         skipped = undecodable + unusable
         if skipped:
             s.notes.append(
                 f"{skipped} CameraInfo messages before the first usable one skipped "
-                f"({undecodable} undecodable, {unusable} with an unusable K)"
+                f"({undecodable} undecodable, {unusable} with an unusable K{why_unusable})"
             )
 
     def _setup_distortion(self) -> None:
@@ -404,9 +445,17 @@ class FrameSource:
         first image leaves the check to the first frame that decodes."""
         try:
             size = self._colour_size(self.bag.decode(self.streams.rgb, first_rgb.data))
+            refuse_size(*size, self._pixel_limit(self._info_size), "colour image")
         except DecodeError:
             return
         self._fit_intrinsics(*size)
+
+    @staticmethod
+    def _pixel_limit(*sizes: tuple[int, int] | None) -> int | None:
+        """The most pixels an image may declare: MAX_PIXEL_RATIO times the largest of the
+        sizes known (None: none known, no bound)."""
+        known = [w * h for w, h in (s for s in sizes if s)]
+        return MAX_PIXEL_RATIO * max(known) if known else None
 
     def _colour_size(self, msg) -> tuple[int, int]:
         """(width, height) of a decoded colour message: from the message (raw Image), else
@@ -419,7 +468,8 @@ class FrameSource:
             got = compressed_size(memoryview(msg.data))  # no copy of the image
             if got is not None and got[0] > 0 and got[1] > 0:
                 return got
-        h, w = decode_color(bag.topics[topic].msgtype, msg).shape[:2]
+        limit = self._pixel_limit(self._info_size)
+        h, w = decode_color(bag.topics[topic].msgtype, msg, limit).shape[:2]
         return w, h
 
     def _depth_setup(self, first_depth) -> None:
@@ -518,6 +568,11 @@ class FrameSource:
                 return None
             size = None  # trust the camera info for now; a decode later counts the drop
         if size is not None:
+            try:
+                refuse_size(*size, self._pixel_limit(self._info_size), "colour image")
+            except DecodeError as err:  # a decompression bomb: dropped before its decode
+                self.drops[f"colour decode: {err}"] += 1
+                return None
             if not self._size_checked:
                 self._fit_intrinsics(*size)
             elif size != self.size:
@@ -535,8 +590,11 @@ class FrameSource:
             self.drops[f"depth decode: {err}"] += 1
             return None
 
+        limit = self._pixel_limit(self._info_size)
+
         def rgb():  # the message decoded once, for its size and for its pixels
-            return decode_color(rgb_type, msg if msg is not None else bag.decode(s.rgb, rgb_raw))
+            m = msg if msg is not None else bag.decode(s.rgb, rgb_raw)
+            return decode_color(rgb_type, m, limit)
 
         w, h = self.size
         depth_fn = self._depth_loader(depth_type, dmsg, w, h)
@@ -568,9 +626,10 @@ class FrameSource:
 
     def _depth_loader(self, depth_type: str, dmsg, w: int, h: int):
         undistort = self.undistortion
+        limit = self._pixel_limit((w, h), self._info_size)
 
         def load():
-            d = decode_depth(depth_type, dmsg)
+            d = decode_depth(depth_type, dmsg, limit)
             if self.register is not None:  # registration projects into the pinhole image
                 return self._registration(d.shape, (h, w))(d)
             if d.shape != (h, w):

@@ -148,6 +148,29 @@ def compressed_size(data: bytes | memoryview) -> tuple[int, int] | None:
     return None
 
 
+def refuse_size(w: int, h: int, max_pixels: int | None, what: str) -> None:
+    """DecodeError when an image declares more than `max_pixels` pixels (None: no bound)."""
+    if max_pixels is not None and w * h > max_pixels:
+        raise DecodeError(
+            f"{what} declares {w}x{h} pixels, far beyond this stream's images (limit "
+            f"{max_pixels} pixels): not decoded"
+        )
+
+
+def check_declared_size(data: bytes | memoryview, max_pixels: int | None, what: str) -> None:
+    """Refuse a PNG or JPEG whose header declares more than `max_pixels` pixels, before it is
+    decoded: a few hundred kilobytes of PNG can declare 20000x20000 16-bit pixels (a
+    decompression bomb of 800 MB per frame). The header is read here rather than relying on
+    OpenCV's own limit (OPENCV_IO_MAX_IMAGE_PIXELS, 2^30 pixels by default): that is one
+    number for the whole process, read at the first decode, while the bound has to follow
+    each stream's image size."""
+    if max_pixels is None:
+        return
+    got = compressed_size(data)
+    if got is not None:
+        refuse_size(*got, max_pixels, what)
+
+
 def _convert(img: np.ndarray, code: str) -> np.ndarray:
     """cv2.cvtColor, its refusals (an odd width for YUV 4:2:2) as DecodeError: the message's
     sizes, not objtrack, are wrong."""
@@ -162,15 +185,18 @@ def _convert(img: np.ndarray, code: str) -> np.ndarray:
         ) from err
 
 
-def decode_color(msgtype: str, msg) -> np.ndarray:
-    """HxWx3 uint8 BGR."""
+def decode_color(msgtype: str, msg, max_pixels: int | None = None) -> np.ndarray:
+    """HxWx3 uint8 BGR. A compressed image declaring more than `max_pixels` is refused
+    undecoded (see check_declared_size)."""
     if msgtype.endswith("/CompressedImage"):
         kind = image_kind(msgtype, msg)
         if kind.startswith("unsupported"):
             raise DecodeError(
                 f"unsupported image compression {msg.format!r}; objtrack reads jpeg and png"
             )
-        img = _imdecode(bytes(msg.data))
+        data = bytes(msg.data)
+        check_declared_size(data, max_pixels, f"{msg.format or 'compressed'} colour image")
+        img = _imdecode(data)
         if img is None:
             raise DecodeError(f"corrupt {msg.format or 'compressed'} image bytes")
         img = to_8bit(img)  # a 16-bit PNG, colour or grey
@@ -220,8 +246,13 @@ def _clean_metres(arr: np.ndarray) -> np.ndarray:
     return out
 
 
-def decode_depth(msgtype: str, msg) -> np.ndarray:
-    """HxW float32 metres, NaN where the sensor gave no reading."""
+def _channels(img: np.ndarray) -> int:
+    return img.shape[2] if img.ndim == 3 else 1
+
+
+def decode_depth(msgtype: str, msg, max_pixels: int | None = None) -> np.ndarray:
+    """HxW float32 metres, NaN where the sensor gave no reading. A compressed image declaring
+    more than `max_pixels` is refused undecoded (see check_declared_size)."""
     if msgtype.endswith("/CompressedImage"):
         fmt = msg.format.lower()
         data = bytes(msg.data)
@@ -234,11 +265,12 @@ def decode_depth(msgtype: str, msg) -> np.ndarray:
             if len(data) < 12:
                 raise DecodeError("compressedDepth message shorter than its 12-byte header")
             _fmt, quant_a, quant_b = struct.unpack_from("<iff", data, 0)
+            check_declared_size(memoryview(data)[12:], max_pixels, "compressedDepth PNG")
             img = _imdecode(data[12:])
             if img is None:
                 raise DecodeError("corrupt compressedDepth PNG bytes")
             if img.ndim != 2:
-                raise DecodeError(f"compressedDepth image with {img.shape[2]} channels")
+                raise DecodeError(f"compressedDepth image with {_channels(img)} channels")
             if fmt.startswith("32fc1"):
                 q = img.astype(np.float32)
                 with np.errstate(divide="ignore"):
@@ -246,12 +278,15 @@ def decode_depth(msgtype: str, msg) -> np.ndarray:
                 out[img == 0] = np.nan
                 return _clean_metres(out)
             return _mm_to_m(img)
+        check_declared_size(data, max_pixels, f"depth image {msg.format!r}")
         img = _imdecode(data)
         if img is None:
             raise DecodeError(f"corrupt {msg.format!r} depth bytes")
         if img.dtype != np.uint16 or img.ndim != 2:
+            n = _channels(img)
             raise DecodeError(
-                f"depth image {msg.format!r} decoded to {img.dtype} x{img.ndim}, expected 16-bit single channel"
+                f"depth image {msg.format!r} decoded to {img.dtype} with {n} channel"
+                f"{'s' if n > 1 else ''}, expected 16-bit single channel"
             )
         return _mm_to_m(img)
     enc = msg.encoding.lower()

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from objtrack_cli.core.poses import TfTree, make_transform
+from objtrack_cli.core.poses import TfTree, make_transform, valid_samples
 from objtrack_cli.errors import ConfigError, DecodeError, StreamError
 from objtrack_cli.io.bags import Bag
 from objtrack_cli.io.images import image_kind
@@ -140,10 +140,39 @@ def pose_of(msgtype: str, msg) -> tuple[str, str | None, tuple, tuple]:
     return parent, msg.child_frame_id.lstrip("/") or None, _vec(tr.translation), _quat(tr.rotation)
 
 
+def _note(notes: list[str] | None, note: str) -> None:
+    if notes is not None and note not in notes:
+        notes.append(note)
+
+
+def _static_sample(
+    parent: str, child: str, t: tuple, q: tuple, notes: list[str] | None
+) -> tuple | None:
+    """A static transform's quaternion as PoseSeries takes a dynamic one (core/poses.py
+    valid_samples): None (not used) for NaN or infinite values, normalised when it is not
+    unit length; said in `notes`. A zero quaternion is left to TfTree (the identity)."""
+    ok, norm = valid_samples(np.array([t]), np.array([q]))
+    if not ok[0] and not (np.isfinite([*t, *q]).all() and norm[0] <= 1e-6):
+        _note(
+            notes,
+            f"tf_static {parent} -> {child} has NaN, infinite or overflowing values: not used",
+        )
+        return None
+    if ok[0] and abs(norm[0] - 1) > 1e-3:
+        _note(
+            notes,
+            f"tf_static {parent} -> {child}: quaternion of norm {norm[0]:g}, not unit length: "
+            "normalised",
+        )
+        return tuple(float(v) for v in np.asarray(q) / norm[0])
+    return q
+
+
 def add_tf(tree: TfTree, bag: Bag, raw, notes: list[str] | None = None) -> None:
     """The transforms of one tf message into `tree`. A static transform given again with
     other values replaces the earlier one (tf_static is latched: the last one published
-    wins), said in `notes`; undecodable messages are skipped."""
+    wins), said in `notes`; undecodable messages are skipped. Bad dynamic samples are
+    dropped or normalised by PoseSeries (and noted by io/frames.py), bad static ones here."""
     try:
         msg = bag.decode(raw.topic, raw.data)
     except DecodeError:
@@ -152,6 +181,10 @@ def add_tf(tree: TfTree, bag: Bag, raw, notes: list[str] | None = None) -> None:
     for tr in msg.transforms:
         t, q = _vec(tr.transform.translation), _quat(tr.transform.rotation)
         parent, child = tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/")
+        if is_static:
+            q = _static_sample(parent, child, t, q, notes)
+            if q is None:
+                continue
         if is_static and notes is not None and (parent, child) in tree.static:
             before = tree.static[(parent, child)]
             if not np.allclose(before, make_transform(t, q), atol=1e-6):
@@ -181,6 +214,7 @@ def read_tf(bag: Bag) -> TfTree:
     tree = TfTree()
     for raw in bag.messages(bag.topics_of(TF_TYPE)):
         add_tf(tree, bag, raw)
+    tree.break_cycles()
     return tree
 
 
@@ -201,15 +235,38 @@ MAX_FOCAL_PX = 1e6  # a 1 degree view of a 17k-pixel image: beyond, a damaged or
 MAX_CENTRE_OFF = 5.0
 
 
-def usable_k(K: np.ndarray) -> bool:
-    """A K objtrack can project with: finite focal lengths of a pixel to MAX_FOCAL_PX, and a
-    centre within MAX_CENTRE_OFF focal lengths (what --intrinsics is held to as well)."""
+# objtrack projects with fx, fy, cx, cy alone: a skew beyond this share of fx (cameras have
+# none) means the matrix is not a camera's K (a transposed or garbled one).
+MAX_SKEW = 0.1
+PINHOLE_TOL = 1e-6  # on K's lower triangle (0 0 in a pinhole matrix) and K[2, 2] (1)
+
+
+def k_problem(K: np.ndarray) -> str | None:
+    """Why objtrack cannot project with K (None: it can): it needs all values finite, focal
+    lengths of a pixel to MAX_FOCAL_PX, a centre within MAX_CENTRE_OFF focal lengths (what
+    --intrinsics is held to as well), and a pinhole matrix: bottom row 0 0 1 (a transposed
+    K has cx cy 1 there), nothing below the diagonal and a skew under MAX_SKEW fx."""
     if not np.isfinite(K).all():
-        return False
+        return "not all finite"
     fx, fy = K[0, 0], K[1, 1]
     if not (MIN_FOCAL_PX <= fx <= MAX_FOCAL_PX and MIN_FOCAL_PX <= fy <= MAX_FOCAL_PX):
-        return False
-    return bool(abs(K[0, 2]) / fx <= MAX_CENTRE_OFF and abs(K[1, 2]) / fy <= MAX_CENTRE_OFF)
+        return f"focal lengths {fx:g}, {fy:g} outside 1 to 1e6 pixels"
+    if not (abs(K[0, 2]) / fx <= MAX_CENTRE_OFF and abs(K[1, 2]) / fy <= MAX_CENTRE_OFF):
+        return f"centre {K[0, 2]:g}, {K[1, 2]:g} over {MAX_CENTRE_OFF:g} focal lengths off"
+    below = (K[1, 0], K[2, 0], K[2, 1], K[2, 2] - 1)
+    if max(abs(v) for v in below) > PINHOLE_TOL:
+        return (
+            f"not a pinhole matrix (bottom row {K[2, 0]:g} {K[2, 1]:g} {K[2, 2]:g}, K[1][0] "
+            f"{K[1, 0]:g}; transposed?)"
+        )
+    if abs(K[0, 1]) > MAX_SKEW * fx:
+        return f"skew {K[0, 1]:g} over {MAX_SKEW:g} fx"
+    return None
+
+
+def usable_k(K: np.ndarray) -> bool:
+    """A K objtrack can project with (see k_problem)."""
+    return k_problem(K) is None
 
 
 class StreamChooser:
@@ -262,6 +319,15 @@ class StreamChooser:
                 raise StreamError(f"{topic}: {k.split(':', 1)[1]} is not a supported encoding")
             if k == "empty":
                 raise StreamError(f"{flag} {topic}: the topic has no messages")
+            # Colour reads grey images too, depth reads grey PNGs (and says what they hold);
+            # a colour topic as depth, or a depth topic as colour, cannot be read at all.
+            wrong = {"color": "depth", "depth": "color"}[kind]
+            if k == wrong:
+                name = {"color": "colour", "depth": "depth"}[k]
+                raise StreamError(
+                    f"{flag} {topic}: a {name} image topic ({self._encoding(topic)}), not {what}; "
+                    f"pass the {what} image topic"
+                )
             return topic, f"given by {flag}"
         cands = sorted(t for t, k in self.kinds.items() if k == kind)
         if not cands:
@@ -281,6 +347,11 @@ class StreamChooser:
             cands
         ) == 1 else f"preferred among {', '.join(cands)}"
 
+    def _encoding(self, topic: str) -> str:
+        """The encoding or format of a topic's first decoded message, for messages."""
+        msg = self.bag.decode(topic, self.first[topic].data)
+        return str(getattr(msg, "encoding", None) or getattr(msg, "format", "") or "?")
+
     def _choose(self) -> StreamMap:
         o, bag = self.options, self.bag
         why: dict[str, str] = {}
@@ -291,6 +362,11 @@ class StreamChooser:
         depth, why["depth"] = self._pick(
             "depth", "--depth-topic", o.depth_topic, "depth", ("aligned", "registered", "depth")
         )
+        if rgb == depth:  # a mono topic given as both: pass 2 could never pair them
+            raise StreamError(
+                f"{rgb} is both the colour and the depth topic; pass --rgb-topic and "
+                "--depth-topic with two different topics"
+            )
 
         first_rgb = bag.decode(rgb, self.first[rgb].data)
         camera_frame = first_rgb.header.frame_id.lstrip("/")
