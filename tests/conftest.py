@@ -37,6 +37,25 @@ PICODET = MODELS / "picodet_s_320" / "picodet_s_320_coco.onnx"
 TUM_K = np.array([[535.4, 0, 320.1], [0, 539.2, 247.6], [0, 0, 1.0]])
 
 
+def run_checked(bag, out, *extra, code=0):
+    """`objtrack run BAG -o OUT -q --no-plot EXTRA`: the exit `code` and no traceback; a failure
+    leaves no OUT and says so in one line; a success gives its run.json."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from objtrack_cli.cli import app
+
+    args = ["run", str(bag), "-o", str(out), "-q", "--no-plot", *map(str, extra)]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == code, res.output
+    assert "Traceback" not in res.output
+    if code:
+        assert not out.exists() and res.output.strip().count("\n") == 0, res.output
+        return None
+    return json.loads((out / "run.json").read_text())
+
+
 def fails(args, code: int, *words: str, out: Path | None = None):
     """Run the CLI expecting exit `code`, the given words, no traceback and no `out` left."""
     from typer.testing import CliRunner

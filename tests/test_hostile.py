@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 import pytest
 from conftest import ROOT, YOLOX, fails, need, objtrack_command
+from conftest import run_checked as run
 from typer.testing import CliRunner
 
 from objtrack_cli.cli import app
@@ -78,16 +79,6 @@ def rgbd_bag(
             if extra:
                 extra(w, i, t)
     return path
-
-
-def run(bag, out, *extra, code=0):
-    res = runner.invoke(app, ["run", str(bag), "-o", str(out), "-q", "--no-plot", *map(str, extra)])
-    assert res.exit_code == code, res.output
-    assert "Traceback" not in res.output
-    if code:
-        assert not out.exists() and res.output.strip().count("\n") == 0, res.output
-        return None
-    return json.loads((out / "run.json").read_text())
 
 
 def a_map(tmp_path: Path) -> Path:

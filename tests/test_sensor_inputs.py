@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import pytest
 from conftest import fails, objtrack_command
+from conftest import run_checked as run
 from typer.testing import CliRunner
 
 from objtrack_cli.cli import app
@@ -68,16 +69,6 @@ def sensor_bag(
                 w.write("/odom", t, odom(w, i, t) if odom else w.odometry(t, "odom", "cam", *pose))
             w.write("/dets", t, w.detections(t, "cam", [(20, 14, 44, 34, 56, 0.8)]))
     return path
-
-
-def run(bag, out, *extra, code=0):
-    res = runner.invoke(app, ["run", str(bag), "-o", str(out), "-q", "--no-plot", *map(str, extra)])
-    assert res.exit_code == code, res.output
-    assert "Traceback" not in res.output
-    if code:
-        assert not out.exists() and res.output.strip().count("\n") == 0, res.output
-        return None
-    return json.loads((out / "run.json").read_text())
 
 
 def notes_of(r: dict) -> str:
