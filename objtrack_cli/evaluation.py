@@ -126,7 +126,7 @@ def _flag(o: dict, key: str, what: str) -> bool:
     value = o.get(key)
     if value is None or isinstance(value, bool):
         return bool(value)
-    if _whole(value) and value in (0, 1):
+    if (_whole(value) or isinstance(value, float)) and value in (0, 1):  # 1.0: pandas, numpy
         return value == 1
     if isinstance(value, str) and value.strip().lower() in _YES | _NO:
         return value.strip().lower() in _YES

@@ -27,9 +27,10 @@ from objtrack_cli.core.objmap import ObjectMap, lift_detections
 from objtrack_cli.core.params import MapParams, parse_up
 from objtrack_cli.core.types import Detection
 from objtrack_cli.core.up import Up, estimate_up, surface_normals
-from objtrack_cli.errors import DetectorError
+from objtrack_cli.errors import BagError, DetectorError
 from objtrack_cli.io.bags import Bag
 from objtrack_cli.io.frames import Frame, FrameSource
+from objtrack_cli.io.inputs import check_input
 from objtrack_cli.io.labels import COCO80, read_labels
 from objtrack_cli.io.outdir import atomic_output
 from objtrack_cli.io.recorded import RecordedDetections, detection_topics, from_jsonl, from_topic
@@ -393,6 +394,8 @@ def run_bag(
     from a URL and an output uploaded after (remote.py)."""
     started = time.perf_counter()
     timing: Counter = Counter()
+    # before the digest's thread opens it: a named pipe would block that thread for ever
+    check_input(bag_path, "", BagError, folders=True)
     digest = in_background(file_digest, Path(bag_path))
     plotter = MapPlotter() if outputs.plot else None  # imports matplotlib meanwhile
     try:

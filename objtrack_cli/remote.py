@@ -46,14 +46,17 @@ def plain(given):
     from urllib.parse import unquote, urlsplit
 
     parts = urlsplit(given)
-    if parts.netloc not in ("", "localhost"):
+    if parts.netloc.lower() not in ("", "localhost"):
         raise ConfigError(
             f"{given}: a file:// URL of another host ({parts.netloc}); "
             "name the file as this machine sees it"
         )
+    if parts.query or parts.fragment or "?" in given or "#" in given:
+        # a file path may hold '?' or '#', a URL may not: which was meant cannot be known
+        raise ConfigError(f"{given}: a file:// URL with '?' or '#'; give the path itself")
     path = unquote(parts.path)
-    if not path:
-        raise ConfigError(f"{given}: a file:// URL without a path")
+    if not path or "\0" in path:
+        raise ConfigError(f"{given}: a file:// URL without a usable path")
     return path
 
 
@@ -183,9 +186,16 @@ def local_output(
 
 
 def _url_key(url: str) -> str:
-    """A URL compared as a place: scheme lower-cased, no trailing slash."""
-    scheme, rest = url.split("://", 1)
-    return f"{scheme.lower()}://{rest.rstrip('/')}"
+    """A URL as a place: fsspec's first name for its protocol (gs:// and gcs:// are one file
+    system, s3:// and s3a:// another) and its path normalised (no `.`, `//` or trailing /)."""
+    import posixpath
+
+    try:
+        fs, path = filesystem(url)
+        protocol = fs.protocol if isinstance(fs.protocol, str) else fs.protocol[0]
+    except ConfigError:  # no fsspec: compared as written
+        protocol, path = url.split("://", 1)
+    return f"{protocol.lower()}://{posixpath.normpath('/' + path.strip('/'))}"
 
 
 def _check_remote_inputs(target: str, inputs) -> None:

@@ -51,6 +51,8 @@ def _cup(**kw) -> dict:
         ("True", True),
         ("1", True),
         (None, False),
+        (0.0, False),  # as pandas and numpy write a 0/1 column
+        (1.0, True),
     ],
 )
 def test_difficult_spellings(tmp_path, value, difficult):
@@ -61,7 +63,7 @@ def test_difficult_spellings(tmp_path, value, difficult):
     assert m["matched_difficult"] == (1 if difficult else 0)
 
 
-@pytest.mark.parametrize("value", ["maybe", "", 2, -1, 0.5, 1.0, [], {"a": 1}])
+@pytest.mark.parametrize("value", ["maybe", "", 2, -1, 0.5, 2.0, [], {"a": 1}])
 def test_unreadable_difficult_is_one_line(tmp_path, value):
     (tmp_path / "objects.json").write_text(json.dumps(MAP))
     (tmp_path / "gt.json").write_text(json.dumps({"objects": [_cup(difficult=value)]}))

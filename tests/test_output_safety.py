@@ -318,6 +318,7 @@ def test_loops_pipes_and_long_names_are_one_line_errors(tmp_path, monkeypatch):
         (("info", "pipe.mcap"), 3, "named pipe"),
         (("run", SAMPLE, "--detections", "pipe.jsonl", "-o", "x"), 5, "named pipe"),
         (("detect", SAMPLE, "-m", "pipe.jsonl", "-o", "d.jsonl"), 5, "named pipe"),
+        (("run", SAMPLE, "--labels", "pipe.jsonl", "-o", "x"), 2, "named pipe"),
         (("run", SAMPLE, "-o", long), 6, "too long"),
     ]
     for args, code, words in cases:
@@ -330,3 +331,65 @@ def test_loops_pipes_and_long_names_are_one_line_errors(tmp_path, monkeypatch):
         )
         assert res.returncode == code, (args, res.stderr)
         assert words in res.stderr and "internal error" not in res.stderr, (args, res.stderr)
+
+
+# ---------------------------------------------------------------- found by this round's review
+def test_a_tilde_the_shell_left_is_the_home_folder_and_protected_as_such(tmp_path, monkeypatch):
+    home = tmp_path / "home"
+    (home / "precious").mkdir(parents=True)
+    (home / "precious" / "file.txt").write_text("keep")
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.chdir(tmp_path)
+    fails(["run", SAMPLE, "--out=~/precious", "-q", "--no-plot"], 6, "--force")
+    assert (home / "precious" / "file.txt").read_text() == "keep"
+    assert _run("run", SAMPLE, "--out=~/results", "-q", "--no-plot").exit_code == 0
+    assert (home / "results" / "objects.json").is_file()
+
+
+def test_dot_dot_after_a_link_is_where_the_system_says(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "elsewhere" / "dir").mkdir(parents=True)
+    (tmp_path / "keepme").mkdir()
+    (tmp_path / "keepme" / "f").write_text("mine")
+    os.symlink("elsewhere/dir", "link")
+    assert _run("run", SAMPLE, "-o", "link/../keepme", "-q", "--no-plot").exit_code == 0
+    assert (tmp_path / "keepme" / "f").read_text() == "mine"  # not this one ...
+    assert (tmp_path / "elsewhere" / "keepme" / "objects.json").is_file()  # ... but that one
+
+
+def test_an_output_named_like_a_pattern_cleans_only_its_own_leftovers(tmp_path):
+    (tmp_path / ".thesis.old-draft").write_text("mine")
+    (tmp_path / ".photos.partial-2019").mkdir()
+    assert clean_stale(tmp_path, "*") == []
+    assert (tmp_path / ".thesis.old-draft").exists() and (
+        tmp_path / ".photos.partial-2019"
+    ).exists()
+
+
+def test_an_empty_output_folder_keeps_its_mode(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "shared").mkdir(mode=0o2775)
+    os.chmod(tmp_path / "shared", 0o2775)
+    assert _run("run", SAMPLE, "-o", "shared", "-q", "--no-plot").exit_code == 0
+    assert (tmp_path / "shared" / "objects.json").is_file() and (
+        tmp_path / "shared" / MARKER
+    ).is_file()
+    assert os.stat(tmp_path / "shared").st_mode & 0o7777 == 0o2775
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs named pipes")
+def test_run_on_a_named_pipe_ends(tmp_path):
+    os.mkfifo(tmp_path / "pp")
+    res = subprocess.run(
+        [sys.executable, "-m", "objtrack_cli", "run", "pp", "-o", "o"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 3 and "named pipe" in res.stderr, res.stderr
+
+
+@pytest.mark.parametrize("url", ["file:///tmp/x?v2", "file:///tmp/x#a", "file:///tmp/o%00x"])
+def test_file_urls_that_name_no_clear_path_are_refused(tmp_path, url):
+    fails(["run", SAMPLE, "-o", url, "-q"], 2, "file://")

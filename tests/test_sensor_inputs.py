@@ -106,7 +106,7 @@ def jpeg_declaring(w: int, h: int) -> np.ndarray:
 
 
 def test_a_depth_png_declaring_a_huge_size_is_dropped_undecoded(tmp_path):
-    bomb = png_bomb(3000)
+    bomb = png_bomb(6000)  # 36 M pixels: past the 2^25 floor of the bound
 
     def depth(w, i, t):
         if i < 3:
@@ -119,12 +119,13 @@ def test_a_depth_png_declaring_a_huge_size_is_dropped_undecoded(tmp_path):
     r = run(bag, tmp_path / "o")
     assert r["summary"]["frames"] == 3
     (key,) = [k for k in r["sync"]["dropped"] if "declares" in k]
-    assert "3000x3000" in key and key.startswith("depth decode") and r["sync"]["dropped"][key] == 3
+    assert "6000x6000" in key and key.startswith("depth decode") and r["sync"]["dropped"][key] == 3
 
 
-@pytest.mark.parametrize("side", [(32, 24), (128, 96)])
+@pytest.mark.parametrize("side", [(32, 24), (128, 96), (320, 240)])
 def test_a_depth_camera_of_another_resolution_still_decodes(tmp_path, side):
-    """Depth at half and at twice the colour's sides (4x its pixels: the bound) is read."""
+    """Depth at half, twice and five times the colour's sides is read (a RealSense's depth
+    at 1280x720 beside colour at 424x240 has 9x its pixels)."""
 
     def depth(w, i, t):
         d = np.full(side[::-1], 1500, np.uint16)
@@ -135,9 +136,9 @@ def test_a_depth_camera_of_another_resolution_still_decodes(tmp_path, side):
 
 
 def test_a_jpeg_declaring_a_huge_size_is_dropped_and_does_not_scale_k(tmp_path):
-    """6400x4800 has the CameraInfo's aspect ratio: before, K was scaled 100 times and every
-    frame decoded into 90 MB (the hunt: 20000x20000 PNGs, gigabytes)."""
-    bomb = jpeg_declaring(6400, 4800)
+    """8000x6000 has the CameraInfo's aspect ratio: before, K was scaled 125 times and every
+    frame decoded into 144 MB (the hunt: 20000x20000 PNGs, gigabytes)."""
+    bomb = jpeg_declaring(8000, 6000)
 
     def image(w, i, t):
         return w.T[COMPRESSED](
@@ -148,11 +149,11 @@ def test_a_jpeg_declaring_a_huge_size_is_dropped_and_does_not_scale_k(tmp_path):
     r = run(bag, tmp_path / "o")
     assert r["summary"]["frames"] == 0 and r["sync"]["intrinsics"]["fx"] == 50.0
     (key,) = r["sync"]["dropped"]
-    assert key.startswith("colour decode") and "declares 6400x4800 pixels" in key
+    assert key.startswith("colour decode") and "declares 8000x6000 pixels" in key
 
 
 def test_one_jpeg_bomb_among_good_frames_drops_only_itself(tmp_path):
-    bomb = jpeg_declaring(6400, 4800)
+    bomb = jpeg_declaring(8000, 6000)
 
     def image(w, i, t):
         if i == 0:

@@ -106,7 +106,8 @@ def _print_plain_topics(topics: list[dict]) -> None:
     lines = ["topic\ttype\tcount\tHz\tnote"]
     for t in topics:
         note = t["note"] or ("" if t["decodable"] else "not decoded")
-        cells = (t["topic"], t["type"], t["count"], t["rate_hz"] or "", note)
+        kind = ", ".join(t.get("types") or [t["type"]])  # a topic recorded with several types
+        cells = (t["topic"], kind, t["count"], t["rate_hz"] or "", note)
         lines.append(
             "\t".join(visible(str(c)).replace("\t", "\\t").replace("\n", "\\n") for c in cells)
         )

@@ -48,7 +48,12 @@ from objtrack_cli.io.streams import (
 # A depth camera may have another resolution than colour (and colour another than its
 # CameraInfo, a republish), but an image declaring more than this many times the pixels of
 # the stream's sizes is damaged or hostile: refused before it is decoded (io/images.py).
-MAX_PIXEL_RATIO = 4
+MAX_PIXEL_RATIO = 16
+# ... and never below this many pixels (8192 x 4096; 64 MiB of 16-bit depth): a depth camera
+# may have several times the colour camera's pixels (a RealSense at 1280x720 beside colour at
+# 424x240 is 9x) and a CameraInfo may be of a smaller size than its images, while a bomb
+# declares hundreds of millions (20000 x 20000).
+MIN_PIXEL_LIMIT = 1 << 25
 
 
 @dataclass
@@ -453,9 +458,9 @@ class FrameSource:
     @staticmethod
     def _pixel_limit(*sizes: tuple[int, int] | None) -> int | None:
         """The most pixels an image may declare: MAX_PIXEL_RATIO times the largest of the
-        sizes known (None: none known, no bound)."""
+        sizes known, at least MIN_PIXEL_LIMIT (None: none known, no bound)."""
         known = [w * h for w, h in (s for s in sizes if s)]
-        return MAX_PIXEL_RATIO * max(known) if known else None
+        return max(MAX_PIXEL_RATIO * max(known), MIN_PIXEL_LIMIT) if known else None
 
     def _colour_size(self, msg) -> tuple[int, int]:
         """(width, height) of a decoded colour message: from the message (raw Image), else

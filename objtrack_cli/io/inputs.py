@@ -4,7 +4,7 @@ Opening a named pipe blocks until something writes to it, a device never ends, a
 detections file is read more than once (seeks); a symbolic link loop or an over-long name
 makes every later call fail with a different message. So each input is looked at once with
 os.stat and refused with one line saying what it is. Pipes stay allowed where a file is read
-whole, once (`--config <(...)`, `--labels`, ground truth), as shells hand them over.
+whole, once (`--config <(...)`, ground truth), as shells hand them over.
 """
 
 from __future__ import annotations

@@ -34,10 +34,12 @@ def coco91() -> list[str]:
 MAX_CLASS_ID = 1 << 20  # an {id: name} mapping beyond this is a damaged file, not a model
 
 
-def not_a_device(p: Path, what: str, error: type[ObjtrackError] = ConfigError) -> None:
+def not_a_device(
+    p: Path, what: str, error: type[ObjtrackError] = ConfigError, pipes: bool = True
+) -> None:
     """Refuse a device (/dev/zero, a disk), a folder or a socket where a file is read whole:
-    io/inputs.check_input. Pipes (`--config <(...)`) are fine."""
-    check_input(p, what, error, pipes=True)
+    io/inputs.check_input. Pipes (`--config <(...)`) are fine unless `pipes` is False."""
+    check_input(p, what, error, pipes=pipes)
 
 
 def read_text(p: Path, what: str) -> str:
@@ -58,6 +60,8 @@ def read_text(p: Path, what: str) -> str:
 def read_labels(path: str | Path) -> list[str]:
     """One name per line, or a JSON list, or a JSON {id: name} object."""
     p = Path(path)
+    # a regular file: the detector and the run each read the labels (a pipe gives its text once)
+    not_a_device(p, "--labels", pipes=False)
     text = read_text(p, "--labels")
     text_s = text.strip()
     if text_s.startswith(("[", "{")):

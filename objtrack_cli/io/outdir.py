@@ -9,8 +9,9 @@ Every command that writes (run, detect, compare, simulate) goes through `atomic_
   as its own: a detections JSONL, a simulated bag, a ground-truth sidecar). An empty folder
   holds nothing to lose and is taken as it is;
 - the check is made again just before the results move in: whatever appeared at the output
-  while the command ran (another program, another run) is kept, and the results are left
-  beside it under a name the error gives;
+  while the command ran that the command may not replace (anything without `--force`; with
+  it, anything but the same command's output) is kept, and the results are left beside it
+  under a name the error gives;
 - never, with or without `--force`, an input of the command, a folder that holds an input,
   a folder inside an input bag, the current folder or one above it, the home folder or `/`;
 - temporaries left by a killed run (SIGKILL, power loss) of the same output are removed by
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import glob
 import json
 import os
 import shutil
@@ -41,7 +43,9 @@ def _resolved(p: Path) -> Path:
     resolved (a symbolic link loop, a name too long): Python 3.11 raises RuntimeError for a
     loop, made an OSError here so that callers handle one kind."""
     try:
-        return Path(os.path.abspath(Path(p).expanduser())).resolve()
+        # absolute() then resolve(), not os.path.abspath: abspath folds `link/..` as text,
+        # where the system follows the link first (a different folder, the one to protect)
+        return Path(p).expanduser().absolute().resolve()
     except RuntimeError as err:  # "Symlink loop from ..."
         raise OSError(errno.ELOOP, "a symbolic link loop", str(p)) from err
 
@@ -138,7 +142,8 @@ def clean_stale(parent: Path, name: str) -> list[Path]:
     """Remove the temporaries of `name` that a killed objtrack on this host left in `parent`."""
     removed = []
     for kind in ("partial", "old"):
-        for p in parent.glob(f".{name}.{kind}-*"):
+        # the name escaped: an output named `*` must not match someone's `.thesis.old-draft`
+        for p in parent.glob(f".{glob.escape(name)}.{kind}-*"):
             rest = p.name[len(f".{name}.{kind}-") :]
             host, _, tail = rest.partition(".")
             pid_text = tail.split(".", 1)[0]
@@ -227,7 +232,7 @@ def atomic_output(
     """Yield a temporary path beside `out` (a folder for kind "dir", a file path for "file");
     on success it replaces `out`, on any failure it is removed and `out` is untouched.
     `--force` replaces a folder holding objtrack's marker, or a file `owned` recognises."""
-    out = Path(out)
+    out = Path(out).expanduser()  # as check_target sees it: `--output=~/x` (no shell expansion)
     target = check_target(out, inputs)
     command = (marker or {}).get("command")
     _check_replace(out, force, kind, owned, command)
@@ -272,10 +277,13 @@ def _kept_aside(work: Path, out: Path, parent: Path, name: str, err: Exception) 
             os.rename(work, kept)
         except OSError:
             break
-        cause = str(err) if isinstance(err, OutputError) else (err.strerror or str(err))
+        if isinstance(err, OutputError):
+            return OutputError(
+                f"{out} appeared while objtrack was writing and was left as it is; the "
+                f"results are in {kept} ({err})"
+            )
         return OutputError(
-            f"{out} appeared while objtrack was writing and was left as it is; the results "
-            f"are in {kept} ({cause})"
+            f"cannot move the results into {out} ({err.strerror or err}); they are in {kept}"
         )
     return err if isinstance(err, OutputError) else _unusable(out, err)
 
@@ -294,7 +302,15 @@ def _while_writing(err: OSError, tmp: Path, target: Path) -> bool:
 
 
 def _replace(work: Path, target: Path, parent: Path, name: str) -> None:
-    """Put `work` where `target` is; the old target goes only after the new one is in place."""
+    """Put `work` where `target` is; the old target goes only after the new one is in place.
+    An empty folder at `target` (one the user made for the results, maybe a mount point) is
+    kept, with its owner and mode, and the results move into it, the marker last."""
+    if work.is_dir() and _empty_folder(target):
+        entries = sorted(work.iterdir(), key=lambda e: e.name == MARKER)
+        for entry in entries:
+            os.rename(entry, target / entry.name)
+        work.rmdir()
+        return
     old = None
     if target.exists():
         old = Path(tempfile.mkdtemp(prefix=_temp_prefix(name, "old"), dir=parent)) / name
