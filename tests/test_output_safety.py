@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 
 from objtrack_cli.cli import app
 from objtrack_cli.errors import OutputError
-from objtrack_cli.io.outdir import MARKER, atomic_output, clean_stale
+from objtrack_cli.io.outdir import MARKER, atomic_output, check_replace, clean_stale
 
 SAMPLE = ROOT / "sample_data" / "room_loop"
 
@@ -393,3 +393,19 @@ def test_run_on_a_named_pipe_ends(tmp_path):
 @pytest.mark.parametrize("url", ["file:///tmp/x?v2", "file:///tmp/x#a", "file:///tmp/o%00x"])
 def test_file_urls_that_name_no_clear_path_are_refused(tmp_path, url):
     fails(["run", SAMPLE, "-o", url, "-q"], 2, "file://")
+
+
+def test_a_bag_moves_in_only_with_its_ground_truth(tmp_path):
+    """simulate checks the sidecar again with the bag: a sidecar someone wrote meanwhile
+    keeps both out (the bag is left aside), never a new bag beside an old ground truth."""
+    out = tmp_path / "bag"
+    sidecar = tmp_path / "bag.gt.json"
+
+    def gt_check():
+        sidecar.write_text("someone's notes")  # appears while the bag was rendered
+        check_replace(sidecar, False, "file")
+
+    with pytest.raises(OutputError), atomic_output(out, False, together=gt_check) as tmp:
+        (tmp / "bag.mcap").write_bytes(b"new")
+    assert not out.exists() and (tmp_path / "bag.kept-1" / "bag.mcap").read_bytes() == b"new"
+    assert sidecar.read_text() == "someone's notes"

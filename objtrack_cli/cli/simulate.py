@@ -151,7 +151,7 @@ def simulate(
     The bag and OUT.gt.json appear only when the whole sequence is written.
     """
     from objtrack_cli import __version__
-    from objtrack_cli.io.outdir import atomic_output
+    from objtrack_cli.io.outdir import atomic_output, check_replace
     from objtrack_cli.sim.detector import SimDetectorParams
     from objtrack_cli.sim.simulate import SimOptions, gt_path_for
     from objtrack_cli.sim.simulate import simulate as run_sim
@@ -197,7 +197,16 @@ def simulate(
     with (
         atomic_output(gt_path, force, inputs, kind="file", owned=_simulated_gt) as gt_tmp,
         atomic_output(
-            out, force, inputs, kind=kind, marker=marker, owned=_simulated_ros1
+            out,
+            force,
+            inputs,
+            kind=kind,
+            marker=marker,
+            owned=_simulated_ros1,
+            # the bag moves in first: only if its ground truth will follow it
+            together=lambda: check_replace(
+                Path(gt_path).expanduser(), force, "file", _simulated_gt
+            ),
         ) as bag_tmp,
         ProgressBar(quiet, "render") as tick,
     ):

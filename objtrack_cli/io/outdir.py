@@ -178,7 +178,7 @@ def check_owned(read: BinaryIO, owned: Owned | None, shown: str) -> None:
         )
 
 
-def _check_replace(
+def check_replace(
     out: Path, force: bool, kind: str, owned: Owned | None = None, command: str | None = None
 ) -> None:
     """Refuse to replace `out` unless `force` and objtrack's `command` wrote it (see the
@@ -228,14 +228,17 @@ def atomic_output(
     kind: str = "dir",
     marker: dict | None = None,
     owned: Owned | None = None,
+    together: Callable[[], None] | None = None,
 ) -> Iterator[Path]:
     """Yield a temporary path beside `out` (a folder for kind "dir", a file path for "file");
     on success it replaces `out`, on any failure it is removed and `out` is untouched.
-    `--force` replaces a folder holding objtrack's marker, or a file `owned` recognises."""
+    `--force` replaces a folder holding objtrack's marker, or a file `owned` recognises.
+    `together`: the check of an output that belongs with this one (a bag's ground truth),
+    made again with this one's, so that neither moves in when the other may not."""
     out = Path(out).expanduser()  # as check_target sees it: `--output=~/x` (no shell expansion)
     target = check_target(out, inputs)
     command = (marker or {}).get("command")
-    _check_replace(out, force, kind, owned, command)
+    check_replace(out, force, kind, owned, command)
     parent, name = target.parent, target.name
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -250,7 +253,9 @@ def atomic_output(
             (tmp / MARKER).write_text(json.dumps(marker or {"written_by": "objtrack"}) + "\n")
             tmp.chmod(0o755)  # mkdtemp makes it private; results are ordinary files
         try:  # again: something may have appeared there while the command ran
-            _check_replace(out, force, kind, owned, command)
+            check_replace(out, force, kind, owned, command)
+            if together is not None:
+                together()
             _replace(work, target, parent, name)
         except (OutputError, OSError) as err:
             raise _kept_aside(work, out, parent, name, err) from err
