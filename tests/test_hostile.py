@@ -338,7 +338,7 @@ def test_brackets_and_control_characters_print_as_written(tmp_path):
         w = Writer(f)
         w.start()
         sid = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
-        cid = w.register_channel("/a[/]b[red]\x1b[31mc", "cdr", sid)
+        cid = w.register_channel("/a[/]b[red]\x1b[31mc\u202ed", "cdr", sid)
         w.add_message(
             cid,
             log_time=1,
@@ -347,7 +347,8 @@ def test_brackets_and_control_characters_print_as_written(tmp_path):
         )
         w.finish()
     res = runner.invoke(app, ["info", str(odd)], env={"COLUMNS": "200"})
-    assert "/a[/]b[red]\\x1b[31mc" in res.output and "\x1b" not in res.output, res.output
+    assert "/a[/]b[red]\\x1b[31mc\\u202ed" in res.output, res.output
+    assert "\x1b" not in res.output and "\u202e" not in res.output  # a right-to-left override
     # eval and compare tables: class names and bag names with brackets.
     gt = tmp_path / "gt.json"
     gt.write_text(

@@ -10,12 +10,20 @@ from __future__ import annotations
 
 import re
 
-_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f]")
+# C0 controls and DEL, C1 controls, and the bidirectional overrides and isolates (U+202E
+# turns the rest of a line around: a class name could make a summary read backwards)
+_CONTROL = re.compile("[\x00-\x08\x0b-\x1f\x7f-\x9f\u200e\u200f\u202a-\u202e\u2066-\u2069]")
 
 
 def visible(text: str) -> str:
-    """Control characters (ESC, BEL, ...) as `\\x1b`, so that they print instead of acting."""
-    return _CONTROL.sub(lambda m: f"\\x{ord(m.group()):02x}", text)
+    """Control characters (ESC, BEL, a right-to-left override, ...) as `\\x1b` or
+    `\\u202e`, so that they print instead of acting."""
+    return _CONTROL.sub(_shown, text)
+
+
+def _shown(m: re.Match) -> str:
+    c = ord(m.group())
+    return f"\\x{c:02x}" if c < 0x100 else f"\\u{c:04x}"
 
 
 def esc(value) -> str:
