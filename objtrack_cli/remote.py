@@ -21,9 +21,15 @@ from collections.abc import Iterator
 from pathlib import Path, PurePosixPath
 
 from objtrack_cli.errors import BagError, ConfigError, ObjtrackError, OutputError
+from objtrack_cli.io.outdir import (
+    MARKER,
+    check_owned,
+    marker_command,
+    refuse_other_command,
+    refuse_overlap,
+)
 
 _URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
-MARKER = ".objtrack"  # the same marker as io/outdir's: --force replaces only objtrack's outputs
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 
 
@@ -206,16 +212,9 @@ def _check_remote_inputs(target: str, inputs) -> None:
         if not is_url(given):
             continue
         src = _url_key(str(given))
-        if out == src or src.startswith(out + "/"):
-            what = "is" if out == src else "holds"
-            raise OutputError(
-                f"{target}: {what} the input {given}; objtrack never writes over its inputs, "
-                "choose another output with -o"
-            )
-        if out.startswith(src + "/"):
-            raise OutputError(
-                f"{target}: lies inside the input {given}; choose an output outside the bag folder"
-            )
+        refuse_overlap(
+            target, given, out == src, src.startswith(out + "/"), out.startswith(src + "/")
+        )
 
 
 def _check_remote(
@@ -235,33 +234,21 @@ def _check_remote(
             "replaces only objtrack's own output folders: move it away or choose another output"
         )
     if kind == "dir" and command:
-        by = _marker_command(fs, f"{path}/{MARKER}")
-        if by and by != command:
-            what = "a simulated bag" if by == "simulate" else f"the output of objtrack {by}"
-            raise OutputError(
-                f"{shown} holds {what}; --force replaces only what objtrack {command} wrote: "
-                "move it away or choose another output"
-            )
+        refuse_other_command(shown, _marker_command(fs, f"{path}/{MARKER}"), command)
     if kind == "file" and fs.isdir(path):
         raise OutputError(f"{shown} is a folder; give a file name for the output")
     if kind == "file":
-        from objtrack_cli.io.outdir import check_owned
-
         with fs.open(path, "rb") as f:
             check_owned(f, owned, shown)
 
 
 def _marker_command(fs, path: str) -> str:
-    """The command an output folder's marker names ("" when it names none or is unreadable)."""
-    import json
-
+    """The command an output folder's marker names (io/outdir.marker_command)."""
     try:
         with fs.open(path, "rb") as f:
-            data = json.loads(f.read(1 << 16))
-    except (OSError, ValueError, RecursionError):
+            return marker_command(f.read(1 << 16))
+    except OSError:
         return ""
-    command = data.get("command") if isinstance(data, dict) else None
-    return command if isinstance(command, str) else ""
 
 
 # ---------------------------------------------------------------- what killed runs left

@@ -105,13 +105,20 @@ def _print_plain_topics(topics: list[dict]) -> None:
 
     lines = ["topic\ttype\tcount\tHz\tnote"]
     for t in topics:
-        note = t["note"] or ("" if t["decodable"] else "not decoded")
-        kind = ", ".join(t.get("types") or [t["type"]])  # a topic recorded with several types
-        cells = (t["topic"], kind, t["count"], t["rate_hz"] or "", note)
+        cells = (t["topic"], ", ".join(_types(t)), t["count"], t["rate_hz"] or "", _note(t))
         lines.append(
             "\t".join(visible(str(c)).replace("\t", "\\t").replace("\n", "\\n") for c in cells)
         )
     typer.echo("\n".join(lines))
+
+
+def _note(topic: dict) -> str:
+    return topic["note"] or ("" if topic["decodable"] else "not decoded")
+
+
+def _types(topic: dict) -> list[str]:
+    """A topic's message type, or its types when it was recorded with several."""
+    return list(topic.get("types") or [topic["type"]])
 
 
 def _print_topic_table(con, topics: list[dict]) -> None:
@@ -126,7 +133,7 @@ def _print_topic_table(con, topics: list[dict]) -> None:
     table.add_column("type", overflow="fold")
     table.add_column("count", justify="right")
     table.add_column("Hz", justify="right")
-    notes = [t["note"] or ("" if t["decodable"] else "not decoded") for t in topics]
+    notes = [_note(t) for t in topics]
     # A note shared by several topics ("protobuf encoding is not decoded ...") is printed once
     # under the table, and its topics point to it, instead of one run-on cell per topic.
     shared = [n for n in dict.fromkeys(notes) if n and notes.count(n) > 1]
@@ -135,8 +142,7 @@ def _print_topic_table(con, topics: list[dict]) -> None:
     if any(notes):
         table.add_column("note", overflow="fold")
     for t, note in zip(topics, notes, strict=True):
-        types = list(t.get("types") or {t["type"]: t["count"]})
-        kind = ", ".join(k.replace("/msg/", "/", 1) for k in types)  # as ROS tools print them
+        kind = ", ".join(k.replace("/msg/", "/", 1) for k in _types(t))  # as ROS tools print
         row = [esc(t["topic"]), esc(kind), str(t["count"]), str(t["rate_hz"] or "")]
         table.add_row(*row, *([esc(note)] if any(notes) else []))
     con.print(table)

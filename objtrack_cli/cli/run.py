@@ -158,12 +158,9 @@ def run_one(given: str, out, settings, outputs, debug: bool, tick=None, cwd=None
             local_input(given, cwd) as bag,
         ):
             shown = None  # what run.json and objtrack.mcap record: the paths as a local run does
-            if cwd or is_url(given) or is_url(out) or plain(given) != given:
-                # a URL as given (file:// too: it names the same file), a path as Path prints it
-                shown = (
-                    given if plain(given) != given or is_url(given) else str(Path(given)),
-                    str(out),
-                )
+            url = is_url(given) or plain(given) != given  # file:// too: kept as given
+            if cwd or url or is_url(out):
+                shown = (given if url else str(Path(given)), str(out))
             summary = run_bag(bag, target, settings, outputs, tick, shown=shown)
     except Exception as err:  # one bag's failure, bug or not, must not stop the others
         if debug:

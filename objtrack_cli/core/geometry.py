@@ -257,7 +257,6 @@ def iou_3d(a, b) -> float:
     return vi / (va + vb - vi)
 
 
-Vec3 = tuple[float, float, float]
 # A box as the 3D overlaps count it: min x, y, z, max x, y, z (sides thinner than MIN_SIDE
 # widened to it about their middle), then its volume.
 Slab = tuple[float, float, float, float, float, float, float]

@@ -21,7 +21,7 @@ import numpy as np
 
 from objtrack_cli.core import geometry as geo
 from objtrack_cli.core.association import ASSOCIATIONS, Candidate, Pair, size_ratio
-from objtrack_cli.core.fusion import BoxFusion, add_sample
+from objtrack_cli.core.fusion import BoxFusion, Vec3, add_sample
 from objtrack_cli.core.labels import LABEL_POLICIES, Vote, add_log_probs, detection_log_probs
 from objtrack_cli.core.objectness import depth_score, objectness
 from objtrack_cli.core.params import MapParams, parse_up, preset
@@ -418,7 +418,7 @@ class ObjectMap:
         xyz = self._index.positions
         return geo.project_boxes([xyz[o.id] for o in near], [o.size for o in near], camera)
 
-    def _box(self, o: MapObject) -> tuple[geo.Vec3, geo.Vec3]:
+    def _box(self, o: MapObject) -> tuple[Vec3, Vec3]:
         """A stored object's box (`MapObject.bounds`) as plain floats, kept from its last
         change (see `_track_view`)."""
         got = self._boxes.get(o.id)
@@ -429,7 +429,7 @@ class ObjectMap:
         got = self._boxes.get(o.id)
         return got[2] if got is not None else self._remember_box(o)[2]
 
-    def _remember_box(self, o: MapObject) -> tuple[geo.Vec3, geo.Vec3, geo.Slab]:
+    def _remember_box(self, o: MapObject) -> tuple[Vec3, Vec3, geo.Slab]:
         """Compute and keep what the candidates' checks read of an object's box: it changes
         only when an observation is fused into the object, and is read by every detection
         that has the object among its k nearest."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from objtrack_cli.errors import ConfigError, ObjtrackError
+from objtrack_cli.errors import ConfigError
 from objtrack_cli.io.inputs import check_input
 from objtrack_cli.numbers import BadNumber, number
 
@@ -34,18 +34,11 @@ def coco91() -> list[str]:
 MAX_CLASS_ID = 1 << 20  # an {id: name} mapping beyond this is a damaged file, not a model
 
 
-def not_a_device(
-    p: Path, what: str, error: type[ObjtrackError] = ConfigError, pipes: bool = True
-) -> None:
-    """Refuse a device (/dev/zero, a disk), a folder or a socket where a file is read whole:
-    io/inputs.check_input. Pipes (`--config <(...)`) are fine unless `pipes` is False."""
-    check_input(p, what, error, pipes=pipes)
-
-
-def read_text(p: Path, what: str) -> str:
+def read_text(p: Path, what: str, pipes: bool = True) -> str:
     """A text file in UTF-8 (with or without a byte order mark) or UTF-16 (with one), as
-    Windows editors save it."""
-    not_a_device(p, what)
+    Windows editors save it. A device, a folder or a socket is refused (io/inputs.check_input);
+    a pipe (`--config <(...)`) is read unless `pipes` is False."""
+    check_input(p, what, pipes=pipes)
     try:
         raw = p.read_bytes()
     except OSError as err:
@@ -61,8 +54,7 @@ def read_labels(path: str | Path) -> list[str]:
     """One name per line, or a JSON list, or a JSON {id: name} object."""
     p = Path(path)
     # a regular file: the detector and the run each read the labels (a pipe gives its text once)
-    not_a_device(p, "--labels", pipes=False)
-    text = read_text(p, "--labels")
+    text = read_text(p, "--labels", pipes=False)
     text_s = text.strip()
     if text_s.startswith(("[", "{")):
         try:

@@ -81,17 +81,25 @@ def check_target(out: Path, inputs: Iterable[Path] = ()) -> Path:
             src = _resolved(Path(given))
         except OSError:  # a loop or a bad name is no file to protect; its reader says why
             continue
-        if _inside(src, target):
-            what = "is" if src == target else "holds"
-            raise OutputError(
-                f"{out}: {what} the input {given}; objtrack never writes over its inputs, "
-                "choose another output with -o"
-            )
-        if src.is_dir() and _inside(target, src):
-            raise OutputError(
-                f"{out}: lies inside the input {given}; choose an output outside the bag folder"
-            )
+        refuse_overlap(
+            out, given, src == target, _inside(src, target), src.is_dir() and _inside(target, src)
+        )
     return target
+
+
+def refuse_overlap(out, given, same: bool, holds: bool, inside: bool) -> None:
+    """The rule between an output and one input, for paths (check_target) and URLs (remote):
+    the output never is the input (`same`), never holds it (`holds`), never lies inside an
+    input bag folder (`inside`)."""
+    if same or holds:
+        raise OutputError(
+            f"{out}: {'is' if same else 'holds'} the input {given}; objtrack never writes over "
+            "its inputs, choose another output with -o"
+        )
+    if inside:
+        raise OutputError(
+            f"{out}: lies inside the input {given}; choose an output outside the bag folder"
+        )
 
 
 def written_by(folder: Path) -> str | None:
@@ -101,11 +109,10 @@ def written_by(folder: Path) -> str | None:
     marker = folder / MARKER
     if marker.is_file():
         try:
-            data = json.loads(marker.read_text()) if marker.stat().st_size < 1 << 16 else {}
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
-            data = {}
-        command = data.get("command") if isinstance(data, dict) else None
-        return command if isinstance(command, str) else ""
+            text = marker.read_bytes() if marker.stat().st_size < 1 << 16 else b""
+        except OSError:
+            text = b""
+        return marker_command(text)
     run = folder / "run.json"
     if not run.is_file() or run.stat().st_size > 1 << 24:
         return None
@@ -115,6 +122,27 @@ def written_by(folder: Path) -> str | None:
         return None
     ok = isinstance(data, dict) and "objtrack" in (data.get("versions") or {})
     return "run" if ok else None
+
+
+def marker_command(text: bytes) -> str:
+    """The command a marker's content names ("" when it names none or cannot be read)."""
+    try:
+        data = json.loads(text)
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return ""
+    command = data.get("command") if isinstance(data, dict) else None
+    return command if isinstance(command, str) else ""
+
+
+def refuse_other_command(out, by: str, command: str | None) -> None:
+    """--force replaces a folder only when the same command wrote it (`by`, from its marker;
+    "" for a marker that does not say)."""
+    if command and by and by != command:
+        what = "a simulated bag" if by == "simulate" else f"the output of objtrack {by}"
+        raise OutputError(
+            f"{out} holds {what}; --force replaces only what objtrack {command} wrote: "
+            "move it away or choose another output"
+        )
 
 
 def _empty_folder(p: Path) -> bool:
@@ -204,12 +232,7 @@ def check_replace(
                 f"{out} was not written by objtrack (it has no {MARKER} marker); --force replaces "
                 "only objtrack's own output folders: move it away or choose another output"
             )
-        if command and by and by != command:
-            what = "a simulated bag" if by == "simulate" else f"the output of objtrack {by}"
-            raise OutputError(
-                f"{out} holds {what}; --force replaces only what objtrack {command} wrote: "
-                "move it away or choose another output"
-            )
+        refuse_other_command(out, by, command)
     elif out.is_dir():
         raise OutputError(f"{out} is a folder; give a file name for the output")
     else:
