@@ -10,7 +10,8 @@ sync, lift, map, decisions.jsonl, objtrack.mcap, objects.json, run.json, map.png
 - with the real YOLOX-Nano model (../shared/models/), against the detector's own time per
   frame on the same images, run serially (preprocess, network, decode) in a loop (target:
   run adds at most 15%). In the run, reading, image decoding and the detector's
-  preprocessing of the next frames overlap the network in a thread.
+  preprocessing of the next frames run in one thread, the network in a second, and the
+  lift, map and writers of the frame before on the main thread, all at once.
 """
 
 from __future__ import annotations
@@ -101,9 +102,10 @@ def main() -> None:
             f"YOLOX-Nano alone (same images, decoded beforehand): {1000 * det_s:.1f} ms/frame\n"
             f"objtrack run with it: {1000 * per:.1f} ms/frame overall ({n / secs:.1f} frames/s, "
             f"start-up and map.png included): {100 * (per / det_s - 1):+.0f}% on the detector alone\n"
-            f"  main thread, per frame: network and decoding {1000 * t['detect_s'] / n:.1f} ms, "
-            f"lift and map {1000 * t['map_s'] / n:.2f} ms, writers {1000 * t['write_s'] / n:.2f} ms, "
-            f"waiting for a frame {1000 * t['read_s'] / n:.2f} ms\n"
+            f"  network thread, per frame: network and decoding {1000 * t['detect_s'] / n:.1f} ms\n"
+            f"  main thread, per frame: lift and map {1000 * t['map_s'] / n:.2f} ms, writers "
+            f"{1000 * t['write_s'] / n:.2f} ms, waiting for a frame and its detections "
+            f"{1000 * t['read_s'] / n:.2f} ms\n"
             f"  read-ahead thread, per frame: the detector's preprocessing {1000 * d['pre'] / n:.2f} ms "
             f"(besides reading the bag and decoding the images)\n"
             f"  once per run: start-up {t['setup_s']:.2f} s, map.png {t['plot_s']:.2f} s"

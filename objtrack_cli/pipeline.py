@@ -11,7 +11,7 @@ import threading
 import time
 from array import array
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import ExitStack, closing, contextmanager
 from dataclasses import dataclass, field
@@ -257,13 +257,14 @@ class _Failed:
         self.err = err
 
 
-def read_ahead(frames: Iterator[T], depth: int = 2) -> Iterator[T]:
-    """The same items (frames), read and decoded up to `depth` ahead in a thread.
+def read_ahead(items: Iterator[T], depth: int = 2) -> Iterator[T]:
+    """The same items (frames), made up to `depth` ahead in a thread.
 
     onnxruntime and OpenCV's decoders release the GIL, so with two cores or more the next
     frame's bag read and JPEG/depth decode run while the network works on this one, instead
-    of adding to it. Order and content are unchanged; an error in the reader is raised here,
-    at the frame where it happened. Close the generator (or exhaust it) to stop the thread.
+    of adding to it. Order and content are unchanged; an error in the thread is raised here,
+    at the item where it happened. Close the generator (or exhaust it) to stop the thread;
+    the thread closes `items` when it stops, so stages chained this way stop together.
     """
     q: queue.Queue = queue.Queue(maxsize=depth)
     stop = threading.Event()
@@ -280,21 +281,25 @@ def read_ahead(frames: Iterator[T], depth: int = 2) -> Iterator[T]:
 
     def produce() -> None:
         try:
-            for frame in frames:
-                if not hand(frame):
+            for item in items:
+                if not hand(item):
                     return
             hand(done)
         except BaseException as err:  # handed over to the consumer, raised there
             hand(_Failed(err))
+        finally:
+            close = getattr(items, "close", None)
+            if close is not None:
+                close()
 
-    reader = threading.Thread(target=produce, name="objtrack-read-ahead", daemon=True)
-    reader.start()
+    worker = threading.Thread(target=produce, name="objtrack-read-ahead", daemon=True)
+    worker.start()
     try:
         while True:
             try:
                 item = q.get(timeout=interrupts.POLL_S)
             except queue.Empty:
-                interrupts.check()  # the reader may be stuck on a lock a swallowed Ctrl-C left
+                interrupts.check()  # the worker may be stuck on a lock a swallowed Ctrl-C left
                 continue
             if item is done:
                 return
@@ -303,8 +308,21 @@ def read_ahead(frames: Iterator[T], depth: int = 2) -> Iterator[T]:
             yield item
     finally:
         stop.set()
-        while reader.is_alive() and not interrupts.requested:
-            reader.join(interrupts.POLL_S)
+        while worker.is_alive() and not interrupts.requested:
+            worker.join(interrupts.POLL_S)
+
+
+def _detected(
+    staged: Generator[tuple[Frame, object], None, None], dets: DetectionSource, timing: Counter
+) -> Generator[tuple[Frame, list[Detection] | None], None, None]:
+    """Each frame with what `dets` gives for it, the time that takes counted as `detect_s`.
+    Closing this closes `staged` (and so stops its thread, when it is `read_ahead`'s)."""
+    with closing(staged):
+        for frame, prepared in staged:
+            t0 = time.perf_counter()
+            got = dets.fn(frame, prepared)
+            timing["detect_s"] += time.perf_counter() - t0
+            yield frame, got
 
 
 def frames_with_detections(
@@ -316,23 +334,28 @@ def frames_with_detections(
     undistort: bool = True,
 ) -> Iterator[tuple[Frame, list[Detection]]]:
     """Synchronised, decoded frames with their detections (colour decoded when the detector
-    or `need_rgb` asks for it). Reading, decoding and the detector's preprocessing run ahead
-    in a thread, so `read_s` in `timing` counts only the waits for a frame that the network
-    did not hide, and `detect_s` the network and its decoding. `undistort`: detections moved
-    into the pinhole image the depth and K describe (io/distortion.py), as the lift needs
-    them; `detect` saves them as the detector gave them."""
+    or `need_rgb` asks for it), made ahead of the caller in threads: reading, decoding and a
+    detector's preprocessing in one, the network in a second (so with two cores the network
+    runs while this thread lifts, maps and writes the frame before), recorded detections
+    looked up in the first. `detect_s` in `timing` counts the network and its decoding (or the
+    look-up), `read_s` the caller's waits for a frame, which the threads did not hide: the two
+    overlap. `undistort`: detections moved into the pinhole image the depth and K describe
+    (io/distortion.py), as the lift needs them; `detect` saves them as the detector gave them."""
     frames = decoded(source, dets.needs_rgb or need_rgb, need_depth)
     prepare = dets.prepare
     staged = ((f, prepare(f) if prepare else None) for f in frames)
-    with closing(read_ahead(staged)) as it:
+    if dets.detector is not None:  # a network: a thread of its own, fed by the reading one
+        detected = read_ahead(_detected(read_ahead(staged), dets, timing))
+    else:
+        detected = read_ahead(_detected(staged, dets, timing))
+    with closing(detected) as it:
         while True:
             t0 = time.perf_counter()
             item = next(it, None)
             if item is None:
                 return
-            frame, prepared = item
-            t1 = time.perf_counter()
-            got = dets.fn(frame, prepared)
+            timing["read_s"] += time.perf_counter() - t0
+            frame, got = item
             if got is None:
                 dets.problems["frames without a detections message"] += 1
                 got = []
@@ -346,9 +369,6 @@ def frames_with_detections(
                 dets.problems[f"detections with a class id outside the {n_names} labels"] += unnamed
             if undistort:
                 got = frame.undistorted(got)
-            t2 = time.perf_counter()
-            timing["read_s"] += t1 - t0
-            timing["detect_s"] += t2 - t1
             interrupts.check()  # a Ctrl-C a finalizer swallowed still stops the run here
             yield frame, got
 

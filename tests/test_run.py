@@ -258,9 +258,42 @@ def test_read_ahead_keeps_order_raises_in_place_and_stops_its_thread():
     assert not [t for t in threading.enumerate() if t.name == "objtrack-read-ahead"]
 
 
+def _stages_alive() -> int:
+    return sum(t.name == "objtrack-read-ahead" for t in threading.enumerate())
+
+
+def test_chained_read_ahead_stages_stop_together_and_raise_in_place():
+    """`run` with a model chains two stages, reading and then the network, each a thread: an
+    error of the first reaches the consumer after the items before it, and closing the
+    consumer's end stops both threads."""
+    from contextlib import closing
+
+    def doubled(items):  # a second stage, as the network's is (pipeline._detected)
+        with closing(items):
+            for x in items:
+                yield 2 * x
+
+    def broken():
+        yield from range(3)
+        raise ValueError("bad chunk")
+
+    got = []
+    with pytest.raises(ValueError, match="bad chunk"):
+        for x in read_ahead(doubled(read_ahead(broken()))):
+            got.append(x)
+    assert got == [0, 2, 4] and _stages_alive() == 0
+
+    chained = read_ahead(doubled(read_ahead(iter(range(1000)))))
+    assert [next(chained) for _ in range(3)] == [0, 2, 4]
+    assert _stages_alive() == 2
+    chained.close()
+    assert _stages_alive() == 0
+
+
 def test_model_in_the_run_decides_as_its_recorded_detections(tmp_path):
-    """The model run inside `run` (preprocessing in the read-ahead thread, model loaded while
-    the bag opens) decides exactly as `detect` followed by `run --detections` does."""
+    """The model run inside `run` (preprocessing in the read-ahead thread, the network in a
+    thread of its own, model loaded while the bag opens) decides exactly as `detect` followed
+    by `run --detections` does, and leaves no thread running."""
     bag = write_tum_bag(tmp_path / "t", "ros2-mcap", limit=40)
     dets = tmp_path / "dets.jsonl"
     assert run_cli("detect", bag, "-m", need(YOLOX), "-o", dets, "-q").exit_code == 0
@@ -275,6 +308,7 @@ def test_model_in_the_run_decides_as_its_recorded_detections(tmp_path):
         ]
 
     assert decided("model") == decided("replay") and len(decided("model")) >= 20
+    assert _stages_alive() == 0
     run = json.loads((tmp_path / "model" / "run.json").read_text())
     assert run["detector_timing_s"]["frames"] == run["summary"]["frames"]
 

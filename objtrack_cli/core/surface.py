@@ -110,12 +110,12 @@ def surface(
     # Sample the centre of each s x s cell rather than its corner, so the grid is symmetric.
     ox, oy = min(s // 2, X2 - X1 - 1), min(s // 2, Y2 - Y1 - 1)
     z = np.asarray(depth[Y1 + oy : Y2 : s, X1 + ox : X2 : s], dtype=np.float64)
-    us = X1 + ox + s * np.arange(z.shape[1])
-    vs = Y1 + oy + s * np.arange(z.shape[0])
-    # The samples inside the box: a block of the grid, rows r0:r1 and columns c0:c1 (the
-    # samples are `s` apart from X1 + ox, Y1 + oy): indexed as a block, not masked as a grid.
-    r0, r1 = _first(vs, y1), _first(vs, y2)
-    c0, c1 = _first(us, x1), _first(us, x2)
+    u0, v0 = X1 + ox, Y1 + oy  # the first sample's pixel; the others are `s` apart
+    # The samples inside the box: a block of the grid, rows r0:r1 and columns c0:c1,
+    # indexed as a block, not masked as a grid.
+    rows, cols = z.shape
+    r0, r1 = _first(v0, s, y1, rows), _first(v0, s, y2, rows)
+    c0, c1 = _first(u0, s, x1, cols), _first(u0, s, x2, cols)
     with np.errstate(invalid="ignore"):
         valid = (z >= params.min_depth) & (z <= params.max_depth)  # NaN compares False
     if mask is not None:
@@ -148,8 +148,8 @@ def surface(
     if int(keep.sum()) < params.min_points:
         return "no valid depth in box"
     zk = zs[keep]
-    u = us[ui[keep]].astype(np.float64)
-    v = vs[vi[keep]].astype(np.float64)
+    u = (u0 + s * ui[keep]).astype(np.float64)
+    v = (v0 + s * vi[keep]).astype(np.float64)
     # The middle of the box, where the object is: what the support test asks about.
     cx1, cx2 = x1 + 0.25 * (x2 - x1), x2 - 0.25 * (x2 - x1)
     cy1, cy2 = y1 + 0.25 * (y2 - y1), y2 - 0.25 * (y2 - y1)
@@ -197,9 +197,10 @@ def _without_support(
     return pts[~flat]
 
 
-def _first(values: np.ndarray, bound: int) -> int:
-    """Index of the first of the increasing `values` at or above `bound` (len when none)."""
-    return int(np.searchsorted(values, bound))
+def _first(start: int, step: int, bound: int, n: int) -> int:
+    """Index of the first of the n samples start, start + step, ... at or above `bound` (n
+    when none): integer arithmetic, a tenth of what np.searchsorted costs on so few."""
+    return min(max(-((start - bound) // step), 0), n)
 
 
 def _median(a: np.ndarray) -> float:
