@@ -167,3 +167,52 @@ def test_eval_notes_a_map_and_ground_truth_in_frames_of_other_names(tmp_path):
     res = CliRunner().invoke(app, ["eval", str(tmp_path), "--gt", str(tmp_path / "gt.json")])
     assert res.exit_code == 0, res.output
     assert "frame 'odom', the ground truth in 'map'" in " ".join(res.output.split())
+
+
+def _dense_matching(objects, gt, gate):
+    """The reference: one Hungarian assignment on the full table of centre distances."""
+    from scipy.optimize import linear_sum_assignment
+
+    a = np.array([o.center for o in objects])
+    b = np.array([g.center for g in gt])
+    C = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+    rows, cols = linear_sum_assignment(np.where(gate >= C, C, 1e6))
+    return [
+        (int(r), int(c), float(C[r, c])) for r, c in zip(rows, cols, strict=True) if C[r, c] <= gate
+    ]
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_matching_by_groups_within_the_gate_is_the_full_tables(seed):
+    """The centre-distance matching solves each group of objects linked by pairs within the
+    gate on its own (memory follows those pairs): the same pairs and distances as one
+    Hungarian assignment on the full table, and the same false positives' nearest ground
+    truth and duplicates as read from that table."""
+    from objtrack_cli.core.evaluate import match_by_distance
+
+    rng = np.random.default_rng(seed)
+    n, m = int(rng.integers(1, 60)), int(rng.integers(1, 60))
+    side = float(rng.uniform(0.5, 6.0))  # from everything linked to mostly isolated pairs
+
+    def box(c):
+        return np.stack([c - 0.1, c + 0.1])
+
+    gt = [GtEntry(i, "cup", box(c)) for i, c in enumerate(rng.uniform(0, side, (m, 3)))]
+    objects = [MapEntry(c, "cup", box(c), {"cup": 0.9}) for c in rng.uniform(0, side, (n, 3))]
+    got = match_by_distance(objects, gt, 0.5)
+    assert got == _dense_matching(objects, gt, 0.5)
+    res = evaluate(objects, gt, 0.5)
+    a = np.array([o.center for o in objects])
+    b = np.array([g.center for g in gt])
+    D = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+    matched = [c for _, c, _ in got]
+    fps = [r for r in range(n) if r not in {r for r, _, _ in got}]
+    assert [f["nearest_gt"] for f in res["false_positives"]] == [int(np.argmin(D[r])) for r in fps]
+    assert [f["distance"] for f in res["false_positives"]] == [
+        round(float(D[r].min()), 4) for r in fps
+    ]
+    dups = []
+    for r in fps:
+        near = [c for c in matched if D[r, c] <= 0.5]
+        dups.append(min(near, key=lambda c: D[r, c]) if near else None)
+    assert [f["duplicate_of"] for f in res["false_positives"]] == dups

@@ -55,27 +55,80 @@ class GtEntry:
         return (self.aabb[0] + self.aabb[1]) / 2
 
 
-def _distance_table(objects: list[MapEntry], gt: list[GtEntry]) -> np.ndarray:
-    if not objects or not gt:
-        return np.zeros((len(objects), len(gt)))
-    a = np.array([o.center for o in objects], dtype=float)
-    b = np.array([g.center for g in gt], dtype=float)
-    return np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+def _centres(entries) -> np.ndarray:
+    return np.array([e.center for e in entries], dtype=float).reshape(-1, 3)
+
+
+def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise centre distances, the arithmetic every figure below uses (a full table's
+    np.linalg.norm over its last axis gives the same bits)."""
+    return np.linalg.norm(a - b, axis=1)
+
+
+def _within(a: np.ndarray, b: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
+    """(row, column) of every pair of a's and b's points at most `gate` apart, and their
+    distances: found with k-d trees, so memory follows the pairs, not len(a) x len(b)."""
+    from scipy.spatial import cKDTree
+
+    if not len(a) or not len(b):
+        return np.zeros((0, 2), int), np.zeros(0)
+    # The trees compare squared distances with their own rounding: a slightly wider radius,
+    # then each candidate decided on its distance as computed here.
+    near = cKDTree(a).sparse_distance_matrix(cKDTree(b), gate * (1 + 1e-9), output_type="ndarray")
+    ij = np.column_stack([near["i"], near["j"]]).astype(int)
+    d = _distances(a[ij[:, 0]], b[ij[:, 1]])
+    keep = gate >= d
+    return ij[keep], d[keep]
 
 
 def match_by_distance(
     objects: list[MapEntry], gt: list[GtEntry], gate: float
 ) -> list[tuple[int, int, float]]:
-    """(object index, gt index, distance) of the Hungarian pairing on centre distance within `gate`."""
-    C = _distance_table(objects, gt)
-    if not C.size:
+    """(object index, gt index, distance) of the Hungarian pairing on centre distance within
+    `gate`, by object index.
+
+    The pairing most objects within the gate, then of the least total distance, is that of
+    each group of objects and ground truth linked by pairs within the gate (a connected
+    component), so each group is solved on its own table: memory and time follow the pairs
+    within the gate, where one table of every pair cost 10 GB at 20,000 x 20,000."""
+    ij, d = _within(_centres(objects), _centres(gt), gate)
+    if not len(d):
         return []
     from scipy.optimize import linear_sum_assignment  # here: map.png reads ground truth too
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
 
-    rows, cols = linear_sum_assignment(np.where(gate >= C, C, 1e6))
-    return [
-        (int(r), int(c), float(C[r, c])) for r, c in zip(rows, cols, strict=True) if C[r, c] <= gate
-    ]
+    n = len(objects)
+    links = coo_matrix((np.ones(len(d)), (ij[:, 0], n + ij[:, 1])), shape=(n + len(gt),) * 2)
+    _, group = connected_components(links, directed=False)
+    order = np.argsort(group[ij[:, 0]], kind="stable")
+    ij, d = ij[order], d[order]
+    starts = np.flatnonzero(np.diff(group[ij[:, 0]], prepend=-1))
+    out = []
+    for pairs, dist in zip(np.split(ij, starts[1:]), np.split(d, starts[1:]), strict=True):
+        rows, r_at = np.unique(pairs[:, 0], return_inverse=True)
+        cols, c_at = np.unique(pairs[:, 1], return_inverse=True)
+        cost = np.full((len(rows), len(cols)), 1e6)  # no pair: never a match
+        cost[r_at, c_at] = dist
+        for i, j in zip(*linear_sum_assignment(cost), strict=True):
+            if cost[i, j] <= gate:
+                out.append((int(rows[i]), int(cols[j]), float(cost[i, j])))
+    return sorted(out)
+
+
+def _nearest(points: np.ndarray, to: np.ndarray) -> list[tuple[int, float]]:
+    """For each point, the index of the nearest of `to` (the lowest index among equally near
+    ones) and its distance."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(to)
+    found = []
+    for p, d0 in zip(points, np.atleast_1d(tree.query(points)[0]), strict=True):
+        idx = np.array(tree.query_ball_point(p, d0 * (1 + 1e-9) + 1e-12), dtype=int)
+        dist = _distances(p[None], to[idx])
+        best = min(zip(dist.tolist(), idx.tolist(), strict=True))
+        found.append((best[1], best[0]))
+    return found
 
 
 def pair_quality(o: MapEntry, g: GtEntry) -> tuple[float, float, float]:
@@ -245,20 +298,29 @@ def evaluate(
     cr = correct / m if m else 0.0
     matched_obj = {r for r, _, _ in matches}
     ignored_obj = {r for r, _ in ignored}
-    D = _distance_table(objects, gt)
+    centres, gt_centres = _centres(objects), _centres(gt)
+    unmatched = [r for r in range(len(objects)) if r not in matched_obj and r not in ignored_obj]
+    nearest = _nearest(centres[unmatched], gt_centres) if gt and unmatched else []
+    # A false positive within the gate of a matched ground-truth object duplicates it (the
+    # nearest such; ties: the first in `matches`).
+    hit = [c for _, c, _ in matches]
+    dup_of: dict[int, tuple[int, float]] = {}
+    if unmatched and hit:
+        near_hit, d = _within(centres[unmatched], gt_centres[hit], gate)
+        for (k, h), dist in sorted(zip(near_hit.tolist(), d.tolist(), strict=True)):
+            best = dup_of.get(k)
+            if best is None or dist < best[1] or (dist == best[1] and h < best[0]):
+                dup_of[k] = (h, dist)
     fps = []
-    for r in range(len(objects)):
-        if r in matched_obj or r in ignored_obj:
-            continue
-        near = int(np.argmin(D[r])) if len(gt) else None
-        dup = [c for _, c, _ in matches if D[r, c] <= gate]
+    for k, r in enumerate(unmatched):
+        near, dist = nearest[k] if nearest else (None, None)
         fps.append(
             {
                 "object_id": objects[r].object_id,
                 "class": objects[r].class_name,
                 "nearest_gt": gt[near].id if near is not None else None,
-                "distance": round(float(D[r, near]), 4) if near is not None else None,
-                "duplicate_of": gt[min(dup, key=lambda c: D[r, c])].id if dup else None,
+                "distance": round(dist, 4) if dist is not None else None,
+                "duplicate_of": gt[hit[dup_of[k][0]]].id if k in dup_of else None,
             }
         )
     duplicates = sum(f["duplicate_of"] is not None for f in fps)
@@ -274,7 +336,7 @@ def evaluate(
     for c, g in enumerate(gt):
         r, d = by_gt.get(c, (None, None))
         if d is None and r is not None:
-            d = float(D[r, c])
+            d = float(_distances(centres[r : r + 1], gt_centres[c : c + 1])[0])
         qr, qv = omq_pair.get(c, (None, 0.0))
         per_gt.append(
             {
