@@ -120,6 +120,9 @@ _child = {"running": False, "stopped": False}
 
 def _child_stop(_signum, _frame) -> None:
     _child["stopped"] = True
+    # Recorded too, as the command's own handler does: a piece's waits that poll the record
+    # (pipeline.read_ahead's join of its reader) then give up instead of waiting for ever.
+    interrupts.request()
     if _child["running"]:
         raise KeyboardInterrupt
 
@@ -132,24 +135,85 @@ def _child_init() -> None:
 
 
 def _pooled(fn: Callable, *args):
-    if _child["stopped"]:
-        raise KeyboardInterrupt
+    # `running` before the test of `stopped`: a stop landing between the two would otherwise
+    # be seen by neither, and the piece would run to its end
     _child["running"] = True
     try:
+        if _child["stopped"]:
+            raise KeyboardInterrupt
         return fn(*args)
     finally:
         _child["running"] = False
 
 
+class _HeldSignals:
+    """SIGINT and SIGTERM recorded, not handled, from now until `release()`; `act()` calls
+    the handler of the one that came, where the caller knows that it holds no lock.
+
+    The command's handler (cli/app.py) raises KeyboardInterrupt wherever the signal lands.
+    Landing inside concurrent.futures or multiprocessing code, between a lock's acquire and
+    the `with` that releases it (wait()'s _AcquireFutures, Condition.__enter__ in a Future's
+    done()), it leaves that lock held for ever: the pool's manager thread then blocks on it,
+    and the shutdown that joins that thread never returns. A process forked meanwhile (a
+    pool worker before its initializer) treats a signal as _child_stop does."""
+
+    def __init__(self) -> None:
+        import signal
+        import threading
+
+        self.pid = os.getpid()
+        self.came: int | None = None
+        self.saved: dict[int, Callable] = {}
+        if threading.current_thread() is not threading.main_thread():
+            return  # Python runs handlers on the main thread only: none lands in this one
+        try:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                old = signal.getsignal(sig)
+                if callable(old):  # SIG_DFL, SIG_IGN: no Python code runs, none can land
+                    self.saved[sig] = old
+                    signal.signal(sig, self._record)
+        except BaseException:  # the other signal's handler raised before it was held
+            self.release()
+            raise
+
+    def _record(self, signum: int, frame) -> None:
+        if os.getpid() != self.pid:
+            _child_stop(signum, frame)
+        elif self.came is None:
+            self.came = signum
+
+    def act(self) -> None:
+        """Handle the signal that came (the command's handler raises KeyboardInterrupt)."""
+        came, self.came = self.came, None
+        if came is not None:
+            self.saved[came](came, None)
+
+    def release(self) -> None:
+        import signal
+
+        saved, self.saved = self.saved, {}
+        for sig, old in saved.items():
+            signal.signal(sig, old)
+        self.saved = saved  # for act()
+
+
 class PoolExecutor(Executor):
-    """`--jobs N` local processes (concurrent.futures)."""
+    """`--jobs N` local processes (concurrent.futures). From its start to the end of close()
+    this process holds SIGINT and SIGTERM (_HeldSignals): wait_any() acts on them between
+    its polls, close() once the pool is gone."""
 
     def __init__(self, jobs: int) -> None:
         super().__init__()
         from concurrent.futures import ProcessPoolExecutor
 
         self.workers = jobs
-        self.pool = ProcessPoolExecutor(max_workers=jobs, initializer=_child_init)
+        self.deadline: float | None = None  # set by cancel(): when the workers must be gone
+        self.held = _HeldSignals()
+        try:
+            self.pool = ProcessPoolExecutor(max_workers=jobs, initializer=_child_init)
+        except BaseException:
+            self.held.release()
+            raise
 
     def _start(self, task: Task) -> None:
         task.handle = self.pool.submit(_pooled, task.fn, *task.args)
@@ -158,8 +222,11 @@ class PoolExecutor(Executor):
         from concurrent.futures import FIRST_COMPLETED, wait
         from concurrent.futures.process import BrokenProcessPool
 
-        while not wait([t.handle for t in self.pending], interrupts.POLL_S, FIRST_COMPLETED)[0]:
+        while True:
+            self.held.act()  # a signal that came meanwhile: handled here, holding no lock
             interrupts.check()  # a swallowed Ctrl-C still stops the batch
+            if wait([t.handle for t in self.pending], interrupts.POLL_S, FIRST_COMPLETED)[0]:
+                break
         task = next(t for t in self.pending if t.handle.done())
         self.pending.remove(task)
         try:
@@ -169,20 +236,44 @@ class PoolExecutor(Executor):
 
     def cancel(self, outputs: Iterable = ()) -> None:
         """Queued pieces never start; running ones are interrupted (see _child_stop), and
-        this process waits for them to remove their temporaries."""
+        this process waits for them to remove their temporaries (close() then waits for the
+        workers to end, until the same deadline)."""
         import signal
         import time
 
+        self.deadline = time.monotonic() + CANCEL_GRACE_S
         for t in self.pending:
             t.handle.cancel()
-        for proc in list(getattr(self.pool, "_processes", {}).values()):
+        for proc in self._processes():
             with contextlib.suppress(OSError):
                 os.kill(proc.pid, signal.SIGTERM)
         self.pending.clear()
-        settle(outputs, time.monotonic() + CANCEL_GRACE_S)
+        settle(outputs, self.deadline)
+
+    def _processes(self) -> list:
+        return list((getattr(self.pool, "_processes", None) or {}).values())
 
     def close(self) -> None:
-        self.pool.shutdown(wait=True, cancel_futures=True)
+        """The pool shut down and its workers gone, then a signal that came meanwhile acted
+        on. After cancel(), workers still there at its deadline (stuck in a piece or in their
+        exit) are killed: the command must end, and its stderr, which they share, close."""
+        import signal
+        import time
+
+        try:
+            workers = self._processes()
+            manager = getattr(self.pool, "_executor_manager_thread", None)
+            self.pool.shutdown(wait=self.deadline is None, cancel_futures=True)
+            if self.deadline is not None and manager is not None:
+                manager.join(max(self.deadline - time.monotonic(), 1.0))
+                if manager.is_alive():
+                    for proc in workers:
+                        with contextlib.suppress(OSError):
+                            os.kill(proc.pid, signal.SIGKILL)
+                    manager.join(5.0)  # it reaps them (multiprocessing joins its own)
+        finally:
+            self.held.release()
+        self.held.act()
 
 
 def _lost(task: Task, message: str) -> TaskLostError:
@@ -371,13 +462,16 @@ def executor_for(
         yield ex
         ok = True
     finally:
-        if not ok:
-            ex.cancel(outputs)
-        ex.close()
-        if not ok:
-            # A worker interrupted in the instant between making its temporary and guarding
-            # it cannot remove it; once the workers are gone (close), such leftovers are.
-            settle(outputs, 0.0)
+        try:
+            if not ok:
+                ex.cancel(outputs)
+            ex.close()  # may raise KeyboardInterrupt: a signal that came meanwhile
+        finally:
+            if not ok:
+                # A worker interrupted in the instant between making its temporary and
+                # guarding it cannot remove it; once the workers are gone (close), such
+                # leftovers are.
+                settle(outputs, 0.0)
 
 
 def each(

@@ -260,3 +260,124 @@ def test_an_output_url_never_replaces_an_input_url(tmp_path, memfs):
         assert res.exit_code == 6, (out, res.output)
         assert "input" in res.output, res.output
     assert memfs.cat(f"/bags/{bags[0].name}") == before
+
+
+@pytest.fixture
+def command_handlers(monkeypatch):
+    """SIGINT and SIGTERM handled as `objtrack` handles them (cli/app.py: KeyboardInterrupt
+    where the signal lands), for this test only."""
+    import importlib
+    import signal
+
+    from objtrack_cli import interrupts
+
+    monkeypatch.setattr(interrupts, "requested", False)
+    handler = importlib.import_module("objtrack_cli.cli.app")._interrupt
+    saved = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for sig, old in saved.items():
+        signal.signal(sig, old)
+
+
+def _sleep_in_pool(path: str) -> None:
+    """A piece that says it runs (its pid in `path`), then runs until it is interrupted."""
+    import os
+    import time
+
+    Path(path).write_text(str(os.getpid()))
+    time.sleep(120)
+
+
+def _wait_for(paths: list[Path]) -> None:
+    import time
+
+    deadline = time.monotonic() + 60
+    while not all(p.exists() for p in paths):
+        assert time.monotonic() < deadline, "the pool's pieces never started"
+        time.sleep(0.01)
+
+
+def test_a_stop_landing_inside_the_pools_wait_leaves_none_of_its_locks_held(
+    tmp_path, monkeypatch, command_handlers
+):
+    """A SIGTERM that lands while concurrent.futures.wait holds the first of the futures'
+    locks (seen once as a run that never ended): before, the handler's KeyboardInterrupt
+    left that lock held, and the pool's manager thread, which needs it to hand back a
+    result, blocked for ever (and the shutdown joining it). Now the signal is acted on
+    between wait()'s polls."""
+    import signal
+    from concurrent.futures import _base
+
+    from objtrack_cli.executors import PoolExecutor
+
+    ex = PoolExecutor(2)
+    held = []
+    try:
+        marks = [tmp_path / f"piece{i}" for i in range(2)]
+        tasks = [ex.submit(_sleep_in_pool, str(m)) for m in marks]
+        _wait_for(marks)
+
+        def enter(self):  # _AcquireFutures.__enter__, with the signal landing in it
+            for i, future in enumerate(self.futures):
+                future._condition.acquire()
+                if i == 0:
+                    signal.raise_signal(signal.SIGTERM)
+
+        monkeypatch.setattr(_base._AcquireFutures, "__enter__", enter)
+        with pytest.raises(KeyboardInterrupt):
+            ex.wait_any()
+        monkeypatch.undo()
+        held = [t for t in tasks if t.handle._condition._is_owned()]
+        for t in held:  # so that the pool can still be shut down here when one was
+            while t.handle._condition._is_owned():
+                t.handle._condition.release()
+    finally:
+        ex.cancel()
+        ex.close()
+    assert held == []
+
+
+def test_a_second_stop_while_the_pool_stops_leaves_no_worker_behind(
+    tmp_path, monkeypatch, command_handlers
+):
+    """SIGTERM twice: before, the second one's KeyboardInterrupt, landing while cancel()
+    waited for the pieces' temporaries to go, skipped the pool's shutdown, so its workers
+    (told to stop, waiting for their next piece) outlived the command, holding its stderr
+    open: whoever waited for that (a test's communicate()) waited for ever. Now the pool is
+    shut down, its workers gone, and the second stop still ends the command."""
+    import os
+    import signal
+
+    from objtrack_cli import executors
+    from objtrack_cli.io import outdir
+
+    out = tmp_path / "out"
+    partial = tmp_path / f".out.partial-{outdir._HOST}.{os.getpid()}.x"  # this live process's
+    real_clean_stale = outdir.clean_stale
+    calls = []
+
+    def clean_stale(parent, name):  # the second signal lands in cancel()'s wait
+        calls.append(name)
+        if len(calls) == 1:
+            signal.raise_signal(signal.SIGTERM)
+        elif partial.exists():
+            partial.rmdir()  # the piece's temporary goes, as a stopped piece's does
+        return real_clean_stale(parent, name)
+
+    monkeypatch.setattr(outdir, "clean_stale", clean_stale)
+    marks = [tmp_path / f"piece{i}" for i in range(2)]
+    workers = []
+    with (
+        pytest.raises(KeyboardInterrupt),
+        executors.executor_for(executors.ExecutorOptions(jobs=2), 2, [out]) as ex,
+    ):
+        for m in marks:
+            ex.submit(_sleep_in_pool, str(m))
+        _wait_for(marks)
+        workers = list(ex.pool._processes.values())
+        partial.mkdir()
+        raise KeyboardInterrupt  # the first stop, as wait_any() raises it
+    alive = [p.pid for p in workers if p.is_alive()]
+    ex.pool.shutdown(wait=True, cancel_futures=True)  # before: the workers stop only now
+    assert len(workers) == 2 and alive == [], alive
+    assert not partial.exists()
