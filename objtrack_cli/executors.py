@@ -166,15 +166,17 @@ class _HeldSignals:
         self.saved: dict[int, Callable] = {}
         if threading.current_thread() is not threading.main_thread():
             return  # Python runs handlers on the main thread only: none lands in this one
+        ok = False
         try:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 old = signal.getsignal(sig)
                 if callable(old):  # SIG_DFL, SIG_IGN: no Python code runs, none can land
                     self.saved[sig] = old
                     signal.signal(sig, self._record)
-        except BaseException:  # the other signal's handler raised before it was held
-            self.release()
-            raise
+            ok = True
+        finally:
+            if not ok:  # the other signal's handler raised before it was held
+                self.release()
 
     def _record(self, signum: int, frame) -> None:
         if os.getpid() != self.pid:
@@ -189,12 +191,11 @@ class _HeldSignals:
             self.saved[came](came, None)
 
     def release(self) -> None:
+        """The handlers put back (a signal that came is still acted on by act())."""
         import signal
 
-        saved, self.saved = self.saved, {}
-        for sig, old in saved.items():
+        for sig, old in self.saved.items():
             signal.signal(sig, old)
-        self.saved = saved  # for act()
 
 
 class PoolExecutor(Executor):
@@ -209,11 +210,13 @@ class PoolExecutor(Executor):
         self.workers = jobs
         self.deadline: float | None = None  # set by cancel(): when the workers must be gone
         self.held = _HeldSignals()
+        ok = False
         try:
             self.pool = ProcessPoolExecutor(max_workers=jobs, initializer=_child_init)
-        except BaseException:
-            self.held.release()
-            raise
+            ok = True
+        finally:
+            if not ok:
+                self.held.release()
 
     def _start(self, task: Task) -> None:
         task.handle = self.pool.submit(_pooled, task.fn, *task.args)
