@@ -282,6 +282,45 @@ def test_interrupting_a_real_run_keeps_the_previous_results(tmp_path, sig):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
+def test_a_second_signal_while_the_command_says_it_stops_leaves_the_line_said(monkeypatch):
+    """The first Ctrl-C stops the command, which says so; a second one landing while it says
+    so is recorded, not raised: raised there, it ended the command with exit 130 and no line
+    (seen once in ~400 SIGTERMs to a local pool)."""
+    import importlib
+    import os
+    import signal
+
+    import typer
+
+    from objtrack_cli import interrupts
+
+    app = importlib.import_module("objtrack_cli.cli.app")  # the module, not its Typer app
+    said = []
+
+    def echo(message, err=False):
+        said.append(message)
+        os.kill(os.getpid(), signal.SIGINT)  # the second signal, while the line is written
+
+    def body():
+        raise KeyboardInterrupt  # the first one
+
+    monkeypatch.setattr(app.typer, "echo", echo)
+    monkeypatch.setattr(interrupts, "announced", False)
+    monkeypatch.setattr(interrupts, "requested", False)
+    before = signal.signal(signal.SIGINT, app._interrupt)
+    try:
+        app.guarded(body, False)
+        code = None
+    except typer.Exit as done:
+        code = done.exit_code
+    except KeyboardInterrupt:
+        code = "a KeyboardInterrupt escaped"
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert code == 130 and said == ["objtrack: interrupted; no partial results were left"]
+    assert interrupts.requested
+
+
 def test_a_swallowed_ctrl_c_ends_every_wait_on_a_stuck_thread(monkeypatch):
     """A Ctrl-C that lands in importlib's bookkeeping is swallowed and can leave the import lock
     taken, so a thread loading the detector (or reading frames) never finishes (CI once hung

@@ -280,7 +280,8 @@ def _version(value: bool) -> None:
 
 def _interrupt(_signum, _frame):
     interrupts.request()
-    raise KeyboardInterrupt
+    if not interrupts.announced:  # once the command says it stops, a second signal waits
+        raise KeyboardInterrupt  # (raised while it says so, it would leave it unsaid)
 
 
 def _unraisable(info) -> None:
@@ -306,6 +307,7 @@ def _root(
 ) -> None:
     ctx.ensure_object(dict)["debug"] = debug
     interrupts.requested = False  # a command of its own (tests run many in one process)
+    interrupts.announced = False
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, _interrupt)
     sys.unraisablehook = _unraisable
