@@ -241,15 +241,14 @@ class PoolExecutor(Executor):
         """Queued pieces never start; running ones are interrupted (see _child_stop), and
         this process waits for them to remove their temporaries (close() then waits for the
         workers to end, until the same deadline)."""
-        import signal
         import time
 
         self.deadline = time.monotonic() + CANCEL_GRACE_S
         for t in self.pending:
             t.handle.cancel()
         for proc in self._processes():
-            with contextlib.suppress(OSError):
-                os.kill(proc.pid, signal.SIGTERM)
+            with contextlib.suppress(OSError, ValueError):
+                proc.terminate()  # multiprocessing's: no signal to a pid it has reaped
         self.pending.clear()
         settle(outputs, self.deadline)
 
@@ -260,7 +259,6 @@ class PoolExecutor(Executor):
         """The pool shut down and its workers gone, then a signal that came meanwhile acted
         on. After cancel(), workers still there at its deadline (stuck in a piece or in their
         exit) are killed: the command must end, and its stderr, which they share, close."""
-        import signal
         import time
 
         try:
@@ -271,8 +269,8 @@ class PoolExecutor(Executor):
                 manager.join(max(self.deadline - time.monotonic(), 1.0))
                 if manager.is_alive():
                     for proc in workers:
-                        with contextlib.suppress(OSError):
-                            os.kill(proc.pid, signal.SIGKILL)
+                        with contextlib.suppress(OSError, ValueError):
+                            proc.kill()  # as terminate() in cancel: never a reused pid
                     manager.join(5.0)  # it reaps them (multiprocessing joins its own)
         finally:
             self.held.release()

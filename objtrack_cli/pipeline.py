@@ -51,8 +51,9 @@ T = TypeVar("T")
 class DetectionSource:
     """Where a frame's detections come from, and whether it needs the colour image.
 
-    `prepare(frame)` runs in the read-ahead thread (a detector's preprocessing) and its
-    result is handed to `fn(frame, prepared)` on the main thread."""
+    `prepare(frame)` runs in the reading thread (a detector's preprocessing) and its result
+    is handed to `fn(frame, prepared)`, which runs in the network's thread for a detector and
+    in the reading thread for recorded detections (frames_with_detections)."""
 
     describe: str
     class_names: list[str]
@@ -257,7 +258,7 @@ class _Failed:
         self.err = err
 
 
-def read_ahead(items: Iterator[T], depth: int = 2) -> Iterator[T]:
+def read_ahead(items: Iterator[T], depth: int = 2, linger_s: float = 0.0) -> Iterator[T]:
     """The same items (frames), made up to `depth` ahead in a thread.
 
     onnxruntime and OpenCV's decoders release the GIL, so with two cores or more the next
@@ -265,6 +266,12 @@ def read_ahead(items: Iterator[T], depth: int = 2) -> Iterator[T]:
     of adding to it. Order and content are unchanged; an error in the thread is raised here,
     at the item where it happened. Close the generator (or exhaust it) to stop the thread;
     the thread closes `items` when it stops, so stages chained this way stop together.
+
+    Closing waits for the thread to stop, except after a Ctrl-C or SIGTERM, when it waits at
+    most `linger_s`: a thread may be stuck for ever on a lock the signal left taken (see
+    interrupts.result). The network's stage lingers: an onnxruntime session destroyed while
+    a thread is still inside its run aborts the process ("terminate called without an
+    active exception", exit 134), and one network call ends well within the bound.
     """
     q: queue.Queue = queue.Queue(maxsize=depth)
     stop = threading.Event()
@@ -308,8 +315,16 @@ def read_ahead(items: Iterator[T], depth: int = 2) -> Iterator[T]:
             yield item
     finally:
         stop.set()
-        while worker.is_alive() and not interrupts.requested:
+        give_up = None
+        while worker.is_alive():
+            if interrupts.requested:
+                give_up = give_up or time.monotonic() + linger_s
+                if time.monotonic() >= give_up:
+                    break
             worker.join(interrupts.POLL_S)
+
+
+NETWORK_LINGER_S = 5.0  # how long a stopped run waits for the network's current call
 
 
 def _detected(
@@ -345,7 +360,9 @@ def frames_with_detections(
     prepare = dets.prepare
     staged = ((f, prepare(f) if prepare else None) for f in frames)
     if dets.detector is not None:  # a network: a thread of its own, fed by the reading one
-        detected = read_ahead(_detected(read_ahead(staged), dets, timing))
+        detected = read_ahead(
+            _detected(read_ahead(staged), dets, timing), linger_s=NETWORK_LINGER_S
+        )
     else:
         detected = read_ahead(_detected(staged, dets, timing))
     with closing(detected) as it:

@@ -182,31 +182,42 @@ def _dense_matching(objects, gt, gate):
     ]
 
 
-@pytest.mark.parametrize("seed", range(40))
-def test_matching_by_groups_within_the_gate_is_the_full_tables(seed):
-    """The centre-distance matching solves each group of objects linked by pairs within the
-    gate on its own (memory follows those pairs): the same pairs and distances as one
-    Hungarian assignment on the full table, and the same false positives' nearest ground
-    truth and duplicates as read from that table."""
-    from objtrack_cli.core.evaluate import match_by_distance
+@pytest.mark.parametrize("layout", ["uniform", "lattice"])
+@pytest.mark.parametrize("seed", range(30))
+def test_matching_is_the_full_tables_hungarian(monkeypatch, seed, layout):
+    """The centre-distance matching, the false positives' nearest ground truth and their
+    duplicates agree with one Hungarian assignment on the full table of distances and with
+    that table's argmin, ties included (lattice points, objects at the same place). Above
+    DENSE_CELLS the matching solves each group linked by pairs within the gate on its own:
+    on points in general position (no ties) that gives the same pairs (forced here)."""
+    from objtrack_cli.core import evaluate as ev
 
     rng = np.random.default_rng(seed)
     n, m = int(rng.integers(1, 60)), int(rng.integers(1, 60))
     side = float(rng.uniform(0.5, 6.0))  # from everything linked to mostly isolated pairs
 
+    def points(k):
+        if layout == "uniform":
+            return rng.uniform(0, side, (k, 3))
+        return rng.integers(0, 4, (k, 3)) * 0.25  # a lattice: many equal distances
+
     def box(c):
         return np.stack([c - 0.1, c + 0.1])
 
-    gt = [GtEntry(i, "cup", box(c)) for i, c in enumerate(rng.uniform(0, side, (m, 3)))]
-    objects = [MapEntry(c, "cup", box(c), {"cup": 0.9}) for c in rng.uniform(0, side, (n, 3))]
-    got = match_by_distance(objects, gt, 0.5)
-    assert got == _dense_matching(objects, gt, 0.5)
+    gt = [GtEntry(i, "cup", box(c)) for i, c in enumerate(points(m))]
+    objects = [MapEntry(c, "cup", box(c), {"cup": 0.9}) for c in points(n)]
+    reference = _dense_matching(objects, gt, 0.5)
+    assert ev.match_by_distance(objects, gt, 0.5) == reference
+    if layout == "uniform":
+        monkeypatch.setattr(ev, "DENSE_CELLS", 0)
+        assert ev.match_by_distance(objects, gt, 0.5) == reference
+        monkeypatch.undo()
     res = evaluate(objects, gt, 0.5)
     a = np.array([o.center for o in objects])
     b = np.array([g.center for g in gt])
     D = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
-    matched = [c for _, c, _ in got]
-    fps = [r for r in range(n) if r not in {r for r, _, _ in got}]
+    matched = [c for _, c, _ in reference]
+    fps = [r for r in range(n) if r not in {r for r, _, _ in reference}]
     assert [f["nearest_gt"] for f in res["false_positives"]] == [int(np.argmin(D[r])) for r in fps]
     assert [f["distance"] for f in res["false_positives"]] == [
         round(float(D[r].min()), 4) for r in fps

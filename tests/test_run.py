@@ -290,6 +290,32 @@ def test_chained_read_ahead_stages_stop_together_and_raise_in_place():
     assert _stages_alive() == 0
 
 
+def test_a_stopped_run_waits_for_the_networks_call_under_way(monkeypatch):
+    """After a Ctrl-C the network's stage is waited for (at most its linger), so no thread is
+    left inside onnxruntime when the session goes (that aborted the process, exit 134); the
+    reading stage, which may be stuck on a lock the signal left, is not."""
+    from objtrack_cli import interrupts
+
+    under_way = threading.Event()
+
+    def network():  # the second call is under way when the stop comes
+        yield 0
+        under_way.set()
+        time.sleep(0.5)
+        yield 1
+
+    for linger, alive in ((5.0, 0), (0.0, 1)):
+        under_way.clear()
+        monkeypatch.setattr(interrupts, "requested", False)
+        stage = read_ahead(network(), linger_s=linger)
+        assert next(stage) == 0 and under_way.wait(5)
+        monkeypatch.setattr(interrupts, "requested", True)
+        stage.close()
+        assert _stages_alive() == alive
+    time.sleep(0.6)  # the lingering-free thread ends on its own
+    assert _stages_alive() == 0
+
+
 def test_model_in_the_run_decides_as_its_recorded_detections(tmp_path):
     """The model run inside `run` (preprocessing in the read-ahead thread, the network in a
     thread of its own, model loaded while the bag opens) decides exactly as `detect` followed

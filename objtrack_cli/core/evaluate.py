@@ -81,23 +81,41 @@ def _within(a: np.ndarray, b: np.ndarray, gate: float) -> tuple[np.ndarray, np.n
     return ij[keep], d[keep]
 
 
+DENSE_CELLS = 4_000_000  # up to this many map x ground-truth pairs, one table (~100 MB)
+
+
 def match_by_distance(
     objects: list[MapEntry], gt: list[GtEntry], gate: float
 ) -> list[tuple[int, int, float]]:
     """(object index, gt index, distance) of the Hungarian pairing on centre distance within
     `gate`, by object index.
 
-    The pairing most objects within the gate, then of the least total distance, is that of
-    each group of objects and ground truth linked by pairs within the gate (a connected
-    component), so each group is solved on its own table: memory and time follow the pairs
-    within the gate, where one table of every pair cost 10 GB at 20,000 x 20,000."""
-    ij, d = _within(_centres(objects), _centres(gt), gate)
-    if not len(d):
+    Up to DENSE_CELLS pairs, one assignment on the table of every centre distance. Beyond,
+    where that table alone costs gigabytes (10 GB at 20,000 x 20,000), each group of objects
+    and ground truth linked by pairs within the gate (a connected component) is solved on
+    its own table: the pairing with the most matches, then the least distance, is the union
+    of the groups'. Memory and time then follow the pairs within the gate. Where several
+    pairings are equally good (objects at the same distance from two ground-truth objects),
+    the two ways can pick different ones; below the bound, the choice is the one table's."""
+    a, b = _centres(objects), _centres(gt)
+    if not len(a) or not len(b):
         return []
     from scipy.optimize import linear_sum_assignment  # here: map.png reads ground truth too
+
+    if len(a) * len(b) <= DENSE_CELLS:
+        C = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+        rows, cols = linear_sum_assignment(np.where(gate >= C, C, 1e6))
+        return [
+            (int(r), int(c), float(C[r, c]))
+            for r, c in zip(rows, cols, strict=True)
+            if C[r, c] <= gate
+        ]
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
+    ij, d = _within(a, b, gate)
+    if not len(d):
+        return []
     n = len(objects)
     links = coo_matrix((np.ones(len(d)), (ij[:, 0], n + ij[:, 1])), shape=(n + len(gt),) * 2)
     _, group = connected_components(links, directed=False)
@@ -122,13 +140,18 @@ def _nearest(points: np.ndarray, to: np.ndarray) -> list[tuple[int, float]]:
     from scipy.spatial import cKDTree
 
     tree = cKDTree(to)
-    found = []
-    for p, d0 in zip(points, np.atleast_1d(tree.query(points)[0]), strict=True):
-        idx = np.array(tree.query_ball_point(p, d0 * (1 + 1e-9) + 1e-12), dtype=int)
-        dist = _distances(p[None], to[idx])
-        best = min(zip(dist.tolist(), idx.tolist(), strict=True))
-        found.append((best[1], best[0]))
-    return found
+    k = min(2, len(to))
+    d, i = tree.query(points, k=k)
+    d, i = d.reshape(len(points), k), i.reshape(len(points), k)
+    # A clear nearest (the second is farther by more than the tree's rounding): that one.
+    # Otherwise every one about as near, measured as everywhere else here.
+    clear = d[:, -1] > d[:, 0] * (1 + 1e-9) + 1e-12 if k == 2 else np.ones(len(points), bool)
+    best = i[:, 0].copy()
+    for r in np.flatnonzero(~clear):
+        idx = np.array(tree.query_ball_point(points[r], d[r, 0] * (1 + 1e-9) + 1e-12), dtype=int)
+        dist = _distances(points[r][None], to[idx])
+        best[r] = idx[dist == dist.min()].min()
+    return list(zip(best.tolist(), _distances(points, to[best]).tolist(), strict=True))
 
 
 def pair_quality(o: MapEntry, g: GtEntry) -> tuple[float, float, float]:
