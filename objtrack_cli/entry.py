@@ -17,7 +17,18 @@ import sys
 from objtrack_cli.interrupts import EXIT_INTERRUPTED
 
 
+def _early_stop(_signum, _frame) -> None:
+    """SIGTERM before the CLI installs its handlers (while it imports): a stop like Ctrl-C,
+    exit 130 with its line, not the default death by signal (-15) a batch script would see."""
+    raise KeyboardInterrupt
+
+
 def main() -> None:
+    import signal
+
+    with contextlib.suppress(ValueError):  # not the main thread (an embedding program)
+        if signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+            signal.signal(signal.SIGTERM, _early_stop)
     try:
         from objtrack_cli.cli import main as cli
 

@@ -282,6 +282,29 @@ def test_interrupting_a_real_run_keeps_the_previous_results(tmp_path, sig):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
+def test_sigterm_while_the_cli_imports_is_an_interrupt(tmp_path):
+    """A SIGTERM that comes before the CLI has installed its handlers, while it imports (the
+    start of a batch job), ends it as Ctrl-C does: exit 130 and its line, not death by the
+    signal (-15). Here the signal is sent from inside the CLI's import."""
+    code = (
+        "import builtins, os, signal, sys\n"
+        "import objtrack_cli.entry as entry\n"
+        "real = builtins.__import__\n"
+        "def imp(name, *a, **k):\n"
+        "    if name == 'objtrack_cli.cli':\n"
+        "        os.kill(os.getpid(), signal.SIGTERM)\n"
+        "    return real(name, *a, **k)\n"
+        "builtins.__import__ = imp\n"
+        "sys.argv = ['objtrack', '--help']\n"
+        "entry.main()\n"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60
+    )
+    assert res.returncode == 130, (res.returncode, res.stderr)
+    assert "interrupted" in res.stderr and "Traceback" not in res.stderr
+
+
 def test_a_second_signal_while_the_command_says_it_stops_leaves_the_line_said(monkeypatch):
     """The first Ctrl-C stops the command, which says so; a second one landing while it says
     so is recorded, not raised: raised there, it ended the command with exit 130 and no line
