@@ -18,7 +18,7 @@ one sitting, best of --repeats:
 - object positions on the unregistered bag with the fast registration against the exact one
   (target < 1 cm);
 - with YOLOX-Nano (../shared/models) live on the unregistered bag, against the detector alone
-  on the same images (target +15 %).
+  on the same images, each a process of its own, alternately (target +15 %).
 """
 
 from __future__ import annotations
@@ -181,34 +181,63 @@ def position_error(bag: Path, tmp: Path) -> tuple[int, float, int, int]:
     return len(common), worst, len(got["fast"]), len(got["exact"])
 
 
-def with_model(bag: Path, tmp: Path, repeats: int) -> None:
-    from objtrack_cli.config import build_settings
-    from objtrack_cli.io.bags import Bag
-    from objtrack_cli.io.detectors import load_detector
-    from objtrack_cli.io.frames import FrameSource
-    from objtrack_cli.pipeline import OutputOptions, run_bag
+ALONE = """
+import sys, time
+from pathlib import Path
+from objtrack_cli.io.bags import Bag
+from objtrack_cli.io.detectors import load_detector
+from objtrack_cli.io.frames import FrameSource
+det = load_detector(Path(sys.argv[2]))
+with Bag(Path(sys.argv[1])) as b:
+    images = [f.bgr for f in FrameSource(b)]
+det(images[0])
+t = time.perf_counter()
+for img in images:
+    det(img)
+print((time.perf_counter() - t) / len(images))
+"""
+LIVE = """
+import sys, time
+from pathlib import Path
+from objtrack_cli.config import build_settings
+from objtrack_cli.pipeline import OutputOptions, run_bag
+t = time.perf_counter()
+s = run_bag(Path(sys.argv[1]), Path(sys.argv[3]), build_settings(model=sys.argv[2]),
+            OutputOptions(force=True))
+print((time.perf_counter() - t) / s["frames"])
+"""
 
+
+def with_model(bag: Path, tmp: Path, rounds: int) -> None:
+    """The run with YOLOX-Nano live against the detector alone on the same images (decoded
+    beforehand: preprocess, network, decode in a loop), each a process of its own, one after
+    the other for `rounds` rounds: the median of the rounds' ratios. The run's time counts
+    from opening the bag (setup, reading, registration, lift, map, writers, map.png), not the
+    interpreter's start; the detector's counts its loop only."""
     if not MODEL.exists():
         print(f"YOLOX-Nano: skipped, no model at {MODEL}")
         return
-    det = load_detector(MODEL)
-    with Bag(bag) as b:
-        images = [f.bgr for f in FrameSource(b)]
-    det(images[0])
-    settings = build_settings(model=str(MODEL))
-    alone = run = np.inf
-    for _ in range(repeats):
-        t = time.perf_counter()
-        for img in images:
-            det(img)
-        alone = min(alone, (time.perf_counter() - t) / len(images))
-        t = time.perf_counter()
-        s = run_bag(bag, tmp / "out_model", settings, OutputOptions(force=True))
-        run = min(run, (time.perf_counter() - t) / s["frames"])
+
+    def seconds(code: str, *args) -> float:
+        got = subprocess.run(
+            [sys.executable, "-c", code, str(bag), str(MODEL), *map(str, args)],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
+        return float(got.stdout.split()[-1])
+
+    alone, live = [], []
+    for _ in range(max(rounds, 3)):
+        alone.append(seconds(ALONE))
+        live.append(seconds(LIVE, tmp / "out_model"))
+    ratio = np.array(live) / np.array(alone)
     print(
-        f"YOLOX-Nano live on the unregistered bag: run {1000 * run:.1f} ms/frame, the detector "
-        f"alone {1000 * alone:.1f} ms/frame: {100 * (run / alone - 1):+.0f}% (target +15%; "
-        "in one process, start-up and map.png included)"
+        f"YOLOX-Nano live on the unregistered bag: run {1000 * np.median(live):.1f} ms/frame, "
+        f"the detector alone {1000 * np.median(alone):.1f} ms/frame (medians of {len(ratio)} "
+        f"rounds, separate processes): {100 * (np.median(ratio) - 1):+.0f}% on the median of "
+        f"the rounds' ratios, {100 * (ratio.min() - 1):+.0f} to {100 * (ratio.max() - 1):+.0f}% "
+        "(target +15%; setup and map.png included)"
     )
 
 
