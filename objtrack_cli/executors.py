@@ -17,6 +17,8 @@ from __future__ import annotations
 import contextlib
 import itertools
 import os
+import signal
+import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -128,7 +130,6 @@ def _child_stop(_signum, _frame) -> None:
 
 
 def _child_init() -> None:
-    import signal
 
     signal.signal(signal.SIGTERM, _child_stop)
     signal.signal(signal.SIGINT, _child_stop)
@@ -158,7 +159,6 @@ class _HeldSignals:
     pool worker before its initializer) treats a signal as _child_stop does."""
 
     def __init__(self) -> None:
-        import signal
         import threading
 
         self.pid = os.getpid()
@@ -192,7 +192,6 @@ class _HeldSignals:
 
     def release(self) -> None:
         """The handlers put back (a signal that came is still acted on by act())."""
-        import signal
 
         for sig, old in self.saved.items():
             signal.signal(sig, old)
@@ -241,7 +240,6 @@ class PoolExecutor(Executor):
         """Queued pieces never start; running ones are interrupted (see _child_stop), and
         this process waits for them to remove their temporaries (close() then waits for the
         workers to end, until the same deadline)."""
-        import time
 
         self.deadline = time.monotonic() + CANCEL_GRACE_S
         for t in self.pending:
@@ -259,7 +257,6 @@ class PoolExecutor(Executor):
         """The pool shut down and its workers gone, then a signal that came meanwhile acted
         on. After cancel(), workers still there at its deadline (stuck in a piece or in their
         exit) are killed: the command must end, and its stderr, which they share, close."""
-        import time
 
         try:
             workers = self._processes()
@@ -401,7 +398,6 @@ class RayExecutor(Executor):
         removes their temporaries), and this process waits for that: Ray may report a task
         cancelled before its worker is done, and the workers of a job that ends are killed.
         Those still running after the grace are killed, and what they left is removed."""
-        import time
 
         ray = self.ray
         refs = [self._waited(t) for t in self.pending]
@@ -430,7 +426,6 @@ class RayExecutor(Executor):
 def settle(outputs: Iterable, deadline: float) -> bool:
     """Wait until no temporary is left beside these output paths (URLs: not seen from here),
     removing those whose process is gone (io/outdir.clean_stale); whether none is left."""
-    import time
 
     from objtrack_cli.io.outdir import clean_stale
     from objtrack_cli.remote import is_url

@@ -315,12 +315,10 @@ def read_ahead(items: Iterator[T], depth: int = 2, linger_s: float = 0.0) -> Ite
             yield item
     finally:
         stop.set()
-        give_up = None
         while worker.is_alive():
-            if interrupts.requested:
-                give_up = give_up or time.monotonic() + linger_s
-                if time.monotonic() >= give_up:
-                    break
+            if interrupts.requested:  # a stop: the thread gets `linger_s` more, no longer
+                worker.join(linger_s)
+                break
             worker.join(interrupts.POLL_S)
 
 

@@ -327,13 +327,13 @@ def evaluate(
     # A false positive within the gate of a matched ground-truth object duplicates it (the
     # nearest such; ties: the first in `matches`).
     hit = [c for _, c, _ in matches]
-    dup_of: dict[int, tuple[int, float]] = {}
+    dup_of: dict[int, int] = {}  # false positive -> position in `hit`
     if unmatched and hit:
         near_hit, d = _within(centres[unmatched], gt_centres[hit], gate)
-        for (k, h), dist in sorted(zip(near_hit.tolist(), d.tolist(), strict=True)):
-            best = dup_of.get(k)
-            if best is None or dist < best[1] or (dist == best[1] and h < best[0]):
-                dup_of[k] = (h, dist)
+        for (k, h), _ in sorted(
+            zip(near_hit.tolist(), d.tolist(), strict=True), key=lambda p: (p[0][0], p[1], p[0][1])
+        ):
+            dup_of.setdefault(k, h)  # by distance, then by position
     fps = []
     for k, r in enumerate(unmatched):
         near, dist = nearest[k] if nearest else (None, None)
@@ -343,7 +343,7 @@ def evaluate(
                 "class": objects[r].class_name,
                 "nearest_gt": gt[near].id if near is not None else None,
                 "distance": round(dist, 4) if dist is not None else None,
-                "duplicate_of": gt[hit[dup_of[k][0]]].id if k in dup_of else None,
+                "duplicate_of": gt[hit[dup_of[k]]].id if k in dup_of else None,
             }
         )
     duplicates = sum(f["duplicate_of"] is not None for f in fps)
@@ -405,10 +405,10 @@ def self_duplicates(objects: list[MapEntry], gate: float) -> int:
         return 0
     from scipy.spatial import cKDTree
 
-    P = np.array([o.center for o in objects], dtype=float)
+    P = _centres(objects)
     # The tree compares squared distances with its own rounding: ask it for a slightly wider
     # radius and decide each candidate pair with the centre distance as the matching uses it.
     ij = cKDTree(P).query_pairs(gate * (1 + 1e-9), output_type="ndarray")
     if not len(ij):
         return 0
-    return int((gate >= np.linalg.norm(P[ij[:, 0]] - P[ij[:, 1]], axis=1)).sum())
+    return int((gate >= _distances(P[ij[:, 0]], P[ij[:, 1]])).sum())

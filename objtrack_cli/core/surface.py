@@ -107,10 +107,10 @@ def surface(
     mx, my = int(params.ring * (x2 - x1)), int(params.ring * (y2 - y1))
     X1, Y1, X2, Y2 = max(x1 - mx, 0), max(y1 - my, 0), min(x2 + mx, w), min(y2 + my, h)
     s = max(1, int(np.ceil(np.sqrt((X2 - X1) * (Y2 - Y1) / params.max_samples))))
-    # Sample the centre of each s x s cell rather than its corner, so the grid is symmetric.
-    ox, oy = min(s // 2, X2 - X1 - 1), min(s // 2, Y2 - Y1 - 1)
-    z = np.asarray(depth[Y1 + oy : Y2 : s, X1 + ox : X2 : s], dtype=np.float64)
-    u0, v0 = X1 + ox, Y1 + oy  # the first sample's pixel; the others are `s` apart
+    # The first sample's pixel, the others `s` apart: the centre of each s x s cell rather
+    # than its corner, so the grid is symmetric.
+    u0, v0 = X1 + min(s // 2, X2 - X1 - 1), Y1 + min(s // 2, Y2 - Y1 - 1)
+    z = np.asarray(depth[v0:Y2:s, u0:X2:s], dtype=np.float64)
     # The samples inside the box: a block of the grid, rows r0:r1 and columns c0:c1,
     # indexed as a block, not masked as a grid.
     rows, cols = z.shape
@@ -119,7 +119,7 @@ def surface(
     with np.errstate(invalid="ignore"):
         valid = (z >= params.min_depth) & (z <= params.max_depth)  # NaN compares False
     if mask is not None:
-        valid &= np.asarray(mask[Y1 + oy : Y2 : s, X1 + ox : X2 : s], dtype=bool)
+        valid &= np.asarray(mask[v0:Y2:s, u0:X2:s], dtype=bool)
     in_box = np.zeros_like(valid)
     in_box[r0:r1, c0:c1] = valid[r0:r1, c0:c1]  # valid and in the box
     n_valid = int(np.count_nonzero(in_box))
