@@ -6,7 +6,8 @@ Builds, in a temporary folder, a 640x480 room-loop bag (`objtrack simulate`: JPE
 16UC1 depth registered to colour, odometry, tf, simulated detections recorded as a topic) and
 the same bag as a separate depth camera records it (`sim/depthcam.py`: the depth camera's own
 K, 2.5 cm beside the colour camera in /tf_static), then prints, all measured interleaved in
-one sitting, best of --repeats:
+one sitting, best of --repeats (each process with a bytecode cache, as installed: see
+`as_installed`):
 - `objtrack run BAG --detections-topic /detections/sim` (defaults: decisions, objects,
   objtrack.mcap, map.png) as a process, against a bare process that reads the same bag with
   rosbags and decodes every depth image: the ratio (target <= 2.0 on both bags);
@@ -51,10 +52,20 @@ with AnyReader([__import__("pathlib").Path(sys.argv[1])],
 """
 
 
-def process(args: list[str]) -> tuple[float, int]:
+def as_installed(tmp: Path) -> dict[str, str]:
+    """The environment the timed processes run in: with a bytecode cache (in `tmp`), as an
+    installed wheel has one (pip compiles it). Where PYTHONDONTWRITEBYTECODE is set, as on
+    this project's VM, every objtrack process would otherwise compile its ~100 modules from
+    source, about 0.1 s that no user pays; the first of the interleaved rounds fills it."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
+    return env
+
+
+def process(args: list[str], env: dict[str, str] | None = None) -> tuple[float, int]:
     """Wall seconds and peak RSS (MiB) of one process."""
     t = time.perf_counter()
-    p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     _, status, usage = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t
     err = p.stderr.read().decode() if p.stderr else ""
@@ -224,6 +235,7 @@ def with_model(bag: Path, tmp: Path, rounds: int) -> None:
             check=True,
             capture_output=True,
             text=True,
+            env=as_installed(tmp),
         )
         return float(got.stdout.split()[-1])
 
@@ -263,9 +275,10 @@ def main() -> None:
             jobs[f"run {kind}"] = run_args(bags[kind], tmp / f"out_{kind}")
         jobs["run long"] = run_args(bags["long"], tmp / "out_long")
         load = os.getloadavg()
+        env = as_installed(tmp)
         for _ in range(args.repeats):
             for key, cmd in jobs.items():
-                wall, mib = process(cmd)
+                wall, mib = process(cmd, env)
                 best[key] = min(best.get(key, np.inf), wall)
                 rss[key] = max(rss.get(key, 0), mib)
         n = json.loads((tmp / "out_registered" / "run.json").read_text())["summary"]["frames"]

@@ -10,6 +10,7 @@ drawn in this process instead, as before.
 
 from __future__ import annotations
 
+import os
 import pickle
 import subprocess
 import sys
@@ -55,12 +56,15 @@ class MapPlotter:
 
 
 def serve() -> None:
-    """The child: import matplotlib now, then draw the map it is sent on stdin."""
+    """The child: import matplotlib now, then draw the map it is sent on stdin, and leave at
+    once: the PNG is closed by then, and an interpreter that has imported matplotlib took
+    0.13-0.18 s to tear itself down, which the run waited for."""
     from objtrack_cli import plots
 
     plots._pyplot()
     args = pickle.load(sys.stdin.buffer)
     plots.save_map_png(**args)
+    os._exit(0)
 
 
 __all__ = ["MapPlotter"]
