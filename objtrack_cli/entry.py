@@ -39,9 +39,28 @@ def main() -> None:
 
             # Typer ends a Ctrl-C during its own parsing with 130 and no word
             _leave(None if interrupts.announced else "objtrack: interrupted")
+        if isinstance(done.code, int | None):
+            _finish(done.code or 0)
         raise
     except KeyboardInterrupt:  # outside a command body: while importing or parsing
         _leave("objtrack: interrupted")
+
+
+def _finish(code: int) -> None:
+    """End a command that has finished: the exit handlers run (a local Ray cluster is shut
+    down, log files flushed, temporary folders removed), then the process leaves without the
+    interpreter's own teardown, which after a run (numpy, OpenCV, onnxruntime, rosbags'
+    types and the map loaded) took 0.1-0.15 s of a 1.5 s replay."""
+    import atexit
+
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(code)
 
 
 def _leave(message: str | None) -> None:
