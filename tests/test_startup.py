@@ -60,3 +60,24 @@ def test_run_imports_only_what_its_outputs_and_detector_need(tmp_path):
     assert (out / "map.png").exists() and (out / "objtrack.mcap").exists()
     heavy = {"matplotlib", "onnxruntime", "pybullet", "ray"}
     assert not heavy & mods, sorted(heavy & mods)
+
+
+@pytest.mark.parametrize(("args", "code"), [(["--version"], 0), (["info", "/no/such/bag"], 3)])
+def test_a_finished_command_runs_the_exit_handlers_and_keeps_its_exit_code(tmp_path, args, code):
+    """A command that finished leaves without the interpreter's teardown (entry._finish), but
+    after the exit handlers: a local Ray cluster's shutdown, log flushes and temporary folders
+    depend on them. What it printed is all there."""
+    script = (
+        "import atexit, pathlib, sys\n"
+        "atexit.register(lambda: pathlib.Path('handled').write_text('yes'))\n"
+        f"sys.argv = ['objtrack', *{args!r}]\n"
+        "import objtrack_cli.entry as entry\n"
+        "entry.main()\n"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert res.returncode == code, res.stderr
+    assert (tmp_path / "handled").read_text() == "yes"
+    assert "Traceback" not in res.stderr
+    assert (res.stdout if code == 0 else res.stderr).strip()  # its output was flushed
