@@ -10,7 +10,14 @@ with k = 1 + n // share (n observations, at most `KEEP`; share 4 by default, see
 - One bad lift (the wall behind, a neighbour) cannot blow it up once the object has `share`
   observations: its values are the most extreme and are skipped; a side has to be seen in
   one observation in `share` to count.
-Only the KEEP most extreme values per face are kept, so the cost per object is bounded.
+Only the KEEP most extreme values per face are kept, so the cost per object is bounded; past
+share * KEEP observations a side then needs KEEP of them, not one in `share`. Measured with
+the bound raised to 256 (the exact quantile for these bags): share 4 gave mean 0.526 against
+0.534 and share 3 0.539, better on every TUM desk case (OMQ 0.39 -> 0.43 with YOLOX-Nano,
+0.25 -> 0.38 with PicoDet) and worse on every simulated loop (room class-aware F1 0.75 ->
+0.67): the desk is seen from one place, the loops from all sides, whose faces seen in fewer
+than a third of the views a larger share cuts. Kept as it is until a second real scene seen
+from several sides decides.
 
 Measured against the alternative the issue named, cells of a voxel grid kept where enough
 observations saw them (the way the TUM desk's ground truth was built): on the TUM desk with
