@@ -6,6 +6,8 @@ output removed, its message printed) the process ends at once (`os._exit`): a no
 interpreter shutdown waits for every non-daemon thread, and a thread that was loading the
 detector when the interrupt came may wait for ever on the import lock the interrupt left taken,
 or abort in onnxruntime's teardown ("terminate called without an active exception").
+A command that finished leaves the same way after what a normal exit does first (`_finish`);
+only the interpreter's own teardown is skipped.
 """
 
 from __future__ import annotations
@@ -39,7 +41,12 @@ def main() -> None:
 
             # Typer ends a Ctrl-C during its own parsing with 130 and no word
             _leave(None if interrupts.announced else "objtrack: interrupted")
-        if isinstance(done.code, int | None):
+        # a profiler or tracer writes its results after main returns: let it
+        if (
+            isinstance(done.code, int | None)
+            and sys.getprofile() is None
+            and sys.gettrace() is None
+        ):
             _finish(done.code or 0)
         raise
     except KeyboardInterrupt:  # outside a command body: while importing or parsing
@@ -47,19 +54,25 @@ def main() -> None:
 
 
 def _finish(code: int) -> None:
-    """End a command that has finished: the exit handlers run (a local Ray cluster is shut
-    down, log files flushed, temporary folders removed), then the process leaves without the
-    interpreter's own teardown, which after a run (numpy, OpenCV, onnxruntime, rosbags'
-    types and the map loaded) took 0.1-0.15 s of a 1.5 s replay."""
+    """End a command that has finished as a normal exit would, in its order: wait for the
+    threads that are not daemons (and the pools' exit hooks: a process pool left open would
+    otherwise never stop), run the exit handlers (a local Ray cluster shut down, logs flushed,
+    temporary folders removed), flush Python's and the C library's output buffers, then
+    leave without the interpreter's own teardown, which after a run (numpy, OpenCV,
+    onnxruntime, rosbags' types and the map loaded) took 0.09-0.14 s of a 1.5 s replay."""
     import atexit
+    import threading
 
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(OSError, ValueError):
-            stream.flush()
+    getattr(threading, "_shutdown", lambda: None)()  # what Py_FinalizeEx does first
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(OSError, ValueError):
             stream.flush()
+    if os.name == "posix":  # printf'd output of C libraries, which os._exit does not flush
+        with contextlib.suppress(Exception):
+            import ctypes
+
+            ctypes.CDLL(None).fflush(None)
     os._exit(code)
 
 

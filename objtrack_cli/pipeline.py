@@ -471,9 +471,13 @@ def _run_bag(
             "detections": dets.describe,
             "parameters": json.dumps(settings.to_dict(), sort_keys=True),
         }
-        mcap = McapSink(
-            tmp / "objtrack.mcap", s.world_frame, s.camera_frame, outputs.with_images, about
-        )
+        try:
+            mcap = McapSink(
+                tmp / "objtrack.mcap", s.world_frame, s.camera_frame, outputs.with_images, about
+            )
+        except BaseException:  # a full disk, a file size limit: the log is closed all the same
+            log.close()
+            raise
         actions: Counter = Counter()
         path = array("d")  # camera positions, x y z per frame (24 bytes a frame on long bags)
         first_ns = 0
@@ -531,10 +535,10 @@ def _run_bag(
                 mcap.write_camera_path(first_ns, trajectory)
             failed = False
         finally:
-            frames.close()  # stops the read-ahead thread before the bag closes
             with ExitStack() as closing_all:  # each closed even when another fails (disk full)
                 closing_all.callback(mcap.close, failed)
                 closing_all.callback(log.close)
+                frames.close()  # stops the read-ahead thread before the bag closes
         t0 = time.perf_counter()
         objects = omap.snapshot()
         write_json(

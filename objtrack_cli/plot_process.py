@@ -16,7 +16,14 @@ import subprocess
 import sys
 from pathlib import Path
 
-CHILD = "from objtrack_cli.plot_process import serve; serve()"
+# The child imports this installation of objtrack (and matplotlib), not what the current
+# folder holds: `python -c` puts that folder first on sys.path (3.10 has no -P), so it is
+# dropped, and the folder this package lies in is searched last.
+ROOT = str(Path(__file__).resolve().parents[1])
+CHILD = (
+    "import sys; sys.path[0:1] = []; sys.path.append(sys.argv[1]); "
+    "from objtrack_cli.plot_process import serve; serve()"
+)
 
 
 class MapPlotter:
@@ -25,7 +32,7 @@ class MapPlotter:
     def __init__(self) -> None:
         try:
             self.proc: subprocess.Popen | None = subprocess.Popen(
-                [sys.executable, "-c", CHILD],
+                [sys.executable, "-c", CHILD, ROOT],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,  # a failure is redrawn here, where it is reported

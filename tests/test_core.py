@@ -502,6 +502,21 @@ def test_params_validation_names_the_key():
         preset().with_(association="magic")
     with pytest.raises(ConfigError, match="unknown parameter"):
         preset().with_(nope=1)
+    # the geometric rule compares depth-point boxes: with the size extent it had none (KeyError)
+    with pytest.raises(ConfigError, match=r"geometric .* needs extent 'points'"):
+        preset("robust").with_(extent="size")
+
+
+def test_a_surface_sample_keeps_only_its_own_points():
+    """An object's sample holds its few points per view, not the views' whole point arrays
+    (a slice would keep each one alive: 25x the memory on a big map)."""
+    from objtrack_cli.core.fusion import PART, add_sample
+
+    parts: list = []
+    view = np.arange(1200.0).reshape(400, 3)
+    add_sample(parts, view)
+    assert parts[0].base is None and len(parts[0]) == PART
+    assert parts[0].tolist() == view[:: 400 // PART][:PART].tolist()
 
 
 def test_small_objects_on_a_table_stay_separate():

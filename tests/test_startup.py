@@ -81,3 +81,59 @@ def test_a_finished_command_runs_the_exit_handlers_and_keeps_its_exit_code(tmp_p
     assert (tmp_path / "handled").read_text() == "yes"
     assert "Traceback" not in res.stderr
     assert (res.stdout if code == 0 else res.stderr).strip()  # its output was flushed
+
+
+def test_a_profiler_still_writes_its_results(tmp_path):
+    """A profiler writes after main returns: the fast exit (entry._finish) steps aside."""
+    res = subprocess.run(
+        [sys.executable, "-m", "cProfile", "-o", "out.prof", "-m", "objtrack_cli", "--version"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "out.prof").stat().st_size > 0
+
+
+def test_a_pool_left_open_does_not_hang_the_exit(tmp_path):
+    """A normal exit stops a process pool nobody shut down before the exit handlers join its
+    workers; the fast exit does the same (it hung for ever without it)."""
+    script = (
+        "import sys\n"
+        "from concurrent.futures import ProcessPoolExecutor\n"
+        "pool = ProcessPoolExecutor(1)\n"
+        "assert pool.submit(abs, -1).result() == 1\n"
+        "sys.argv = ['objtrack', '--version']\n"
+        "import objtrack_cli.entry as entry\n"
+        "entry.main()\n"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert res.returncode == 0, res.stderr
+
+
+def test_the_map_drawing_process_ignores_the_current_folder(tmp_path):
+    """map.png's child process imports this objtrack, not an `objtrack_cli` (or matplotlib) in
+    the folder the user runs from (`python -c` puts that folder first on sys.path)."""
+    fake = tmp_path / "objtrack_cli"
+    fake.mkdir()
+    (fake / "__init__.py").write_text("")
+    (fake / "plot_process.py").write_text(
+        "import pathlib\ndef serve():\n    pathlib.Path('imported-the-wrong-one').touch()\n"
+    )
+    out = tmp_path / "out"
+    script = (
+        "import sys\n"
+        f"sys.path[0:1] = [{str(ROOT)!r}]\n"  # the parent imports the real package
+        f"sys.argv = ['objtrack', 'run', {str(SAMPLE)!r}, '-o', {str(out)!r}, '-q']\n"
+        "import objtrack_cli.entry as entry\n"
+        "entry.main()\n"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    assert res.returncode == 0, res.stderr
+    assert not (tmp_path / "imported-the-wrong-one").exists()
+    assert (out / "map.png").stat().st_size > 0

@@ -3,8 +3,9 @@
 Each rule is a function of one (observation, stored object) `Pair`, registered by name in
 `ASSOCIATIONS`; `objtrack run --association NAME` and `--help` come from this table. A rule
 answers whether the pair may be the same object and how good the pair is (the best-ranked
-matching candidate is the one updated). Class checks are separate (`compatible`): they say
-whether two classes may name the same physical object, from its size.
+matching candidate is the one updated). Class checks are separate: core/objmap.py applies
+`class_compatible` and `max_size_ratio`, whether two classes may name one physical object, from
+its size.
 """
 
 from __future__ import annotations
@@ -133,10 +134,6 @@ ASSOCIATIONS: dict[str, Rule] = {
         ),
     )
 }
-
-
-def rule(name: str) -> Rule:
-    return ASSOCIATIONS[name]
 
 
 def size_ratio(a: tuple[float, float], b: tuple[float, float]) -> float:

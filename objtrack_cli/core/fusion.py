@@ -43,7 +43,7 @@ Vec3 = tuple[float, float, float]
 class BoxFusion:
     __slots__ = ("_bounds", "_box", "_center", "_hi", "_lo", "_size", "n", "share")
 
-    def __init__(self, share: int = 10) -> None:
+    def __init__(self, share: int = 4) -> None:
         """`share`: one face value in `share` may be an outlier and is skipped."""
         self.share = share
         self._box: tuple[Vec3, Vec3] | None = None  # cached until the next add, as are:
@@ -136,6 +136,8 @@ def add_sample(parts: list[np.ndarray], points: np.ndarray) -> None:
     past PARTS views, every other view is dropped (old and new stay represented). O(1) per
     observation: the points are joined only when a box is asked for."""
     step = max(1, len(points) // PART)
-    parts.append(points[::step][:PART])
+    # a copy: a slice would keep the whole view's points alive (25x the bytes, ~300 kB a
+    # well-seen object)
+    parts.append(points[::step][:PART].copy())
     if len(parts) > PARTS:
         del parts[1::2]

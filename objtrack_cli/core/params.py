@@ -100,6 +100,12 @@ class MapParams:
         for key in ("iou_3d", "containment"):
             if not 0.0 <= getattr(self, key) <= 1.0:
                 raise bad(key, f"must be in [0, 1], got {getattr(self, key)}")
+        if self.association == "geometric" and self.extent != "points":
+            raise bad(
+                "association",
+                "geometric compares the 3D boxes of the depth points: it needs extent 'points' "
+                f"(got extent {self.extent!r}; with 'size' use hybrid, centroid, iou3d or reproj-iou)",
+            )
         parse_up(self.up)
         if self.box_share < 1:
             raise bad("box_share", f"must be >= 1, got {self.box_share}")
