@@ -366,6 +366,19 @@ def test_an_output_named_like_a_pattern_cleans_only_its_own_leftovers(tmp_path):
     ).exists()
 
 
+def test_names_beside_the_output_that_only_look_like_its_leftovers_stay(tmp_path, monkeypatch):
+    """`run -o maps` removes only temporaries objtrack made (host.pid.token of a dead process):
+    a user's `.maps.old-backup/`, `.maps.partial-2024/` or `.maps.old-1` beside it are theirs."""
+    monkeypatch.chdir(tmp_path)
+    theirs = [".maps.old-backup", ".maps.partial-2024", ".maps.old-1", ".maps.partial-x.12"]
+    for name in theirs:
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "thesis.tex").write_text("mine")
+    assert _run("run", SAMPLE, "-o", "maps", "-q", "--no-plot").exit_code == 0
+    for name in theirs:
+        assert (tmp_path / name / "thesis.tex").read_text() == "mine", name
+
+
 def test_an_empty_output_folder_keeps_its_mode(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "shared").mkdir(mode=0o2775)

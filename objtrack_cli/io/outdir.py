@@ -174,12 +174,11 @@ def clean_stale(parent: Path, name: str) -> list[Path]:
         for p in parent.glob(f".{glob.escape(name)}.{kind}-*"):
             rest = p.name[len(f".{name}.{kind}-") :]
             host, _, tail = rest.partition(".")
-            pid_text = tail.split(".", 1)[0]
-            # This version's names carry host.pid: skip those of a live process or another
-            # host. An older version's name has no pid; a run of that version cannot be
-            # resumed, so its leftovers go.
-            mine = pid_text.isdigit() and host == _HOST
-            if pid_text.isdigit() and (not mine or _alive(int(pid_text))):
+            pid_text, _, token = tail.partition(".")
+            # Only names objtrack makes (host.pid.token) of a dead process on this host: a
+            # user's `.maps.old-backup` or `.maps.partial-2024` beside the output is theirs.
+            mine = host == _HOST and pid_text.isdigit() and bool(token)
+            if not mine or _alive(int(pid_text)):
                 continue
             if p.is_dir() and not p.is_symlink():
                 shutil.rmtree(p, ignore_errors=True)
