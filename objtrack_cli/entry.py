@@ -69,7 +69,7 @@ def _finish(code: int) -> None:
         with contextlib.suppress(OSError, ValueError):
             stream.flush()
     if os.name == "posix":  # printf'd output of C libraries, which os._exit does not flush
-        with contextlib.suppress(Exception):
+        with contextlib.suppress(ImportError, OSError, AttributeError):
             import ctypes
 
             ctypes.CDLL(None).fflush(None)

@@ -471,13 +471,12 @@ def _run_bag(
             "detections": dets.describe,
             "parameters": json.dumps(settings.to_dict(), sort_keys=True),
         }
-        try:
+        with ExitStack() as opening:  # a full disk, a file size limit: the log is closed too
+            opening.callback(log.close)
             mcap = McapSink(
                 tmp / "objtrack.mcap", s.world_frame, s.camera_frame, outputs.with_images, about
             )
-        except BaseException:  # a full disk, a file size limit: the log is closed all the same
-            log.close()
-            raise
+            opening.pop_all()
         actions: Counter = Counter()
         path = array("d")  # camera positions, x y z per frame (24 bytes a frame on long bags)
         first_ns = 0

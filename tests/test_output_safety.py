@@ -422,3 +422,22 @@ def test_a_bag_moves_in_only_with_its_ground_truth(tmp_path):
         (tmp / "bag.mcap").write_bytes(b"new")
     assert not out.exists() and (tmp_path / "bag.kept-1" / "bag.mcap").read_bytes() == b"new"
     assert sidecar.read_text() == "someone's notes"
+
+
+def test_simulate_force_keeps_a_recording_with_a_ground_truth_topic(tmp_path, monkeypatch):
+    """`simulate X.bag --format ros1 --force` replaces only a bag objtrack simulated: a real
+    recording that happens to have a std_msgs/String /ground_truth topic stays."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    monkeypatch.chdir(tmp_path)
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    string = ts.types["std_msgs/msg/String"]
+    with Writer(tmp_path / "rec.bag") as w:
+        c = w.add_connection("/ground_truth", "std_msgs/msg/String", typestore=ts)
+        msg = string(data='{"world_frame": "map", "objects": [], "site": "lab"}')
+        w.write(c, 1, ts.serialize_ros1(msg, "std_msgs/msg/String"))
+    before = (tmp_path / "rec.bag").read_bytes()
+    res = _run("simulate", "rec.bag", "--format", "ros1", "--duration", "1", "--force", "-q")
+    assert res.exit_code == 6 and "not written by objtrack" in res.output
+    assert (tmp_path / "rec.bag").read_bytes() == before

@@ -232,12 +232,36 @@ def _simulated_gt(f) -> bool:
     return isinstance(gt, dict) and str(gt.get("written_by", "")).startswith("objtrack")
 
 
+def _boxes_of_objtrack(gt: dict) -> bool:
+    objects = gt["objects"]
+    return isinstance(objects, list) and all(
+        isinstance(o, dict) and set(o) == {"id", "class", "aabb", "center"} for o in objects
+    )
+
+
 def _simulated_ros1(f) -> bool:
-    """A ROS1 bag objtrack simulated: it carries the /ground_truth topic simulate writes."""
+    """A ROS1 bag objtrack simulated: its /ground_truth topic is the std_msgs/String that
+    simulate writes, a JSON object written by objtrack (a recording that merely has a topic of
+    that name is not replaced)."""
+    import struct
+
     from rosbags.rosbag1 import Reader, ReaderError
 
     try:
         with Reader(Path(f.name)) as bag:
-            return any(c.topic == "/ground_truth" for c in bag.connections)
-    except ReaderError:
+            conns = [
+                c
+                for c in bag.connections
+                if c.topic == "/ground_truth" and c.msgtype == "std_msgs/msg/String"
+            ]
+            for _, _, raw in bag.messages(connections=conns):
+                (n,) = struct.unpack_from("<I", raw, 0)  # ROS1 string: length, then UTF-8
+                gt = json.loads(bytes(raw[4 : 4 + n]).decode("utf-8"))
+                return isinstance(gt, dict) and (
+                    str(gt.get("written_by", "")).startswith("objtrack")
+                    # what versions before the written_by key wrote
+                    or (set(gt) == {"world_frame", "objects"} and _boxes_of_objtrack(gt))
+                )
+    except (ReaderError, struct.error, ValueError):
         return False
+    return False

@@ -370,7 +370,15 @@ def _render_and_write(
         w.write(
             "/ground_truth",
             t0,
-            w.string(json.dumps({"world_frame": "odom", "objects": gt_objects})),
+            w.string(
+                json.dumps(
+                    {
+                        "written_by": "objtrack simulate",
+                        "world_frame": "odom",
+                        "objects": gt_objects,
+                    }
+                )
+            ),
         )
         odom_i = 0
         for k, (x, y, yaw) in enumerate(base_poses):
