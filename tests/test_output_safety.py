@@ -76,10 +76,10 @@ def test_force_replaces_its_own_output(bag, tmp_path):
     out = tmp_path / "o"
     assert _run("run", bag, "-o", out, "-q", "--no-plot").exit_code == 0
     assert (out / MARKER).is_file()
-    (out / "stale.txt").write_text("from before")
+    (out / "benchbot.json").write_text("from before")  # one of run's own files
     fails(["run", bag, "-o", out, "-q", "--no-plot"], 6, "--force")
     assert _run("run", bag, "-o", out, "-q", "--no-plot", "--force").exit_code == 0
-    assert not (out / "stale.txt").exists() and (out / "objects.json").is_file()
+    assert not (out / "benchbot.json").exists() and (out / "objects.json").is_file()
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".o.")] == []
 
 
@@ -441,3 +441,23 @@ def test_simulate_force_keeps_a_recording_with_a_ground_truth_topic(tmp_path, mo
     res = _run("simulate", "rec.bag", "--format", "ros1", "--duration", "1", "--force", "-q")
     assert res.exit_code == 6 and "not written by objtrack" in res.output
     assert (tmp_path / "rec.bag").read_bytes() == before
+
+
+def test_force_keeps_an_output_folder_that_also_holds_the_users_files(tmp_path, monkeypatch):
+    """--force replaces objtrack's output, not what a user put in it: a run folder holding a
+    copied model or notes (also one of a version before the marker, known by its run.json)
+    is refused, exit 6, every byte kept."""
+    monkeypatch.chdir(tmp_path)
+    assert _run("run", SAMPLE, "-o", "out", "-q", "--no-plot").exit_code == 0
+    (tmp_path / "out" / "notes.txt").write_text("mine")
+    legacy = tmp_path / "proj"
+    legacy.mkdir()
+    (legacy / "run.json").write_text('{"versions": {"objtrack": "0.0.1"}}')
+    (legacy / "thesis.tex").write_text("mine")
+    for folder in ("out", "proj"):
+        before = {p: p.read_bytes() for p in (tmp_path / folder).iterdir()}
+        res = _run("run", SAMPLE, "-o", folder, "--force", "-q", "--no-plot")
+        assert res.exit_code == 6 and "did not write" in res.output, res.output
+        assert {p: p.read_bytes() for p in (tmp_path / folder).iterdir()} == before
+    (tmp_path / "out" / "notes.txt").unlink()  # objtrack's own files only: replaced
+    assert _run("run", SAMPLE, "-o", "out", "--force", "-q", "--no-plot").exit_code == 0

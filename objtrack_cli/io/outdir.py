@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import fnmatch
 import glob
 import json
 import os
@@ -134,6 +135,35 @@ def marker_command(text: bytes) -> str:
     return command if isinstance(command, str) else ""
 
 
+# What each command writes in its output folder (fnmatch patterns, beside the marker): a
+# folder holding anything else (a model, notes copied in) is not replaced whole by --force.
+OWN_ENTRIES = {
+    "run": (
+        "run.json",
+        "objects.json",
+        "decisions.jsonl",
+        "objtrack.mcap",
+        "map.png",
+        "benchbot.json",
+    ),
+    "compare": ("compare.csv", "compare.json", "compare.png"),
+    "simulate": ("metadata.yaml", "*.mcap", "*.db3"),
+}
+
+
+def _foreign_entries(folder: Path, by: str) -> list[str]:
+    """The entries of an objtrack output folder that its command `by` does not write (none
+    checked for a command this version does not know)."""
+    own = OWN_ENTRIES.get(by)
+    if own is None:
+        return []
+    try:
+        names = sorted(os.listdir(folder))
+    except OSError:
+        return []
+    return [n for n in names if n != MARKER and not any(fnmatch.fnmatchcase(n, p) for p in own)]
+
+
 def refuse_other_command(out, by: str, command: str | None) -> None:
     """--force replaces a folder only when the same command wrote it (`by`, from its marker;
     "" for a marker that does not say)."""
@@ -232,6 +262,15 @@ def check_replace(
                 "only objtrack's own output folders: move it away or choose another output"
             )
         refuse_other_command(out, by, command)
+        foreign = _foreign_entries(out, by)
+        if foreign:
+            shown = ", ".join(foreign[:3]) + (
+                f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
+            )
+            raise OutputError(
+                f"{out} also holds what objtrack did not write there ({shown}); --force "
+                "replaces only objtrack's own output: move those away or choose another output"
+            )
     elif out.is_dir():
         raise OutputError(f"{out} is a folder; give a file name for the output")
     else:
