@@ -153,8 +153,12 @@ def opened(
         source = FrameSource(bag, settings.streams)
         detector = interrupts.result(model) if model is not None else None
         dets = open_detections(bag, settings.detection, detector)
-        _refuse_detections_of_another_bag(dets, source, settings.detection)
-        yield bag, source, dets
+        try:
+            _refuse_detections_of_another_bag(dets, source, settings.detection)
+            yield bag, source, dets
+        finally:
+            if dets.recorded is not None:
+                dets.recorded.close()
 
 
 def _refuse_detections_of_another_bag(

@@ -231,3 +231,26 @@ def test_jsonl_round_trip_and_broken_lines(tmp_path):
     bad.write_text("nope\n")
     with pytest.raises(DetectorError, match="no readable line"):
         from_jsonl(bad)
+
+
+def test_a_detections_file_replaced_during_the_run_is_read_as_it_was_indexed(tmp_path):
+    """The file a run indexed stays the one it reads: replacing it meanwhile (`objtrack detect
+    -o FILE --force` in another terminal, an editor's save) left later frames reading the new
+    file at the old offsets, which dropped their detections without a word."""
+    from objtrack_cli.core.types import Detection
+
+    lines = [
+        {
+            "stamp_ns": t,
+            "detections": [detection_to_json(Detection((t, 2, 30, 40), 56, "chair", 0.5))],
+        }
+        for t in (5, 6, 7)
+    ]
+    path = tmp_path / "d.jsonl"
+    path.write_text("".join(json.dumps(row) + "\n" for row in lines))
+    rec = from_jsonl(path)
+    new = tmp_path / "new.jsonl"  # the same detections, every line longer
+    new.write_text("".join(json.dumps({**row, "note": "x" * 37}) + "\n" for row in lines))
+    new.replace(path)
+    assert [rec.for_stamp(t)[0].box[0] for t in (5, 6, 7)] == [5, 6, 7]
+    rec.close()

@@ -8,7 +8,9 @@ JSON Lines schema (one object per line, one line per frame):
 
 from __future__ import annotations
 
+import contextlib
 import json
+import threading
 from array import array
 from collections import Counter
 from pathlib import Path
@@ -43,6 +45,7 @@ class RecordedDetections:
         read,
         source: str,
         problems: Counter | None = None,
+        close=None,
     ) -> None:
         order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")  # keeps file order
         self._stamps = np.asarray(stamps, dtype=np.int64)[order]
@@ -52,6 +55,7 @@ class RecordedDetections:
         self.source = source
         self.problems = problems or Counter()
         self._cache: dict[int, list[Detection]] = {}
+        self.close = close or (lambda: None)  # the file the lines are read from, for one
 
     def __len__(self) -> int:
         """How many distinct stamps have detections."""
@@ -312,7 +316,15 @@ def from_jsonl(path: str | Path, labels: list[str] | None = None) -> RecordedDet
     lines = 0
     try:
         check_input(path, "--detections", DetectorError)  # read again per frame: no pipe
-        with path.open("rb") as f:
+        # Kept open for the run and read again through this one descriptor: a file replaced
+        # meanwhile (`objtrack detect -o FILE --force` elsewhere, an editor's save) is not
+        # read at the old one's offsets (which dropped most detections, without a word).
+        f = path.open("rb")
+    except OSError as err:
+        raise DetectorError(f"--detections {path}: cannot read ({err.strerror or err})") from err
+    try:
+        with contextlib.ExitStack() as on_error:
+            on_error.callback(f.close)
             head = f.read(4)
             for bom, enc in BOMS.items():
                 if head.startswith(bom) and enc != "UTF-8":
@@ -332,24 +344,29 @@ def from_jsonl(path: str | Path, labels: list[str] | None = None) -> RecordedDet
                     stamps.append(got[0])
                     starts.append(start)
                     lengths.append(len(line))
+            if lines and not len(stamps):
+                raise DetectorError(
+                    f"--detections {path}: no readable line (expected JSON Lines with stamp_ns "
+                    "and detections)"
+                )
+            on_error.pop_all()
     except OSError as err:
         raise DetectorError(f"--detections {path}: cannot read ({err.strerror or err})") from err
-    if lines and not len(stamps):
-        raise DetectorError(
-            f"--detections {path}: no readable line (expected JSON Lines with stamp_ns and detections)"
-        )
 
     repeated = len(stamps) - len(np.unique(np.frombuffer(stamps, dtype=np.int64)))
     if repeated:  # two detectors, or a file appended to itself: said, not silently doubled
         problems["lines whose stamp_ns an earlier line has (their detections joined)"] += repeated
 
+    lock = threading.Lock()  # one file position, and frames may be asked from two threads
+
     def read(start: int, length: int) -> list[Detection]:
-        with path.open("rb") as f:
+        with lock:
             f.seek(start)
-            got = _jsonl_line(f.read(length), names, Counter())
+            line = f.read(length)
+        got = _jsonl_line(line, names, Counter())
         return got[1] if got else []
 
-    return RecordedDetections(stamps, starts, lengths, read, f"file {path}", problems)
+    return RecordedDetections(stamps, starts, lengths, read, f"file {path}", problems, f.close)
 
 
 def is_detections_file(f) -> bool:
