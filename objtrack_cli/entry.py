@@ -65,8 +65,8 @@ def _finish(code: int) -> None:
 
     getattr(threading, "_shutdown", lambda: None)()  # what Py_FinalizeEx does first
     atexit._run_exitfuncs()
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(OSError, ValueError):
+    for stream in (sys.stdout, sys.stderr):  # None where the shell closed it (`>&-`)
+        with contextlib.suppress(OSError, ValueError, AttributeError):
             stream.flush()
     if os.name == "posix":  # printf'd output of C libraries, which os._exit does not flush
         with contextlib.suppress(ImportError, OSError, AttributeError):
@@ -79,7 +79,7 @@ def _finish(code: int) -> None:
 def _leave(message: str | None) -> None:
     if message:
         print(message, file=sys.stderr)
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(OSError, ValueError):
+    for stream in (sys.stdout, sys.stderr):  # None where the shell closed it (`>&-`)
+        with contextlib.suppress(OSError, ValueError, AttributeError):
             stream.flush()
     os._exit(EXIT_INTERRUPTED)

@@ -137,3 +137,20 @@ def test_the_map_drawing_process_ignores_the_current_folder(tmp_path):
     assert res.returncode == 0, res.stderr
     assert not (tmp_path / "imported-the-wrong-one").exists()
     assert (out / "map.png").stat().st_size > 0
+
+
+def test_closed_stdout_or_stderr_is_no_error(tmp_path):
+    """A shell that closed the output (`>&-`, `2>&-`: Python sees None): the command's results
+    are all there and it exits 0 (a progress bar asked None whether it was a terminal, and the
+    exit flushed None)."""
+    py, out = sys.executable, tmp_path / "out"
+    for redirect in (">&-", "2>&-"):
+        res = subprocess.run(
+            ["bash", "-c", f'"{py}" -m objtrack_cli run "{SAMPLE}" -o "{out}" --force {redirect}'],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert res.returncode == 0, (redirect, res.stderr)
+        assert (out / "objects.json").is_file() and (out / "map.png").is_file()

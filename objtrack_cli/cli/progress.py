@@ -5,13 +5,18 @@ from __future__ import annotations
 import sys
 
 
+def _on_terminal() -> bool:
+    """Whether stderr is a terminal (it is None when the shell closed it: `2>&-`)."""
+    return sys.stderr is not None and sys.stderr.isatty()
+
+
 class ProgressBar:
     """A rich progress bar on a terminal, nothing otherwise: frames done of the total, frames/s
     since the frames started (opening the bag and pass 1 of the sync come before), and a
     running count named by `unit` (objects, detections)."""
 
     def __init__(self, quiet: bool, what: str, unit: str | None = None) -> None:
-        self.enabled = not quiet and sys.stderr.isatty()
+        self.enabled = not quiet and _on_terminal()
         self.what, self.unit = what, unit
 
     def __enter__(self):
@@ -65,7 +70,7 @@ class BagsBar:
     executor runs them anywhere; this counts what came back)."""
 
     def __init__(self, quiet: bool, what: str, total: int, unit: str = "bags") -> None:
-        self.enabled = not quiet and sys.stderr.isatty()
+        self.enabled = not quiet and _on_terminal()
         self.what, self.total, self.unit = what, total, unit
         self.done = self.failed = 0
 
