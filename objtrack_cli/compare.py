@@ -25,6 +25,7 @@ from objtrack_cli.core.params import MapParams
 from objtrack_cli.core.types import Camera, Observation
 from objtrack_cli.errors import ConfigError
 from objtrack_cli.evaluation import entry_from_object, find_gt, load_gt
+from objtrack_cli.io.inputs import path_text
 from objtrack_cli.pipeline import frames_with_detections, opened, settle_up
 
 
@@ -233,7 +234,7 @@ def compare(
     for b, bag in enumerate(bags):
         for j, (name, p) in enumerate(param_sets):
             row = {
-                "bag": str(bag),
+                "bag": path_text(bag),
                 "preset": name,
                 "alpha": p.alpha,
                 "label_policy": p.label_policy,

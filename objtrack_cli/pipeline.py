@@ -30,7 +30,7 @@ from objtrack_cli.core.up import Up, estimate_up, surface_normals
 from objtrack_cli.errors import BagError, DetectorError
 from objtrack_cli.io.bags import Bag
 from objtrack_cli.io.frames import Frame, FrameSource
-from objtrack_cli.io.inputs import check_input
+from objtrack_cli.io.inputs import check_input, path_text
 from objtrack_cli.io.labels import COCO80, read_labels
 from objtrack_cli.io.outdir import atomic_output
 from objtrack_cli.io.recorded import RecordedDetections, detection_topics, from_jsonl, from_topic
@@ -200,7 +200,7 @@ def file_digest(path: Path) -> dict:
                 f.seek(n - (16 << 20))
                 _hash_blocks(h, f, 16 << 20)
     return {
-        "path": str(path),
+        "path": path_text(path),
         "bytes": size,
         "sha256": h.hexdigest(),
         "digest_of": "first and last 16 MiB of large files" if partial else "all bytes",
@@ -458,7 +458,7 @@ def _run_bag(
     plotter: MapPlotter | None,
     shown: tuple[str, str] | None = None,
 ) -> dict:
-    bag_name, out_name = shown or (str(bag_path), str(out))
+    bag_name, out_name = (path_text(p) for p in shown or (bag_path, out))
     d = settings.detection
     inputs = [Path(bag_path), *(Path(p) for p in (d.model, d.labels, d.detections) if p)]
     marker = {"written_by": "objtrack", "version": __version__, "command": "run"}
@@ -549,7 +549,7 @@ def _run_bag(
             {"world_frame": s.world_frame, "objects": [o.to_dict(s.world_frame) for o in objects]},
         )
         if outputs.benchbot:
-            bb = benchbot_map(objects, dets.class_names, environment=Path(bag_path).name)
+            bb = benchbot_map(objects, dets.class_names, environment=path_text(Path(bag_path).name))
             write_json(tmp / "benchbot.json", bb)
         timing["write_s"] += time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -558,7 +558,7 @@ def _run_bag(
                 tmp / "map.png",
                 trajectory,
                 objects,
-                title=f"{bag_path.name}: {plural(len(objects), 'object')}, preset {settings.preset}",
+                title=f"{path_text(bag_path.name)}: {plural(len(objects), 'object')}, preset {settings.preset}",
                 frame=s.world_frame,
                 up=up.vector,
                 gt=ground_truth_boxes(bag_path),

@@ -1211,3 +1211,21 @@ def test_an_mcap_with_thousands_of_channels_lists_them_plainly(tmp_path):
     code, report = info_json(path)
     assert code == 4
     assert len(report["topics"]) == 2000 and all(t["decodable"] for t in report["topics"])
+
+
+@pytest.mark.skipif(sys.platform == "darwin", reason="macOS file names are always UTF-8")
+def test_a_bag_name_that_is_not_utf8_runs_and_compares(tmp_path):
+    """A file name with a Latin-1 byte (Python keeps it as a lone surrogate): run and compare
+    work, and their outputs name it with the byte shown as \\xe9 (the MCAP metadata, map.png's
+    title and compare.csv failed on it with an internal error)."""
+    bag = Path(os.fsdecode(bytes(tmp_path) + b"/lat\xe9"))
+    shutil.copytree(SAMPLE, bag)
+    res = CliRunner().invoke(app, ["run", str(bag), "-o", str(tmp_path / "out"), "-q"])
+    assert res.exit_code == 0, res.output
+    got = json.loads((tmp_path / "out" / "run.json").read_text())
+    assert got["summary"]["bag"].endswith("lat\\xe9") and (tmp_path / "out" / "map.png").is_file()
+    res = CliRunner().invoke(
+        app, ["compare", str(bag), "--alpha", "0.4", "-o", str(tmp_path / "cmp"), "-q"]
+    )
+    assert res.exit_code == 0, res.output
+    assert "lat\\xe9" in (tmp_path / "cmp" / "compare.csv").read_text()

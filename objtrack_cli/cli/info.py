@@ -29,6 +29,7 @@ def info(
     """
     from objtrack_cli.io.bags import Bag
     from objtrack_cli.io.frames import FrameSource
+    from objtrack_cli.io.inputs import path_text
     from objtrack_cli.io.recorded import detection_topics
     from objtrack_cli.remote import is_url, plain
 
@@ -54,7 +55,7 @@ def info(
                 }
             )
         out = {
-            "path": str(bag),
+            "path": path_text(bag),
             "kind": b.kind,
             "start_ns": b.start_ns,
             "end_ns": b.end_ns,

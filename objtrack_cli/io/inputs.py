@@ -17,6 +17,13 @@ from pathlib import Path
 from objtrack_cli.errors import ConfigError, ObjtrackError
 
 
+def path_text(path) -> str:
+    """A path as text that UTF-8 outputs can hold: a file name that is not valid UTF-8 (Python
+    keeps its bytes as lone surrogates) shows those bytes as `\\xe9`, instead of failing the
+    MCAP, CSV or JSON that names it."""
+    return str(path).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
 def check_input(
     path: str | Path,
     what: str,
