@@ -461,3 +461,12 @@ def test_force_keeps_an_output_folder_that_also_holds_the_users_files(tmp_path, 
         assert {p: p.read_bytes() for p in (tmp_path / folder).iterdir()} == before
     (tmp_path / "out" / "notes.txt").unlink()  # objtrack's own files only: replaced
     assert _run("run", SAMPLE, "-o", "out", "--force", "-q", "--no-plot").exit_code == 0
+
+
+@pytest.mark.parametrize("out", [".", "./", "/", "", ".."])
+def test_simulate_into_a_folder_not_a_name_is_refused(tmp_path, monkeypatch, out):
+    """`simulate .` (or /, '', ..) names no bag: exit 6 saying so (it was an internal error
+    from the ground truth's name), nothing written."""
+    monkeypatch.chdir(tmp_path)
+    fails(["simulate", out, "--duration", "1", "-q"], 6, "name the bag to write")
+    assert list(tmp_path.iterdir()) == []

@@ -12,7 +12,7 @@ import typer
 from objtrack_cli.cli.app import command
 from objtrack_cli.cli.options import Force, OptionGroup, Quiet, choices, option
 from objtrack_cli.cli.progress import ProgressBar
-from objtrack_cli.errors import ConfigError
+from objtrack_cli.errors import ConfigError, OutputError
 
 SCENARIOS = ("paper-approach", "room-loop", "kitchen")  # sim/simulate.SCENARIOS (light for --help)
 FORMATS = ("ros2-mcap", "ros2-db3", "ros1")  # io/bagwriter.FORMATS
@@ -188,6 +188,11 @@ def simulate(
         compress=compress,
         detector=SimDetectorParams(**detector.settings()),
     )
+    if Path(out).name in ("", ".", ".."):  # `.`, `./`, `/`, '', `..`: a folder, not a name
+        raise OutputError(
+            f"{out or repr(out)}: name the bag to write (e.g. {Path(out) / 'sim'}), not a folder "
+            "that holds other things"
+        )
     gt_path = gt_path_for(out)
     kind = "file" if fmt == "ros1" else "dir"
     marker = {"written_by": "objtrack", "version": __version__, "command": "simulate"}
