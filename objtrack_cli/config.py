@@ -83,7 +83,7 @@ def _read(p: Path) -> dict:
     if p.suffix == ".json" or text.lstrip().startswith("{"):
         try:
             data = json.loads(text)
-        except (json.JSONDecodeError, RecursionError) as err:
+        except (ValueError, RecursionError) as err:  # ValueError: a 5000-digit number too
             raise ConfigError(f"--config {p}: invalid JSON ({err})") from err
         if not isinstance(data, dict):
             raise ConfigError(f"--config {p}: expected a JSON object of settings")
@@ -92,8 +92,9 @@ def _read(p: Path) -> dict:
         return _drop_nulls(data)
     try:
         return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"--config {p}: invalid TOML ({err})") from err
+    except (ValueError, RecursionError) as err:  # TOMLDecodeError, a 5000-digit number, nesting
+        why = "nested too deep" if isinstance(err, RecursionError) else err
+        raise ConfigError(f"--config {p}: invalid TOML ({why})") from err
 
 
 def _drop_nulls(data: dict) -> dict:

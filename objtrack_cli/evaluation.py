@@ -31,7 +31,7 @@ def _read_json(path: Path, what: str):
     if key not in _READ:
         try:
             _READ[key] = json.loads(read_text(Path(path), what))
-        except (json.JSONDecodeError, RecursionError) as err:
+        except (ValueError, RecursionError) as err:  # ValueError: a 5000-digit number too
             raise ConfigError(f"{what} {path}: invalid JSON ({err})") from err
         while len(_READ) > 4:
             _READ.pop(next(iter(_READ)))
@@ -39,6 +39,9 @@ def _read_json(path: Path, what: str):
 
 
 _READ: dict[tuple, object] = {}
+
+
+MAX_COORDINATE = 1e9  # metres: a million kilometres, beyond any map
 
 
 def _vector(value, what: str, n: int = 3, positive: bool = False) -> np.ndarray:
@@ -49,6 +52,8 @@ def _vector(value, what: str, n: int = 3, positive: bool = False) -> np.ndarray:
         raise ConfigError(f"{what} must be {n} finite numbers, got {value!r}"[:300]) from None
     if positive and (v < 0).any():
         raise ConfigError(f"{what} must not be negative, got {value!r}")
+    if (np.abs(v) > MAX_COORDINATE).any():  # distances of 1e308 overflow the matching's trees
+        raise ConfigError(f"{what} lies beyond {MAX_COORDINATE:g} m, got {value!r}"[:300])
     return v
 
 
@@ -64,6 +69,8 @@ def _box(o: dict, what: str) -> tuple[np.ndarray, np.ndarray | None]:
             raise ConfigError(f"{what}: aabb max is below its min")
         return np.stack([lo, hi]), None
     if "bbox" in o and isinstance(o["bbox"], dict) and "min" in o["bbox"]:
+        if "max" not in o["bbox"]:
+            raise ConfigError(f"{what} bbox has 'min' but no 'max'")
         lo, hi = (
             _vector(o["bbox"]["min"], f"{what} bbox min"),
             _vector(o["bbox"]["max"], f"{what} bbox max"),
@@ -175,7 +182,9 @@ def load_map(path: Path) -> list[MapEntry]:
     data = _read_json(path, "map")
     out = []
     if isinstance(data, dict) and "class_list" in data:
-        classes = [str(c) for c in data["class_list"]]
+        classes = data["class_list"]
+        if not isinstance(classes, list) or not all(isinstance(c, str) for c in classes):
+            raise ConfigError(f"map {path}: 'class_list' must be a list of class names")
         for i, o in enumerate(_objects(data, path, "map")):
             what = f"map {path} object {i}"
             aabb, c = _box(o, what)
@@ -203,11 +212,32 @@ def load_map(path: Path) -> list[MapEntry]:
             probs = _probabilities(probs, what)
         else:
             history = o.get("class_history") or {label: 1}
-            probs = history_probs(history, label, float(o.get("s_poc", 0.0)))
-        out.append(
-            _entry(centre, aabb, label, probs, int(o.get("label_changes", 0)), o.get("id", i))
+            if not isinstance(history, dict):
+                raise ConfigError(f"{what}: class_history must map classes to counts")
+            history = _probabilities_counts(history, what)
+            s_poc = _number(o.get("s_poc", 0.0), f"{what} s_poc", at_least=0.0, at_most=1.0)
+            probs = history_probs(history, label, float(s_poc))
+        flips = _number(
+            o.get("label_changes", 0), f"{what} label_changes", integer=True, at_least=0
         )
+        out.append(_entry(centre, aabb, label, probs, int(flips), o.get("id", i)))
     return out
+
+
+def _number(value, what: str, **bounds) -> float | int:
+    """numbers.number, its refusal a ConfigError (exit 2, naming the file and object)."""
+    try:
+        return number(value, what, **bounds)
+    except BadNumber as err:
+        raise ConfigError(str(err)[:300]) from None
+
+
+def _probabilities_counts(raw: dict, what: str) -> dict[str, float]:
+    """A class history's counts: numbers of at least 0 (text, NaN, booleans refused)."""
+    return {
+        str(k): float(_number(v, f"{what} class_history {k!r}", at_least=0.0))
+        for k, v in raw.items()
+    }
 
 
 def _probabilities(raw: dict, what: str) -> dict[str, float]:

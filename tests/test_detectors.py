@@ -205,6 +205,22 @@ def test_recorded_detection2darray_round_trips(tmp_path, fmt):
     assert rec.for_stamp(2 * 10**9 + 3_000_000) is got  # nearest within tolerance
 
 
+def test_recorded_classes_that_are_empty_padded_or_huge(tmp_path):
+    """A ROS 2 hypothesis class that is empty is counted and left out (objects.json would hold
+    a class eval refuses); " 56 " is class 56; a 5000-digit id is beyond 64 bits (int() of it
+    raised an internal error)."""
+    path = tmp_path / "d"
+    dets = [(0, 0, 9, 9, "", 0.8), (0, 0, 9, 9, " 56 ", 0.8), (0, 0, 9, 9, "1" + "0" * 5000, 0.8)]
+    with BagWriter(path, "ros2-mcap") as w:
+        w.add("/detections", "vision_msgs/msg/Detection2DArray")
+        w.write("/detections", 10**9, w.detections(10**9, "cam", dets))
+    with Bag(path) as b:
+        rec = from_topic(b, "/detections")
+    assert [(d.class_id, d.class_name) for d in rec.for_stamp(10**9)] == [(56, "chair")]
+    assert rec.problems["detection with an empty class"] == 1
+    assert rec.problems["class id beyond 64 bits"] == 1
+
+
 def test_jsonl_round_trip_and_broken_lines(tmp_path):
     from objtrack_cli.core.types import Detection
 

@@ -181,3 +181,51 @@ def test_self_duplicates_counts_every_close_pair(seed):
         for a, b in itertools.combinations(objects, 2)
     )
     assert self_duplicates(objects, gate) == want
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        (lambda o: o.update(label_changes="x"), "label_changes must be a number"),
+        (lambda o: o.update(label_changes=None), "label_changes must be a number"),
+        (lambda o: o.update(s_poc="x"), "s_poc must be a number"),
+        (lambda o: o.update(class_history=["cup"]), "class_history must map classes"),
+        (lambda o: o.update(class_history={"cup": "x"}), "class_history 'cup' must be"),
+        (lambda o: o.update(bbox={"min": [0, 0, 0]}), "bbox has 'min' but no 'max'"),
+        (lambda o: o.update(position=[1e308, 0, 0]), "lies beyond"),
+    ],
+)
+def test_odd_fields_of_a_map_are_named_not_internal_errors(tmp_path, change, words):
+    """A map's fields are checked as the ground truth's are: exit 2 naming the field (these
+    were internal errors: ValueError, TypeError, AttributeError, KeyError, overflow)."""
+    obj = dict(MAP["objects"][0])
+    change(obj)
+    (tmp_path / "objects.json").write_text(json.dumps({"objects": [obj]}))
+    (tmp_path / "gt.json").write_text(json.dumps({"objects": [_cup()]}))
+    fails(["eval", tmp_path, "--gt", tmp_path / "gt.json"], 2, words)
+
+
+def test_odd_files_for_eval_are_named_not_internal_errors(tmp_path):
+    gt = tmp_path / "gt.json"
+    gt.write_text(json.dumps({"objects": [_cup(aabb=[[0, 0, 0], [1e308, 1e308, 1e308]])]}))
+    (tmp_path / "objects.json").write_text(json.dumps(MAP))
+    fails(["eval", tmp_path, "--gt", gt], 2, "lies beyond")
+    bench = tmp_path / "bench.json"
+    obj = {"label_probs": [1], "centroid": [0, 0, 0], "extent": [1, 1, 1]}
+    bench.write_text(json.dumps({"class_list": 5, "objects": [obj]}))
+    fails(["eval", bench, "--gt", gt], 2, "'class_list' must be a list")
+    huge = tmp_path / "huge.json"  # beyond Python's 4300-digit limit for int()
+    huge.write_text('{"objects": [{"id": 1, "class": "cup", "position": [1' + "0" * 5000 + "]}]}")
+    fails(["eval", huge, "--gt", gt], 2, "invalid JSON")
+
+
+def test_odd_config_files_are_named_not_internal_errors(tmp_path):
+    from conftest import ROOT
+
+    sample = ROOT / "sample_data" / "room_loop"
+    deep = tmp_path / "deep.toml"
+    deep.write_text("a = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    fails(["run", sample, "-o", tmp_path / "o", "--config", deep], 2, "invalid TOML")
+    digits = tmp_path / "digits.json"
+    digits.write_text('{"alpha": 1' + "0" * 5000 + "}")
+    fails(["run", sample, "-o", tmp_path / "o", "--config", digits], 2, "invalid JSON")

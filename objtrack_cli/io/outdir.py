@@ -119,7 +119,7 @@ def written_by(folder: Path) -> str | None:
         return None
     try:
         data = json.loads(run.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):  # ValueError: JSON too
         return None
     ok = isinstance(data, dict) and "objtrack" in (data.get("versions") or {})
     return "run" if ok else None
@@ -129,7 +129,7 @@ def marker_command(text: bytes) -> str:
     """The command a marker's content names ("" when it names none or cannot be read)."""
     try:
         data = json.loads(text)
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+    except (UnicodeDecodeError, ValueError, RecursionError):  # ValueError: JSON, 5000 digits
         return ""
     command = data.get("command") if isinstance(data, dict) else None
     return command if isinstance(command, str) else ""

@@ -216,8 +216,13 @@ def _message_detections(msg, names_by_id: dict, names: list[str], problems: Coun
             continue
         best = max(d.results, key=lambda r: _hypothesis(r)[1])
         cls, score = _hypothesis(best)
+        cls = cls.strip()  # " 56 " is class 56
+        if not cls:  # no class at all: not something a class map can hold (and eval refuses)
+            problems["detection with an empty class"] += 1
+            continue
         if cls.lstrip("-").isdigit():
-            cid = int(cls)
+            # 20 digits are beyond 64 bits already; int() of 5000 digits raises
+            cid = int(cls) if len(cls.lstrip("-")) <= 19 else INT64_MAX + 1
             if not INT64_MIN <= cid <= INT64_MAX:
                 problems["class id beyond 64 bits"] += 1
                 continue
