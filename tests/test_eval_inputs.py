@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -229,3 +230,20 @@ def test_odd_config_files_are_named_not_internal_errors(tmp_path):
     digits = tmp_path / "digits.json"
     digits.write_text('{"alpha": 1' + "0" * 5000 + "}")
     fails(["run", sample, "-o", tmp_path / "o", "--config", digits], 2, "invalid JSON")
+
+
+def test_an_endless_pipe_as_a_text_file_is_refused(tmp_path, monkeypatch):
+    """`--config <(yes)`, `--gt <(yes)`: refused past the size a text input may have instead of
+    reading until the memory is gone (the cap is lowered here to keep the test small)."""
+    import subprocess
+
+    from objtrack_cli.io import labels
+
+    monkeypatch.setattr(labels, "MAX_TEXT_BYTES", 1 << 20)
+    yes = subprocess.Popen(["yes", "alpha = 0.5"], stdout=subprocess.PIPE)
+    try:
+        with pytest.raises(labels.ConfigError, match="more than 1 MiB"):
+            labels.read_text(Path(f"/dev/fd/{yes.stdout.fileno()}"), "--config")
+    finally:
+        yes.kill()
+        yes.wait()

@@ -34,15 +34,23 @@ def coco91() -> list[str]:
 MAX_CLASS_ID = 1 << 20  # an {id: name} mapping beyond this is a damaged file, not a model
 
 
+# Settings, labels, maps and ground truth are text files: a 20,000-object map is ~20 MB,
+# so 256 MiB holds maps of ~250,000 objects
+MAX_TEXT_BYTES = 256 << 20
+
+
 def read_text(p: Path, what: str, pipes: bool = True) -> str:
     """A text file in UTF-8 (with or without a byte order mark) or UTF-16 (with one), as
     Windows editors save it. A device, a folder or a socket is refused (io/inputs.check_input);
     a pipe (`--config <(...)`) is read unless `pipes` is False."""
     check_input(p, what, pipes=pipes)
     try:
-        raw = p.read_bytes()
+        with p.open("rb") as f:
+            raw = f.read(MAX_TEXT_BYTES + 1)
     except OSError as err:
         raise ConfigError(f"{what} {p}: cannot read ({err.strerror or err})") from err
+    if len(raw) > MAX_TEXT_BYTES:  # an endless pipe (`<(yes)`) would take all the memory
+        raise ConfigError(f"{what} {p}: more than {MAX_TEXT_BYTES >> 20} MiB of text")
     encoding = "utf-16" if raw[:2] in (b"\xff\xfe", b"\xfe\xff") else "utf-8-sig"
     try:
         return raw.decode(encoding)
@@ -59,7 +67,7 @@ def read_labels(path: str | Path) -> list[str]:
     if text_s.startswith(("[", "{")):
         try:
             data = json.loads(text_s)
-        except (json.JSONDecodeError, RecursionError) as err:
+        except (ValueError, RecursionError) as err:  # ValueError: a 5000-digit number too
             raise ConfigError(f"--labels {p}: invalid JSON ({err})") from err
         try:
             names = names_from(data)
