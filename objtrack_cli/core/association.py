@@ -73,7 +73,7 @@ class Rule:
     default_iou: float  # the threshold `--iou` sets, when not given
     fn: Callable[[Pair, MapParams, float], tuple[bool, float]]  # (hit, rank)
     overlap_3d: bool = False  # needs the 3D boxes of both sides (computed only then)
-    gated: bool = False  # uses the 3D gate
+    scales_gate: bool = False  # the 3D gate grows with the pair's larger extent (gate_scale)
 
 
 def _reproj_iou(p: Pair, params: MapParams, thr: float) -> tuple[bool, float]:
@@ -116,13 +116,13 @@ ASSOCIATIONS: dict[str, Rule] = {
         Rule(
             "iou3d", "3D IoU of the world boxes above --iou (0.25)", 0.25, _iou3d, overlap_3d=True
         ),
-        Rule("centroid", "centre distance within the 3D gate", 0.0, _centroid, gated=True),
+        Rule("centroid", "centre distance within the 3D gate", 0.0, _centroid),
         Rule(
             "hybrid",
             "re-projected 2D IoU >= --iou (0.3) or centre within the 3D gate",
             0.3,
             _hybrid,
-            gated=True,
+            scales_gate=True,
         ),
         Rule(
             "geometric",

@@ -285,7 +285,7 @@ class ObjectMap:
 
     def _gate(self, a: tuple[float, float], b: tuple[float, float]) -> float:
         """The 3D gate of a pair: hybrid scales it with the larger extent."""
-        if self._rule.gated and self._rule.name != "centroid":
+        if self._rule.scales_gate:
             return self._gate_extent(max(_extent(a), _extent(b)))
         return self.params.gate
 
@@ -301,91 +301,12 @@ class ObjectMap:
         index: int,
         matched: set[int],
     ) -> Decision:
-        p = self.params
         s_new, s_poc, s_depth = self._scores(obs)
-        det = obs.detection
-        base = dict(s_new=s_new, s_poc=s_poc, s_depth=s_depth, new_class=det.class_name)
+        base = dict(s_new=s_new, s_poc=s_poc, s_depth=s_depth, new_class=obs.detection.class_name)
         if not self.objects:
             oid = self._insert(obs, s_new, s_poc, s_depth, camera)
             return Decision(obs.frame_index, obs.stamp_ns, index, "inserted", oid, **base)
-
-        rule = self._rule
-        thr = p.iou_threshold
-        objects = self.objects
-        with_boxes = self._points and obs.has_box
-        boxed = rule.overlap_3d and with_boxes  # the 3D boxes decide (the points extent)
-        position = _floats(obs.position)
-        radius = math.inf
-        if boxed:
-            lo_new, hi_new = _floats(obs.lo), _floats(obs.hi)
-            # Objects whose boxes lie beyond the gate are never candidates (below), so the
-            # search stops at the farthest centre that could be within it.
-            radius = p.gate + _reach(position, lo_new, hi_new) + self._reach_max
-        neighbours = self._index.nearest(position, p.k, radius)
-        near = [objects[oid] for oid, _ in neighbours]
-        if boxed:
-            # The 3D boxes first; only those within the gate of the observation are
-            # re-projected (farther ones cannot be it).
-            mine = geo.slab(lo_new, hi_new)
-            overlap3 = [geo.slab_overlap(mine, self._slab(o)) for o in near]
-            close = [i for i, (_, _, gap3) in enumerate(overlap3) if gap3 <= p.gate]
-            boxes: list = [None] * len(near)
-            for i, b in zip(close, self._projected([near[i] for i in close], camera), strict=True):
-                boxes[i] = b
-        else:
-            # Re-projected boxes: what the 2D overlap compares, and what a viewer draws.
-            boxes = self._projected(near, camera)
-            if rule.overlap_3d:  # the size extent's boxes, as before
-                aabb_new = geo.world_aabb(obs.position, obs.size, camera.T_world_cam)
-                overlap3 = [(geo.iou_3d(aabb_new, self._aabb[o.id]), 0.0, math.inf) for o in near]
-            else:
-                overlap3 = [(0.0, 0.0, math.inf)] * len(near)
-        ext_new = _extent(obs.size)
-        obs_size: list[float] = []
-        shown_3d = rule.name == "iou3d"
-        scaled = rule.gated and rule.name != "centroid"  # hybrid: see `_gate`
-        gate0, gap, drift, stamp = p.gate, p.gap, p.drift, obs.stamp_ns
-        sizes_apart = p.class_compatible
-        one_to_one = p.one_to_one
-        best: tuple[float, int, float, float] | None = None
-        candidates = []
-        for (oid, dist), o, box, (iou3, cont, gap3) in zip(
-            neighbours, near, boxes, overlap3, strict=True
-        ):
-            if boxed and gap3 > gate0:  # beyond the gate: not it
-                candidates.append(
-                    Candidate(oid, o.class_name, 0.0, dist, o.s_obj, False, None, iou3, cont)
-                )
-                continue
-            iou2 = 0.0 if box is None else geo.iou_2d(box, obs.box)
-            gate = self._gate_extent(max(_extent(o.size), ext_new)) if scaled else gate0
-            same = o.class_name == det.class_name
-            ratio = 1.0 if same else self._size_ratio(o, obs, obs_size)
-            since = max(stamp - o.last_seen_ns, 0) * 1e-9
-            reach = min(gate0, gap + drift * math.sqrt(since))
-            pair = Pair(iou2, dist, gate, same, iou3, cont, gap3, ratio, reach)
-            hit, rank = rule.fn(pair, p, thr)
-            ok = (
-                hit
-                and (not sizes_apart or same or ratio <= p.max_size_ratio)
-                and not (one_to_one and oid in matched)
-            )
-            shown = iou3 if shown_3d else iou2
-            candidates.append(
-                Candidate(
-                    oid,
-                    o.class_name,
-                    shown,
-                    dist,
-                    o.s_obj,
-                    ok,
-                    box,  # the stored object re-projected into this image, or None
-                    iou3 if boxed else None,
-                    cont if boxed else None,
-                )
-            )
-            if ok and (best is None or rank > best[0]):
-                best = (rank, oid, shown, dist)
+        candidates, best = self._candidates(obs, camera, matched)
         if best is None:
             oid = self._insert(obs, s_new, s_poc, s_depth, camera)
             return Decision(
@@ -409,6 +330,95 @@ class ObjectMap:
             candidates=candidates,
             **base,
         )
+
+    def _neighbours(self, obs: Observation, camera: Camera) -> tuple[bool, list, list, list, list]:
+        """The stored objects an observation is compared with: (whether its 3D boxes decide,
+        the k nearest as (id, distance), those objects, their boxes re-projected into this
+        image (None where not needed or not in view), and each pair's 3D overlap as
+        (IoU, containment, gap))."""
+        p, rule = self.params, self._rule
+        boxed = rule.overlap_3d and self._points and obs.has_box  # the points extent's boxes
+        position = _floats(obs.position)
+        radius = math.inf
+        if boxed:
+            lo_new, hi_new = _floats(obs.lo), _floats(obs.hi)
+            # Objects whose boxes lie beyond the gate are never candidates (below), so the
+            # search stops at the farthest centre that could be within it.
+            radius = p.gate + _reach(position, lo_new, hi_new) + self._reach_max
+        neighbours = self._index.nearest(position, p.k, radius)
+        near = [self.objects[oid] for oid, _ in neighbours]
+        if boxed:
+            # The 3D boxes first; only those within the gate of the observation are
+            # re-projected (farther ones cannot be it).
+            mine = geo.slab(lo_new, hi_new)
+            overlap3 = [geo.slab_overlap(mine, self._slab(o)) for o in near]
+            close = [i for i, (_, _, gap3) in enumerate(overlap3) if gap3 <= p.gate]
+            boxes: list = [None] * len(near)
+            for i, b in zip(close, self._projected([near[i] for i in close], camera), strict=True):
+                boxes[i] = b
+        else:
+            # Re-projected boxes: what the 2D overlap compares, and what a viewer draws.
+            boxes = self._projected(near, camera)
+            if rule.overlap_3d:  # iou3d with the size extent's boxes
+                aabb_new = geo.world_aabb(obs.position, obs.size, camera.T_world_cam)
+                overlap3 = [(geo.iou_3d(aabb_new, self._aabb[o.id]), 0.0, math.inf) for o in near]
+            else:
+                overlap3 = [(0.0, 0.0, math.inf)] * len(near)
+        return boxed, neighbours, near, boxes, overlap3
+
+    def _candidates(
+        self, obs: Observation, camera: Camera, matched: set[int]
+    ) -> tuple[list[Candidate], tuple[float, int, float, float] | None]:
+        """Each neighbour as the association rule and the class checks judge it, and the best
+        match as (rank, id, overlap shown, distance), or None."""
+        p, rule, det = self.params, self._rule, obs.detection
+        boxed, neighbours, near, boxes, overlap3 = self._neighbours(obs, camera)
+        ext_new = _extent(obs.size)
+        obs_size: list[float] = []  # the observation's box size, computed on first use
+        shown_3d = rule.name == "iou3d"
+        # The loop runs for k candidates of every detection: settings are read once here.
+        thr, gate0, gap, drift, stamp = p.iou_threshold, p.gate, p.gap, p.drift, obs.stamp_ns
+        check_sizes, max_ratio, one_to_one = p.class_compatible, p.max_size_ratio, p.one_to_one
+        best: tuple[float, int, float, float] | None = None
+        candidates = []
+        for (oid, dist), o, box, (iou3, cont, gap3) in zip(
+            neighbours, near, boxes, overlap3, strict=True
+        ):
+            if boxed and gap3 > gate0:  # beyond the gate: not it
+                candidates.append(
+                    Candidate(oid, o.class_name, 0.0, dist, o.s_obj, False, None, iou3, cont)
+                )
+                continue
+            iou2 = 0.0 if box is None else geo.iou_2d(box, obs.box)
+            gate = self._gate_extent(max(_extent(o.size), ext_new)) if rule.scales_gate else gate0
+            same = o.class_name == det.class_name
+            ratio = 1.0 if same else self._size_ratio(o, obs, obs_size)
+            since = max(stamp - o.last_seen_ns, 0) * 1e-9
+            reach = min(gate0, gap + drift * math.sqrt(since))
+            pair = Pair(iou2, dist, gate, same, iou3, cont, gap3, ratio, reach)
+            hit, rank = rule.fn(pair, p, thr)
+            ok = (
+                hit
+                and (not check_sizes or same or ratio <= max_ratio)
+                and not (one_to_one and oid in matched)
+            )
+            shown = iou3 if shown_3d else iou2
+            candidates.append(
+                Candidate(
+                    oid,
+                    o.class_name,
+                    shown,
+                    dist,
+                    o.s_obj,
+                    ok,
+                    box,  # the stored object re-projected into this image, or None
+                    iou3 if boxed else None,
+                    cont if boxed else None,
+                )
+            )
+            if ok and (best is None or rank > best[0]):
+                best = (rank, oid, shown, dist)
+        return candidates, best
 
     def _projected(self, near: list[MapObject], camera: Camera) -> list:
         """The stored objects re-projected into this image: their 3D boxes' corners with the
