@@ -459,8 +459,9 @@ def _run_bag(
     shown: tuple[str, str] | None = None,
 ) -> dict:
     bag_name, out_name = (path_text(p) for p in shown or (bag_path, out))
-    d = settings.detection
-    inputs = [Path(bag_path), *(Path(p) for p in (d.model, d.labels, d.detections) if p)]
+    det_opts = settings.detection
+    inputs = [Path(bag_path)]
+    inputs += [Path(p) for p in (det_opts.model, det_opts.labels, det_opts.detections) if p]
     marker = {"written_by": "objtrack", "version": __version__, "command": "run"}
     with (
         atomic_output(out, outputs.force, inputs, marker=marker) as tmp,
@@ -481,61 +482,16 @@ def _run_bag(
                 tmp / "objtrack.mcap", s.world_frame, s.camera_frame, outputs.with_images, about
             )
             opening.pop_all()
-        actions: Counter = Counter()
-        path = array("d")  # camera positions, x y z per frame (24 bytes a frame on long bags)
-        first_ns = 0
-        n_det = 0
-        total = len(source)
-        done = 0
         timing["setup_s"] = time.perf_counter() - started
+        total = len(source)
         if progress:
             progress(0, total, 0)
         frames = frames_with_detections(source, dets, timing, need_rgb=outputs.with_images)
         failed = True
         try:
-            up, stream = settle_up(settings.params, frames)
-            omap = ObjectMap(settings.params, dets.class_names, up=up.vector)
-            for frame, detections in stream:
-                t0 = time.perf_counter()
-                camera = frame.camera
-                observations, reasons = lift_detections(
-                    detections,
-                    frame.depth,
-                    camera,
-                    settings.params,
-                    frame.index,
-                    frame.stamp_ns,
-                    up.vector,
-                )
-                decisions = omap.update(
-                    observations,
-                    camera,
-                    frame_index=frame.index,
-                    stamp_ns=frame.stamp_ns,
-                    reasons=reasons,
-                    depth=frame.depth,
-                )
-                t1 = time.perf_counter()
-                distances = [o.distance if o is not None else None for o in observations]
-                rows = decision_rows(frame.index, frame.stamp_ns, detections, decisions, distances)
-                log.write(rows)
-                jpeg = _jpeg(frame) if outputs.with_images else None
-                reported = omap.snapshot()
-                mcap.write_frame(frame.stamp_ns, camera, detections, rows, reported, jpeg)
-                t2 = time.perf_counter()
-                timing["map_s"] += t1 - t0
-                timing["write_s"] += t2 - t1
-                actions.update(d.action for d in decisions)
-                n_det += len(detections)
-                path.extend(camera.T_world_cam[:3, 3].tolist())
-                if not done:
-                    first_ns = frame.stamp_ns
-                done += 1
-                if progress:
-                    progress(done, total, len(reported))
-            trajectory = np.frombuffer(path, dtype=np.float64).reshape(-1, 3).tolist()
-            if trajectory:
-                mcap.write_camera_path(first_ns, trajectory)
+            mapped = _map_frames(
+                frames, settings, dets, log, mcap, outputs, progress, total, timing
+            )
             failed = False
         finally:
             with ExitStack() as closing_all:  # each closed even when another fails (disk full)
@@ -543,7 +499,7 @@ def _run_bag(
                 closing_all.callback(log.close)
                 frames.close()  # stops the read-ahead thread before the bag closes
         t0 = time.perf_counter()
-        objects = omap.snapshot()
+        objects = mapped.omap.snapshot()
         write_json(
             tmp / "objects.json",
             {"world_frame": s.world_frame, "objects": [o.to_dict(s.world_frame) for o in objects]},
@@ -556,64 +512,158 @@ def _run_bag(
         if plotter is not None:
             plotter.save(
                 tmp / "map.png",
-                trajectory,
+                mapped.trajectory,
                 objects,
-                title=f"{path_text(bag_path.name)}: {plural(len(objects), 'object')}, preset {settings.preset}",
+                title=f"{path_text(bag_path.name)}: {plural(len(objects), 'object')}, "
+                f"preset {settings.preset}",
                 frame=s.world_frame,
-                up=up.vector,
+                up=mapped.up.vector,
                 gt=ground_truth_boxes(bag_path),
             )
         timing["plot_s"] += time.perf_counter() - t0
-        elapsed = time.perf_counter() - started
-        report = source.report()
-        summary = {
-            "bag": bag_name,
-            "out": out_name,
-            "frames": done,
-            "frames_planned": total,
-            "frames_dropped": sum(source.drops.values()),
-            "detections": n_det,
-            "objects": len(objects),
-            "tentative_objects": len(omap.snapshot(tentative=True)) - len(objects),
-            "decisions": dict(sorted(actions.items())),
-            "seconds": round(elapsed, 3),
-            "frames_per_second": round(done / elapsed, 2) if elapsed > 0 else None,
-            "detections_source": dets.describe,
-            "detection_problems": dict(sorted(dets.problems.items())),
-            # What the reader met (damaged chunks, a bare .db3 of a split bag) and what the
-            # streams could not honour (a distortion model): said on the summary line too.
-            "warnings": bag.warnings
-            + [
-                n.removeprefix("warning: ")
-                for n in source.streams.notes
-                if n.startswith("warning:")
-            ]
-            + no_frames(done, source.drops),
-        }
-        run = {
-            "summary": summary,
-            "parameters": settings.to_dict(),
-            "inputs": [{**interrupts.result(digest), "path": bag_name}],
-            "versions": versions(),
-            "bag": {
-                "kind": bag.kind,
-                "warnings": bag.warnings,
-                "topics": {
-                    t: {"type": i.msgtype, "count": i.count} for t, i in sorted(bag.topics.items())
-                },
-            },
-            "sync": report,
-            "up": up.to_dict(),
-            "detection_problems": dict(sorted(dets.problems.items())),
-            "timings_s": {k: round(v, 4) for k, v in sorted(timing.items())},
-        }
-        if dets.detector is not None:
-            run["detector_timing_s"] = {
-                k: round(v, 4) if isinstance(v, float) else v
-                for k, v in dets.detector.timing.items()
-            }
+        names = (bag_name, out_name)
+        run = _run_record(
+            bag, source, dets, settings, mapped, len(objects), names, started, digest, timing
+        )
         write_json(tmp / "run.json", run)
-    return summary
+    return run["summary"]
+
+
+@dataclass
+class _Mapped:
+    """What the frame loop leaves behind: the map, the world's up, the camera path and the
+    counts run.json reports."""
+
+    omap: ObjectMap
+    up: Up
+    trajectory: list[list[float]]
+    actions: Counter
+    detections: int
+    frames: int
+
+
+def _map_frames(
+    frames: Iterator[tuple[Frame, list[Detection]]],
+    settings: RunSettings,
+    dets: DetectionSource,
+    log: DecisionLog,
+    mcap: McapSink,
+    outputs: OutputOptions,
+    progress: Progress | None,
+    total: int,
+    timing: Counter,
+) -> _Mapped:
+    """Each frame's detections lifted, the map updated, the decisions and the frame written;
+    the camera path written last."""
+    up, stream = settle_up(settings.params, frames)
+    omap = ObjectMap(settings.params, dets.class_names, up=up.vector)
+    actions: Counter = Counter()
+    path = array("d")  # camera positions, x y z per frame (24 bytes a frame on long bags)
+    first_ns = n_det = done = 0
+    for frame, detections in stream:
+        t0 = time.perf_counter()
+        camera = frame.camera
+        observations, reasons = lift_detections(
+            detections,
+            frame.depth,
+            camera,
+            settings.params,
+            frame.index,
+            frame.stamp_ns,
+            up.vector,
+        )
+        decisions = omap.update(
+            observations,
+            camera,
+            frame_index=frame.index,
+            stamp_ns=frame.stamp_ns,
+            reasons=reasons,
+            depth=frame.depth,
+        )
+        t1 = time.perf_counter()
+        distances = [o.distance if o is not None else None for o in observations]
+        rows = decision_rows(frame.index, frame.stamp_ns, detections, decisions, distances)
+        log.write(rows)
+        jpeg = _jpeg(frame) if outputs.with_images else None
+        reported = omap.snapshot()
+        mcap.write_frame(frame.stamp_ns, camera, detections, rows, reported, jpeg)
+        t2 = time.perf_counter()
+        timing["map_s"] += t1 - t0
+        timing["write_s"] += t2 - t1
+        actions.update(d.action for d in decisions)
+        n_det += len(detections)
+        path.extend(camera.T_world_cam[:3, 3].tolist())
+        if not done:
+            first_ns = frame.stamp_ns
+        done += 1
+        if progress:
+            progress(done, total, len(reported))
+    trajectory = np.frombuffer(path, dtype=np.float64).reshape(-1, 3).tolist()
+    if trajectory:
+        mcap.write_camera_path(first_ns, trajectory)
+    return _Mapped(omap, up, trajectory, actions, n_det, done)
+
+
+def _run_record(
+    bag: Bag,
+    source: FrameSource,
+    dets: DetectionSource,
+    settings: RunSettings,
+    mapped: _Mapped,
+    n_objects: int,
+    names: tuple[str, str],
+    started: float,
+    digest: Future,
+    timing: Counter,
+) -> dict:
+    """run.json: the summary a command prints (`names`: the bag and output as shown), the
+    parameters, the inputs' digests, versions, the bag, the streams' report, the up, the
+    timings."""
+    elapsed = time.perf_counter() - started
+    report = source.report()
+    done = mapped.frames
+    summary = {
+        "bag": names[0],
+        "out": names[1],
+        "frames": done,
+        "frames_planned": len(source),
+        "frames_dropped": sum(source.drops.values()),
+        "detections": mapped.detections,
+        "objects": n_objects,
+        "tentative_objects": len(mapped.omap.snapshot(tentative=True)) - n_objects,
+        "decisions": dict(sorted(mapped.actions.items())),
+        "seconds": round(elapsed, 3),
+        "frames_per_second": round(done / elapsed, 2) if elapsed > 0 else None,
+        "detections_source": dets.describe,
+        "detection_problems": dict(sorted(dets.problems.items())),
+        # What the reader met (damaged chunks, a bare .db3 of a split bag) and what the
+        # streams could not honour (a distortion model): said on the summary line too.
+        "warnings": bag.warnings
+        + [n.removeprefix("warning: ") for n in source.streams.notes if n.startswith("warning:")]
+        + no_frames(done, source.drops),
+    }
+    run = {
+        "summary": summary,
+        "parameters": settings.to_dict(),
+        "inputs": [{**interrupts.result(digest), "path": names[0]}],
+        "versions": versions(),
+        "bag": {
+            "kind": bag.kind,
+            "warnings": bag.warnings,
+            "topics": {
+                t: {"type": i.msgtype, "count": i.count} for t, i in sorted(bag.topics.items())
+            },
+        },
+        "sync": report,
+        "up": mapped.up.to_dict(),
+        "detection_problems": dict(sorted(dets.problems.items())),
+        "timings_s": {k: round(v, 4) for k, v in sorted(timing.items())},
+    }
+    if dets.detector is not None:
+        run["detector_timing_s"] = {
+            k: round(v, 4) if isinstance(v, float) else v for k, v in dets.detector.timing.items()
+        }
+    return run
 
 
 def ground_truth_boxes(bag_path: Path) -> list[dict] | None:
