@@ -7,6 +7,7 @@ import itertools
 import json
 import platform
 import queue
+import re
 import threading
 import time
 from array import array
@@ -117,8 +118,9 @@ def open_detections(bag: Bag, opts: DetectionOptions, model=None) -> DetectionSo
                     f"{bag.path}: no detections to use: the bag has no vision_msgs/Detection2DArray topic; "
                     "pass --model MODEL.onnx, --detections FILE.jsonl or --detections-topic TOPIC"
                 )
-            # Prefer a recorded real detector over a simulated one; otherwise the first by name.
-            real = [t for t in topics if "sim" not in t.rsplit("/", 1)[-1]]
+            # Prefer a recorded real detector over a simulated one (`simulate` writes
+            # /detections/sim; a `simple_dets` is not one); otherwise the first by name.
+            real = [t for t in topics if not _simulated_topic(t)]
             topic = (real or topics)[0]
             reason = (
                 "the only detections topic"
@@ -138,6 +140,11 @@ def open_detections(bag: Bag, opts: DetectionOptions, model=None) -> DetectionSo
         recorded=rec,
     )
     return src
+
+
+def _simulated_topic(topic: str) -> bool:
+    """A detections topic named as a simulated detector's: `sim` as a word of its last part."""
+    return "sim" in re.split(r"[^a-z0-9]+", topic.rsplit("/", 1)[-1].lower())
 
 
 @contextmanager

@@ -270,3 +270,12 @@ def test_a_detections_file_replaced_during_the_run_is_read_as_it_was_indexed(tmp
     new.replace(path)
     assert [rec.for_stamp(t)[0].box[0] for t in (5, 6, 7)] == [5, 6, 7]
     rec.close()
+
+
+def test_a_simulated_detections_topic_is_told_by_its_name_as_a_word():
+    """With no source given, a real detector's topic is preferred to a simulated one: `sim`
+    as a word of the topic's last part, not any name holding the letters (simple_dets)."""
+    from objtrack_cli.pipeline import _simulated_topic
+
+    assert _simulated_topic("/detections/sim") and _simulated_topic("/d/dets_sim")
+    assert not _simulated_topic("/a/simple_dets") and not _simulated_topic("/x/yolo_similar")

@@ -79,17 +79,15 @@ class BoxFusion:
         arithmetic reads (numpy's per-call cost on 3-vectors is several times the arithmetic).
         A max face below its min face (outliers on both sides) is raised to it."""
         if self._box is None:
-            k = min(1 + self.n // self.share, KEEP)
+            # The six face lists always have the same length: every add (and absorb) pushes
+            # to all six, and each keeps at most KEEP.
+            i = min(1 + self.n // self.share, KEEP, len(self._lo[0])) - 1
             # Unrolled over the three axes: called after every fusion, and the generator
             # expressions this replaced were most of its cost.
             lx, ly, lz = self._lo
             hx, hy, hz = self._hi
-            x0 = lx[min(k, len(lx)) - 1]
-            y0 = ly[min(k, len(ly)) - 1]
-            z0 = lz[min(k, len(lz)) - 1]
-            x1 = -hx[min(k, len(hx)) - 1]
-            y1 = -hy[min(k, len(hy)) - 1]
-            z1 = -hz[min(k, len(hz)) - 1]
+            x0, y0, z0 = lx[i], ly[i], lz[i]
+            x1, y1, z1 = -hx[i], -hy[i], -hz[i]
             self._box = (
                 (x0, y0, z0),
                 (

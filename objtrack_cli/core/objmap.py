@@ -585,7 +585,8 @@ class ObjectMap:
         self, touched: dict[int, set[int]], camera: Camera, frame_index: int, stamp_ns: int
     ) -> list[Decision]:
         """Merge duplicates that converged: an object this frame updated and a stored object its
-        detection was compared with, of the same class, within half the gate of each other.
+        detection was compared with, when `_same_object` says they are one (the distances are
+        those before the first merge of the frame moved the object).
 
         Looking only among the k nearest the detection met (not a fresh search around the
         object's updated position) keeps the merge free of another neighbour query.
