@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -110,7 +111,11 @@ def load_toml(path: str | Path) -> dict[str, dict]:
     out = _no_settings()
     out["derived"] = {}
     for key, value in data.items():
-        if key in _SECTIONS and isinstance(value, dict):
+        if key in _SECTIONS and not isinstance(value, dict):
+            raise ConfigError(
+                f"--config {p}: '{key}' must be a table of settings ([{key}]), got {value!r}"[:300]
+            )
+        if key in _SECTIONS:
             valid = {f.name for f in fields(_SECTIONS[key])}
             for k, v in value.items():
                 if k in DERIVED.get(key, ()):
@@ -232,7 +237,13 @@ def build_settings(
         return _typed(cls, key, value, src)
 
     changes = {k: typed(MapParams, k, v) for k, v in merged["map"].items()}
-    params = params.with_(**changes) if changes else params.validate()
+    try:
+        params = params.with_(**changes) if changes else params.validate()
+    except ConfigError as err:  # a value the file gave is named with the file
+        key = re.match(r"parameter '(\w+)'", str(err))
+        if config and key and key[1] in file["map"] and key[1] not in given_as_flag:
+            raise ConfigError(f"{src}: {err}") from None
+        raise
     derived = file["derived"].get("map.iou_effective") if "derived" in file else None
     if derived is not None:  # it must agree with the file's own settings (flags may differ)
         own = {k: _typed(MapParams, k, v, src) for k, v in file["map"].items()}

@@ -247,3 +247,16 @@ def test_an_endless_pipe_as_a_text_file_is_refused(tmp_path, monkeypatch):
     finally:
         yes.kill()
         yes.wait()
+
+
+def test_a_config_files_bad_value_is_named_with_the_file(tmp_path):
+    from conftest import ROOT
+
+    sample = ROOT / "sample_data" / "room_loop"
+    for name, text, words in (
+        ("up.toml", 'up = "sideways"\n', "up.toml: parameter 'up'"),
+        ("table.toml", "map = 5\n", "'map' must be a table of settings"),
+        ("table.json", '{"map": []}', "'map' must be a table of settings"),
+    ):
+        (tmp_path / name).write_text(text)
+        fails(["run", sample, "-o", tmp_path / "o", "--config", tmp_path / name], 2, words)
