@@ -1229,3 +1229,12 @@ def test_a_bag_name_that_is_not_utf8_runs_and_compares(tmp_path):
     )
     assert res.exit_code == 0, res.output
     assert "lat\\xe9" in (tmp_path / "cmp" / "compare.csv").read_text()
+
+
+def test_info_shows_a_line_break_in_a_bag_name(tmp_path):
+    """A folder named with a newline prints on one header line, the break as \\n."""
+    bag = tmp_path / "nl\nbag"
+    shutil.copytree(SAMPLE, bag)
+    res = CliRunner().invoke(app, ["info", str(bag)])
+    assert res.exit_code == 0, res.output
+    assert "nl\\nbag" in res.output.splitlines()[0]  # (rich may wrap the rest of the line)

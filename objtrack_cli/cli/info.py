@@ -85,10 +85,10 @@ def _print_info(out: dict) -> None:
     through esc() (cli/term.py): `[red]` in a path or a topic prints as written."""
     from rich.console import Console
 
-    from objtrack_cli.cli.term import esc
+    from objtrack_cli.cli.term import esc, esc_name
 
     con = Console()
-    con.print(f"[bold]{esc(out['path'])}[/] ({esc(out['kind'])}), {out['duration_s']} s")
+    con.print(f"[bold]{esc_name(out['path'])}[/] ({esc(out['kind'])}), {out['duration_s']} s")
     if len(out["topics"]) > PLAIN_ABOVE:
         _print_plain_topics(out["topics"])
     else:
@@ -125,7 +125,7 @@ def _types(topic: dict) -> list[str]:
 def _print_topic_table(con, topics: list[dict]) -> None:
     from rich.table import Table
 
-    from objtrack_cli.cli.term import esc
+    from objtrack_cli.cli.term import esc, esc_name
 
     # Topic names are what the flags take: they keep their width, the other columns give way.
     table = Table(show_edge=False)
@@ -144,7 +144,7 @@ def _print_topic_table(con, topics: list[dict]) -> None:
         table.add_column("note", overflow="fold")
     for t, note in zip(topics, notes, strict=True):
         kind = ", ".join(k.replace("/msg/", "/", 1) for k in _types(t))  # as ROS tools print
-        row = [esc(t["topic"]), esc(kind), str(t["count"]), str(t["rate_hz"] or "")]
+        row = [esc_name(t["topic"]), esc(kind), str(t["count"]), str(t["rate_hz"] or "")]
         table.add_row(*row, *([esc(note)] if any(notes) else []))
     con.print(table)
     for note, mark in marks.items():

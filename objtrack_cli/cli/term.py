@@ -33,6 +33,12 @@ def esc(value) -> str:
     return escape(visible(str(value)))
 
 
+def esc_name(value) -> str:
+    """A name (a path, a topic) as rich markup on one line: `esc`, with line breaks and tabs
+    shown as `\\n` and `\\t` too (a bag folder named with a newline split the header)."""
+    return esc(str(value).replace("\n", "\\n").replace("\t", "\\t"))
+
+
 def one_line(text: str, limit: int = 600) -> str:
     """An error message on one line: line breaks (a library's multi-line message, a schema it
     quotes) become ' / ', runs of spaces one, control characters visible; a very long message
