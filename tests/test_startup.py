@@ -62,21 +62,29 @@ def test_run_imports_only_what_its_outputs_and_detector_need(tmp_path):
     assert not heavy & mods, sorted(heavy & mods)
 
 
+def _entry(tmp_path: Path, argv: list[str], prelude: str = "", timeout: int = 120):
+    """`objtrack ARGV` through entry.main (the installed command's path) in a fresh
+    interpreter, after the `prelude` lines."""
+    script = (
+        f"{prelude}import sys\nsys.argv = ['objtrack', *{argv!r}]\n"
+        "import objtrack_cli.entry as entry\nentry.main()\n"
+    )
+    return subprocess.run(
+        [sys.executable, "-c", script],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
 @pytest.mark.parametrize(("args", "code"), [(["--version"], 0), (["info", "/no/such/bag"], 3)])
 def test_a_finished_command_runs_the_exit_handlers_and_keeps_its_exit_code(tmp_path, args, code):
     """A command that finished leaves without the interpreter's teardown (entry._finish), but
     after the exit handlers: a local Ray cluster's shutdown, log flushes and temporary folders
     depend on them. What it printed is all there."""
-    script = (
-        "import atexit, pathlib, sys\n"
-        "atexit.register(lambda: pathlib.Path('handled').write_text('yes'))\n"
-        f"sys.argv = ['objtrack', *{args!r}]\n"
-        "import objtrack_cli.entry as entry\n"
-        "entry.main()\n"
-    )
-    res = subprocess.run(
-        [sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=120
-    )
+    prelude = "import atexit, pathlib\natexit.register(lambda: pathlib.Path('handled').write_text('yes'))\n"
+    res = _entry(tmp_path, args, prelude)
     assert res.returncode == code, res.stderr
     assert (tmp_path / "handled").read_text() == "yes"
     assert "Traceback" not in res.stderr
@@ -99,18 +107,12 @@ def test_a_profiler_still_writes_its_results(tmp_path):
 def test_a_pool_left_open_does_not_hang_the_exit(tmp_path):
     """A normal exit stops a process pool nobody shut down before the exit handlers join its
     workers; the fast exit does the same (it hung for ever without it)."""
-    script = (
-        "import sys\n"
+    prelude = (
         "from concurrent.futures import ProcessPoolExecutor\n"
         "pool = ProcessPoolExecutor(1)\n"
         "assert pool.submit(abs, -1).result() == 1\n"
-        "sys.argv = ['objtrack', '--version']\n"
-        "import objtrack_cli.entry as entry\n"
-        "entry.main()\n"
     )
-    res = subprocess.run(
-        [sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=120
-    )
+    res = _entry(tmp_path, ["--version"], prelude)
     assert res.returncode == 0, res.stderr
 
 
@@ -124,16 +126,8 @@ def test_the_map_drawing_process_ignores_the_current_folder(tmp_path):
         "import pathlib\ndef serve():\n    pathlib.Path('imported-the-wrong-one').touch()\n"
     )
     out = tmp_path / "out"
-    script = (
-        "import sys\n"
-        f"sys.path[0:1] = [{str(ROOT)!r}]\n"  # the parent imports the real package
-        f"sys.argv = ['objtrack', 'run', {str(SAMPLE)!r}, '-o', {str(out)!r}, '-q']\n"
-        "import objtrack_cli.entry as entry\n"
-        "entry.main()\n"
-    )
-    res = subprocess.run(
-        [sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=300
-    )
+    prelude = f"import sys\nsys.path[0:1] = [{str(ROOT)!r}]\n"  # the parent: the real package
+    res = _entry(tmp_path, ["run", str(SAMPLE), "-o", str(out), "-q"], prelude, timeout=300)
     assert res.returncode == 0, res.stderr
     assert not (tmp_path / "imported-the-wrong-one").exists()
     assert (out / "map.png").stat().st_size > 0
