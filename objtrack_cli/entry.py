@@ -7,7 +7,8 @@ interpreter shutdown waits for every non-daemon thread, and a thread that was lo
 detector when the interrupt came may wait for ever on the import lock the interrupt left taken,
 or abort in onnxruntime's teardown ("terminate called without an active exception").
 A command that finished leaves the same way after what a normal exit does first (`_finish`);
-only the interpreter's own teardown is skipped.
+only the interpreter's own teardown is skipped: a file left open and unflushed would lose
+what it buffered (objtrack closes every file it writes before its command returns).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ def _early_stop(_signum, _frame) -> None:
 def main() -> None:
     import signal
 
+    _stdio_open()
     with contextlib.suppress(ValueError):  # not the main thread (an embedding program)
         if signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
             signal.signal(signal.SIGTERM, _early_stop)
@@ -63,7 +65,12 @@ def _finish(code: int) -> None:
     import atexit
     import threading
 
-    getattr(threading, "_shutdown", lambda: None)()  # what Py_FinalizeEx does first
+    if threading.current_thread() is not threading.main_thread():  # embedded: not ours to end
+        return
+    try:
+        getattr(threading, "_shutdown", lambda: None)()  # what Py_FinalizeEx does first
+    except KeyboardInterrupt:  # Ctrl-C while a thread is waited for
+        _leave("objtrack: interrupted")
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):  # None where the shell closed it (`>&-`)
         with contextlib.suppress(OSError, ValueError, AttributeError):
@@ -74,6 +81,19 @@ def _finish(code: int) -> None:
 
             ctypes.CDLL(None).fflush(None)
     os._exit(code)
+
+
+def _stdio_open() -> None:
+    """Give a standard stream the shell closed (`2>&-`) /dev/null: else the next file objtrack
+    opens gets its number, and what is printed for the terminal lands in it."""
+    for fd in (0, 1, 2):
+        try:
+            os.fstat(fd)
+        except OSError:
+            null = os.open(os.devnull, os.O_RDWR)
+            if null != fd:
+                os.dup2(null, fd)
+                os.close(null)
 
 
 def _leave(message: str | None) -> None:

@@ -17,12 +17,13 @@ import sys
 from pathlib import Path
 
 # The child imports this installation of objtrack (and matplotlib), not what the current
-# folder holds: `python -c` puts that folder first on sys.path (3.10 has no -P), so it is
-# dropped, and the folder this package lies in is searched last.
+# folder holds: `python -c` puts that folder first on sys.path as '' (3.10 has no -P; with
+# PYTHONSAFEPATH it does not), so it is dropped, and the folder this package lies in is
+# searched last.
 ROOT = str(Path(__file__).resolve().parents[1])
 CHILD = (
-    "import sys; sys.path[0:1] = []; sys.path.append(sys.argv[1]); "
-    "from objtrack_cli.plot_process import serve; serve()"
+    "import sys; sys.path[0:1] = [] if sys.path[:1] == [''] else sys.path[:1]; "
+    "sys.path.append(sys.argv[1]); from objtrack_cli.plot_process import serve; serve()"
 )
 
 

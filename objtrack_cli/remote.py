@@ -25,6 +25,7 @@ from objtrack_cli.io.outdir import (
     MARKER,
     check_owned,
     marker_command,
+    refuse_foreign,
     refuse_other_command,
     refuse_overlap,
 )
@@ -234,7 +235,13 @@ def _check_remote(
             "replaces only objtrack's own output folders: move it away or choose another output"
         )
     if kind == "dir" and command:
-        refuse_other_command(shown, _marker_command(fs, f"{path}/{MARKER}"), command)
+        by = _marker_command(fs, f"{path}/{MARKER}")
+        refuse_other_command(shown, by, command)
+        try:
+            names = [str(e).rstrip("/").rsplit("/", 1)[-1] for e in fs.ls(path, detail=False)]
+        except OSError as err:
+            raise OutputError(f"cannot list {shown} to check what it holds: {err}") from err
+        refuse_foreign(shown, names, by)
     if kind == "file" and fs.isdir(path):
         raise OutputError(f"{shown} is a folder; give a file name for the output")
     if kind == "file":

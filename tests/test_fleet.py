@@ -381,3 +381,18 @@ def test_a_second_stop_while_the_pool_stops_leaves_no_worker_behind(
     ex.pool.shutdown(wait=True, cancel_futures=True)  # before: the workers stop only now
     assert len(workers) == 2 and alive == [], alive
     assert not partial.exists()
+
+
+def test_force_keeps_a_url_output_that_also_holds_the_users_files(memfs):
+    """The rule of local outputs holds for URLs: --force replaces an output folder only when
+    it holds nothing but what the command writes (notes.txt was deleted)."""
+    from conftest import ROOT
+
+    sample = ROOT / "sample_data" / "room_loop"
+    assert cli("run", sample, "-o", "memory://out/x", "-q", "--no-plot").exit_code == 0
+    memfs.pipe("/out/x/notes.txt", b"mine")
+    res = cli("run", sample, "-o", "memory://out/x", "-q", "--no-plot", "--force")
+    assert res.exit_code == 6 and "notes.txt" in res.output, res.output
+    assert memfs.cat("/out/x/notes.txt") == b"mine"
+    memfs.rm("/out/x/notes.txt")
+    assert cli("run", sample, "-o", "memory://out/x", "-q", "--no-plot", "--force").exit_code == 0

@@ -1237,4 +1237,6 @@ def test_info_shows_a_line_break_in_a_bag_name(tmp_path):
     shutil.copytree(SAMPLE, bag)
     res = CliRunner().invoke(app, ["info", str(bag)])
     assert res.exit_code == 0, res.output
-    assert "nl\\nbag" in res.output.splitlines()[0]  # (rich may wrap the rest of the line)
+    # rich may wrap a long path at a slash, never inside the escaped name
+    assert "nl\\nbag" in res.output
+    assert not any(line.startswith("bag") for line in res.output.splitlines())

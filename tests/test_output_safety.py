@@ -370,7 +370,11 @@ def test_names_beside_the_output_that_only_look_like_its_leftovers_stay(tmp_path
     """`run -o maps` removes only temporaries objtrack made (host.pid.token of a dead process):
     a user's `.maps.old-backup/`, `.maps.partial-2024/` or `.maps.old-1` beside it are theirs."""
     monkeypatch.chdir(tmp_path)
+    from objtrack_cli.io import outdir
+
+    host = outdir._HOST
     theirs = [".maps.old-backup", ".maps.partial-2024", ".maps.old-1", ".maps.partial-x.12"]
+    theirs += [f".maps.old-{host}.\u00b2.x", f".maps.old-{host}.{10**20}.x"]  # not pids
     for name in theirs:
         (tmp_path / name).mkdir()
         (tmp_path / name / "thesis.tex").write_text("mine")
@@ -437,10 +441,15 @@ def test_simulate_force_keeps_a_recording_with_a_ground_truth_topic(tmp_path, mo
         c = w.add_connection("/ground_truth", "std_msgs/msg/String", typestore=ts)
         msg = string(data='{"world_frame": "map", "objects": [], "site": "lab"}')
         w.write(c, 1, ts.serialize_ros1(msg, "std_msgs/msg/String"))
-    before = (tmp_path / "rec.bag").read_bytes()
-    res = _run("simulate", "rec.bag", "--format", "ros1", "--duration", "1", "--force", "-q")
-    assert res.exit_code == 6 and "not written by objtrack" in res.output
-    assert (tmp_path / "rec.bag").read_bytes() == before
+    with Writer(tmp_path / "notes.bag") as w:  # objtrack's words, but not its topic
+        c = w.add_connection("/notes", "std_msgs/msg/String", typestore=ts)
+        msg = string(data='{"written_by": "objtrack simulate", "world_frame": "odom"}')
+        w.write(c, 1, ts.serialize_ros1(msg, "std_msgs/msg/String"))
+    for name in ("rec.bag", "notes.bag"):
+        before = (tmp_path / name).read_bytes()
+        res = _run("simulate", name, "--format", "ros1", "--duration", "1", "--force", "-q")
+        assert res.exit_code == 6 and "not written by objtrack" in res.output
+        assert (tmp_path / name).read_bytes() == before
 
 
 def test_force_keeps_an_output_folder_that_also_holds_the_users_files(tmp_path, monkeypatch):
@@ -460,6 +469,7 @@ def test_force_keeps_an_output_folder_that_also_holds_the_users_files(tmp_path, 
         assert res.exit_code == 6 and "did not write" in res.output, res.output
         assert {p: p.read_bytes() for p in (tmp_path / folder).iterdir()} == before
     (tmp_path / "out" / "notes.txt").unlink()  # objtrack's own files only: replaced
+    (tmp_path / "out" / ".DS_Store").write_bytes(b"\0")  # and what a file browser leaves
     assert _run("run", SAMPLE, "-o", "out", "--force", "-q", "--no-plot").exit_code == 0
 
 

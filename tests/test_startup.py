@@ -7,6 +7,7 @@ Behaviour, not timing: the modules are read from `python -X importtime` in a fre
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -147,4 +148,24 @@ def test_closed_stdout_or_stderr_is_no_error(tmp_path):
             timeout=300,
         )
         assert res.returncode == 0, (redirect, res.stderr)
-        assert (out / "objects.json").is_file() and (out / "map.png").is_file()
+        # a closed stream's number is not handed to an output file (the summary went into it)
+        for name in ("objects.json", "run.json"):
+            json.loads((out / name).read_text())
+        assert all(json.loads(line) for line in (out / "decisions.jsonl").open())
+        assert (out / "map.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_ctrl_c_while_the_exit_waits_for_a_thread_is_an_interrupt(tmp_path):
+    """A finished command waits for the threads that are not daemons; a Ctrl-C meanwhile ends
+    it as an interrupt (exit 130, its line), not with a traceback and a second wait."""
+    prelude = (
+        "import os, signal, threading, time\n"
+        "def later():\n"
+        "    time.sleep(1.0)\n"
+        "    os.kill(os.getpid(), signal.SIGINT)\n"
+        "    time.sleep(60)\n"
+        "threading.Thread(target=later).start()\n"
+    )
+    res = _entry(tmp_path, ["--version"], prelude, timeout=50)
+    assert res.returncode == 130, res.stderr
+    assert "interrupted" in res.stderr and "Traceback" not in res.stderr

@@ -259,6 +259,8 @@ def _simulated_ros1(f) -> bool:
                 for c in bag.connections
                 if c.topic == "/ground_truth" and c.msgtype == "std_msgs/msg/String"
             ]
+            if not conns:  # (no connections would read every topic)
+                return False
             for _, _, raw in bag.messages(connections=conns):
                 (n,) = struct.unpack_from("<I", raw, 0)  # ROS1 string: length, then UTF-8
                 gt = json.loads(bytes(raw[4 : 4 + n]).decode("utf-8"))

@@ -6,8 +6,10 @@ Every command that writes (run, detect, compare, simulate) goes through `atomic_
 - an existing output is replaced only with `--force`, and then only when the same command
   of objtrack wrote it (a folder holding the `.objtrack` marker of that command, or the
   `run.json` of an older objtrack's run; a file whose content the writing command recognises
-  as its own: a detections JSONL, a simulated bag, a ground-truth sidecar). An empty folder
-  holds nothing to lose and is taken as it is;
+  as its own: a detections JSONL, a simulated bag, a ground-truth sidecar), and a folder only
+  when it holds nothing but what that command writes there (`OWN_ENTRIES`: a model or notes
+  the user put in it are not deleted with it). An empty folder holds nothing to lose and is
+  taken as it is;
 - the check is made again just before the results move in: whatever appeared at the output
   while the command ran that the command may not replace (anything without `--force`; with
   it, anything but the same command's output) is kept, and the results are left beside it
@@ -15,7 +17,8 @@ Every command that writes (run, detect, compare, simulate) goes through `atomic_
 - never, with or without `--force`, an input of the command, a folder that holds an input,
   a folder inside an input bag, the current folder or one above it, the home folder or `/`;
 - temporaries left by a killed run (SIGKILL, power loss) of the same output are removed by
-  the next run, once the process that made them is gone.
+  the next run, once the process that made them is gone; only names objtrack makes
+  (`.OUT.partial-HOST.PID.TOKEN`) are, never a user's `.OUT.old-backup`.
 """
 
 from __future__ import annotations
@@ -137,6 +140,8 @@ def marker_command(text: bytes) -> str:
 
 # What each command writes in its output folder (fnmatch patterns, beside the marker): a
 # folder holding anything else (a model, notes copied in) is not replaced whole by --force.
+# What file browsers leave in any folder they show counts as the folder's own.
+SYSTEM_ENTRIES = (".DS_Store", "._*", "Thumbs.db", "desktop.ini")
 OWN_ENTRIES = {
     "run": (
         "run.json",
@@ -151,17 +156,26 @@ OWN_ENTRIES = {
 }
 
 
-def _foreign_entries(folder: Path, by: str) -> list[str]:
-    """The entries of an objtrack output folder that its command `by` does not write (none
-    checked for a command this version does not know)."""
+def foreign_entries(names, by: str) -> list[str]:
+    """Of the entries (`names`) of an objtrack output folder, those its command `by` does not
+    write (none for a command this version does not know), sorted."""
     own = OWN_ENTRIES.get(by)
     if own is None:
         return []
-    try:
-        names = sorted(os.listdir(folder))
-    except OSError:
-        return []
-    return [n for n in names if n != MARKER and not any(fnmatch.fnmatchcase(n, p) for p in own)]
+    own = (MARKER, *own, *SYSTEM_ENTRIES)
+    return sorted(n for n in names if not any(fnmatch.fnmatchcase(n, p) for p in own))
+
+
+def refuse_foreign(shown, names, by: str) -> None:
+    """--force replaces a folder only when it holds nothing but what command `by` writes."""
+    foreign = foreign_entries(names, by)
+    if foreign:
+        more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
+        raise OutputError(
+            f"{shown} also holds what objtrack did not write there ({', '.join(foreign[:3])}"
+            f"{more}); --force replaces only objtrack's own output: move those away or choose "
+            "another output"
+        )
 
 
 def refuse_other_command(out, by: str, command: str | None) -> None:
@@ -196,6 +210,11 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def _is_pid(text: str) -> bool:
+    """A process id as objtrack writes it: ASCII digits, at most 10 (not `²`, not 10^20)."""
+    return text.isascii() and text.isdigit() and len(text) <= 10
+
+
 def clean_stale(parent: Path, name: str) -> list[Path]:
     """Remove the temporaries of `name` that a killed objtrack on this host left in `parent`."""
     removed = []
@@ -207,7 +226,7 @@ def clean_stale(parent: Path, name: str) -> list[Path]:
             pid_text, _, token = tail.partition(".")
             # Only names objtrack makes (host.pid.token) of a dead process on this host: a
             # user's `.maps.old-backup` or `.maps.partial-2024` beside the output is theirs.
-            mine = host == _HOST and pid_text.isdigit() and bool(token)
+            mine = host == _HOST and _is_pid(pid_text) and bool(token)
             if not mine or _alive(int(pid_text)):
                 continue
             if p.is_dir() and not p.is_symlink():
@@ -238,8 +257,9 @@ def check_owned(read: BinaryIO, owned: Owned | None, shown: str) -> None:
 def check_replace(
     out: Path, force: bool, kind: str, owned: Owned | None = None, command: str | None = None
 ) -> None:
-    """Refuse to replace `out` unless `force` and objtrack's `command` wrote it (see the
-    module's docstring); an absent output or an empty folder passes."""
+    """Refuse to replace `out` unless `force`, objtrack's `command` wrote it and (a folder) it
+    holds nothing else (see the module's docstring); an absent output or an empty folder
+    passes."""
     try:
         there = out.exists() or out.is_symlink()
     except OSError as err:  # a name too long, a loop: no output can go there
@@ -262,15 +282,11 @@ def check_replace(
                 "only objtrack's own output folders: move it away or choose another output"
             )
         refuse_other_command(out, by, command)
-        foreign = _foreign_entries(out, by)
-        if foreign:
-            shown = ", ".join(foreign[:3]) + (
-                f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
-            )
-            raise OutputError(
-                f"{out} also holds what objtrack did not write there ({shown}); --force "
-                "replaces only objtrack's own output: move those away or choose another output"
-            )
+        try:
+            names = os.listdir(out)
+        except OSError as err:
+            raise OutputError(f"cannot list {out} to check what it holds: {err.strerror}") from err
+        refuse_foreign(out, names, by)
     elif out.is_dir():
         raise OutputError(f"{out} is a folder; give a file name for the output")
     else:
