@@ -78,7 +78,7 @@ def parse_sweep(text: str | None, cast=float) -> list | None:
         raise ConfigError(f"cannot read sweep {text!r}: {err}") from None
     if not values:
         raise ConfigError(f"cannot read sweep {text!r}: it names no value")
-    return values
+    return list(dict.fromkeys(values))  # a value given twice is one setting, not two rows
 
 
 DEPTH_THUMB = 4  # the cached depth is this many times smaller (visibility checks only)

@@ -301,3 +301,16 @@ def test_compare_quiet_prints_nothing_and_writes_the_sweep(tmp_path):
     assert res.exit_code == 0 and res.output == "", res.output
     with (out / "compare.csv").open() as f:
         assert [r["alpha"] for r in csv.DictReader(f)] == ["0.2", "0.6"]
+
+
+def test_a_sweep_value_given_twice_is_one_setting():
+    """`--alpha 0.4,0.4` or `--label-policy vote,vote`: one setting each, not two identical
+    rows; an empty item (a trailing comma) is ignored, a list of nothing refused."""
+    from objtrack_cli.cli.compare import _names
+    from objtrack_cli.compare import parse_sweep
+    from objtrack_cli.errors import ConfigError
+
+    assert parse_sweep("0.4,0.2,0.4,") == [0.4, 0.2]
+    assert _names("--label-policy", "vote,,vote,bayes") == ["vote", "bayes"]
+    with pytest.raises(ConfigError, match="names nothing"):
+        _names("--label-policy", ",,")

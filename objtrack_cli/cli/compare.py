@@ -198,10 +198,10 @@ def _names(flag: str, text: str | None) -> list[str]:
         return []
     from objtrack_cli.errors import ConfigError
 
-    names = [v.strip() for v in text.split(",") if v.strip()]
+    names = list(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
     if not names:
         raise ConfigError(f"{flag} {text!r} names nothing; give a comma list of names")
-    return names
+    return names  # a name given twice is one setting, not two identical rows
 
 
 def _shown_name(bag) -> str:
