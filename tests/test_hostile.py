@@ -1240,3 +1240,21 @@ def test_info_shows_a_line_break_in_a_bag_name(tmp_path):
     # rich may wrap a long path at a slash, never inside the escaped name
     assert "nl\\nbag" in res.output
     assert not any(line.startswith("bag") for line in res.output.splitlines())
+
+
+def test_detect_one_bag_into_a_folder(tmp_path):
+    """`detect BAG -o dets/` (a slash, or a folder that exists) puts dets/<bag>.jsonl there,
+    as for several bags; it wrote a file named like the folder."""
+    need(YOLOX)
+    bag = rgbd_bag(tmp_path / "b")
+    res = runner.invoke(
+        app, ["detect", str(bag), "-m", str(YOLOX), "-o", f"{tmp_path}/dets/", "-q"]
+    )
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "dets" / "b.jsonl").is_file()
+    (tmp_path / "there").mkdir()
+    res = runner.invoke(
+        app, ["detect", str(bag), "-m", str(YOLOX), "-o", str(tmp_path / "there"), "-q"]
+    )
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "there" / "b.jsonl").is_file()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import traceback
 from pathlib import Path
 from typing import Annotated
@@ -37,8 +38,8 @@ def detect(
             "-o",
             "--output",
             metavar="FILE.jsonl",
-            help="Detections JSON Lines file to write (a path or URL); several bags: a folder "
-            "that gets <bag>.jsonl for each.",
+            help="Detections JSON Lines file to write (a path or URL); several bags, or a name "
+            "ending in / or an existing folder: a folder that gets <bag>.jsonl for each.",
         ),
     ],
     force: Force = False,
@@ -65,7 +66,11 @@ def detect(
     settings = settings_from(None, None, detector, streams)
     debug = debug_of(ctx)
     if len(bags) == 1:
-        targets = [output]
+        # a name ending in a slash is a folder: one bag's detections go in it as <bag>.jsonl
+        # (a file named like the folder was written)
+        given = str(output)
+        folder = given.endswith(("/", os.sep)) or Path(given).expanduser().is_dir()
+        targets = [join(output, f"{bag_stem(bags[0])}.jsonl") if folder else output]
     else:
         names = [bag_stem(b) for b in bags]
         if len(set(names)) != len(names):
