@@ -175,13 +175,14 @@ def _refuse_detections_of_another_bag(
     bag (or another clock): a map of nothing, said before any work (exit 5)."""
     rec, stamps = dets.recorded, source.plan.stamps
     tol = int(opts.match_tolerance_ms * 1e6)
-    if rec is None or not len(stamps) or rec.span() is None or rec.matched(stamps, tol):
+    span = rec.span() if rec is not None else None
+    if span is None or not len(stamps) or rec.matched(stamps, tol):
         return
 
     def when(a: int, b: int) -> str:
         return f"{a / 1e9:.3f}-{b / 1e9:.3f} s"
 
-    first, last = rec.span()
+    first, last = span
     raise DetectorError(
         f"{rec.source}: no detections within {opts.match_tolerance_ms:g} ms of any frame of "
         f"{source.bag.path}: they are stamped {when(first, last)}, the frames "

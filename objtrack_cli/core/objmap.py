@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -37,7 +38,8 @@ def _extent(size: tuple[float, float]) -> float:
 
 def lift_key(params: MapParams) -> tuple:
     """The parameters an observation depends on: settings with the same key share their lifts
-    (what `objtrack compare` computes once per bag)."""
+    (what `objtrack compare` computes once per bag). The world's up is not among them: a bag
+    has one, and compare lifts every setting with it."""
     return (
         params.extent,
         params.lift,
@@ -47,6 +49,14 @@ def lift_key(params: MapParams) -> tuple:
         params.min_score,
         params.support and params.extent == "points",
     )
+
+
+class _KeptBox(NamedTuple):
+    """What the candidates' checks read of a stored object's box, kept until it changes."""
+
+    lo: Vec3
+    hi: Vec3
+    slab: geo.Slab
 
 
 def _reach(position, lo, hi) -> float:
@@ -175,7 +185,7 @@ class ObjectMap:
         self.objects: dict[int, MapObject] = {}
         self._index = SpatialIndex()
         self._aabb: dict[int, tuple] = {}  # world boxes, kept for iou3d with the size extent
-        self._boxes: dict[int, tuple] = {}  # points extent: see `_remember_box`
+        self._boxes: dict[int, _KeptBox] = {}  # points extent: see `_remember_box`
         self._next_id = 1
         given = parse_up(self.params.up)
         self.up = tuple(map(float, up if up is not None else given or (0.0, 0.0, 1.0)))
@@ -431,15 +441,14 @@ class ObjectMap:
     def _box(self, o: MapObject) -> tuple[Vec3, Vec3]:
         """A stored object's box (`MapObject.bounds`) as plain floats, kept from its last
         change (see `_track_view`)."""
-        got = self._boxes.get(o.id)
-        return got[:2] if got is not None else self._remember_box(o)[:2]
+        got = self._boxes.get(o.id) or self._remember_box(o)
+        return got.lo, got.hi
 
     def _slab(self, o: MapObject) -> geo.Slab:
         """A stored object's box as the 3D overlaps count it, kept from its last change."""
-        got = self._boxes.get(o.id)
-        return got[2] if got is not None else self._remember_box(o)[2]
+        return (self._boxes.get(o.id) or self._remember_box(o)).slab
 
-    def _remember_box(self, o: MapObject) -> tuple[Vec3, Vec3, geo.Slab]:
+    def _remember_box(self, o: MapObject) -> _KeptBox:
         """Compute and keep what the candidates' checks read of an object's box: it changes
         only when an observation is fused into the object, and is read by every detection
         that has the object among its k nearest."""
@@ -448,7 +457,7 @@ class ObjectMap:
         else:
             a, b = o.bounds()
             lo, hi = tuple(a.tolist()), tuple(b.tolist())
-        got = (lo, hi, geo.slab(lo, hi))
+        got = _KeptBox(lo, hi, geo.slab(lo, hi))
         self._boxes[o.id] = got
         return got
 

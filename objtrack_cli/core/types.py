@@ -33,7 +33,7 @@ class Camera:
         """R^T (row-major), t, fx, fy, cx, cy as plain floats, for per-candidate projection.
 
         Computed once per camera (functools.cached_property takes a lock on every first
-        access, which costs more than the tuple).
+        access on Python 3.10 and 3.11, which costs more than the tuple).
         """
         got = self.__dict__.get("_projector")
         if got is None:
