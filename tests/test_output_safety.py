@@ -480,3 +480,14 @@ def test_simulate_into_a_folder_not_a_name_is_refused(tmp_path, monkeypatch, out
     monkeypatch.chdir(tmp_path)
     fails(["simulate", out, "--duration", "1", "-q"], 6, "name the bag to write")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_outputs_blocked_by_a_file_or_a_link_say_so(tmp_path, monkeypatch):
+    """`-o notes.txt/x` names the file in the way (mkdir said only "File exists"); a symbolic
+    link at -o is refused as one at once, not first as "exists; pass --force"."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "notes.txt").write_text("mine")
+    fails(["run", SAMPLE, "-o", "notes.txt/x", "-q"], 6, "is a file, not a folder")
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
+    fails(["run", SAMPLE, "-o", "dangling", "-q"], 6, "is a symbolic link")
+    assert (tmp_path / "notes.txt").read_text() == "mine" and (tmp_path / "dangling").is_symlink()

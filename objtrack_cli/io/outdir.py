@@ -266,12 +266,12 @@ def check_replace(
         raise _unusable(out, err) from err
     if not there or (kind == "dir" and _empty_folder(out)):
         return
-    if not force:
-        raise OutputError(f"{out} exists; pass --force to replace it")
-    if out.is_symlink():
+    if out.is_symlink():  # said first: --force would not help
         raise OutputError(
             f"{out} is a symbolic link; objtrack will not replace it, remove it first"
         )
+    if not force:
+        raise OutputError(f"{out} exists; pass --force to replace it")
     if kind == "dir":
         if not out.is_dir():
             raise OutputError(f"{out} exists and is not a folder; choose another output")
@@ -322,6 +322,11 @@ def atomic_output(
         clean_stale(parent, name)
         tmp = Path(tempfile.mkdtemp(prefix=_temp_prefix(name, "partial"), dir=parent))
     except OSError as err:
+        blocker = next((p for p in (parent, *parent.parents) if p.is_file()), None)
+        if blocker is not None:  # `-o notes.txt/x`: mkdir says only "File exists"
+            raise OutputError(
+                f"cannot create the output {out}: {blocker} is a file, not a folder"
+            ) from err
         raise OutputError(f"cannot create the output beside {out}: {err.strerror}") from err
     work = tmp if kind == "dir" else tmp / name
     try:
