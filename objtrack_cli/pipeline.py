@@ -191,22 +191,28 @@ def _refuse_detections_of_another_bag(
 
 
 def file_digest(path: Path) -> dict:
-    """Size and sha256 of a bag (every file of a ROS2 folder); big files hash head and tail."""
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    """Size and sha256 of a bag (every file of a ROS2 folder); big files hash head and tail.
+    A file that cannot be read (unreadable, gone meanwhile: the bag's reader may never need
+    it) leaves the digest out and says why, rather than failing a run that has finished."""
     h = hashlib.sha256()
     size = 0
     partial = False
-    for p in files:
-        n = p.stat().st_size
-        size += n
-        with p.open("rb") as f:
-            if n <= 64 << 20:
-                _hash_blocks(h, f, n)
-            else:  # in 1 MiB blocks: not 16 MiB at once in memory
-                partial = True
-                _hash_blocks(h, f, 16 << 20)
-                f.seek(n - (16 << 20))
-                _hash_blocks(h, f, 16 << 20)
+    try:
+        files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+        for p in files:
+            n = p.stat().st_size
+            size += n
+            with p.open("rb") as f:
+                if n <= 64 << 20:
+                    _hash_blocks(h, f, n)
+                else:  # in 1 MiB blocks: not 16 MiB at once in memory
+                    partial = True
+                    _hash_blocks(h, f, 16 << 20)
+                    f.seek(n - (16 << 20))
+                    _hash_blocks(h, f, 16 << 20)
+    except OSError as err:
+        where = path_text(err.filename) if err.filename else path_text(path)
+        return {"path": path_text(path), "sha256": None, "digest_error": f"{where}: {err.strerror}"}
     return {
         "path": path_text(path),
         "bytes": size,

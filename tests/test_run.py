@@ -381,3 +381,28 @@ def test_summary_puts_each_warning_on_its_own_line():
     starts = [i for i, line in enumerate(lines) if line.startswith("  warning: ")]
     assert len(starts) == 2 and lines[starts[0]] == "  warning: 3 x NaN score"
     assert lines[starts[1] + 1].startswith("    ")  # a long warning's continuation
+
+
+def test_a_bag_file_the_digest_cannot_read_is_said_not_fatal(tmp_path, monkeypatch):
+    """run.json's digest reads every file of a ROS 2 folder, some of which the bag's reader
+    never needs: one it cannot read (permission denied, gone meanwhile) leaves the digest out
+    and says why, instead of discarding the finished run at its very end."""
+    from pathlib import Path
+
+    from objtrack_cli.pipeline import file_digest
+
+    (tmp_path / "bag").mkdir()
+    (tmp_path / "bag" / "a.mcap").write_bytes(b"x" * 10)
+    (tmp_path / "bag" / "notes.txt").write_text("mine")
+    real_open = Path.open
+
+    def refusing(self, *args, **kwargs):
+        if self.name == "notes.txt":
+            raise PermissionError(13, "Permission denied", str(self))
+        return real_open(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "open", refusing)
+    got = file_digest(tmp_path / "bag")
+    assert got["sha256"] is None and got["digest_error"].endswith("notes.txt: Permission denied")
+    monkeypatch.setattr(Path, "open", real_open)
+    assert len(file_digest(tmp_path / "bag")["sha256"]) == 64
