@@ -233,7 +233,11 @@ def simulate(
 
 def _simulated_gt(f) -> bool:
     """A ground-truth sidecar objtrack simulated (what --force may replace)."""
-    gt = json.load(f)
+    return _written_by_objtrack(json.load(f))
+
+
+def _written_by_objtrack(gt) -> bool:
+    """Ground truth (the sidecar, or a ROS1 bag's /ground_truth) that names objtrack as writer."""
     return isinstance(gt, dict) and str(gt.get("written_by", "")).startswith("objtrack")
 
 
@@ -248,27 +252,23 @@ def _simulated_ros1(f) -> bool:
     """A ROS1 bag objtrack simulated: its /ground_truth topic is the std_msgs/String that
     simulate writes, a JSON object written by objtrack (a recording that merely has a topic of
     that name is not replaced)."""
-    import struct
+    from objtrack_cli.errors import ObjtrackError
+    from objtrack_cli.io.bags import Bag
 
-    from rosbags.rosbag1 import Reader, ReaderError
-
+    topic = "/ground_truth"
     try:
-        with Reader(Path(f.name)) as bag:
-            conns = [
-                c
-                for c in bag.connections
-                if c.topic == "/ground_truth" and c.msgtype == "std_msgs/msg/String"
-            ]
-            if not conns:  # (no connections would read every topic)
+        with Bag(Path(f.name)) as bag:
+            info = bag.topics.get(topic)
+            if info is None or info.msgtype != "std_msgs/msg/String":
                 return False
-            for _, _, raw in bag.messages(connections=conns):
-                (n,) = struct.unpack_from("<I", raw, 0)  # ROS1 string: length, then UTF-8
-                gt = json.loads(bytes(raw[4 : 4 + n]).decode("utf-8"))
-                return isinstance(gt, dict) and (
-                    str(gt.get("written_by", "")).startswith("objtrack")
+            for raw in bag.messages([topic]):
+                gt = json.loads(bag.decode(topic, raw.data).data)
+                return _written_by_objtrack(gt) or (
                     # what versions before the written_by key wrote
-                    or (set(gt) == {"world_frame", "objects"} and _boxes_of_objtrack(gt))
+                    isinstance(gt, dict)
+                    and set(gt) == {"world_frame", "objects"}
+                    and _boxes_of_objtrack(gt)
                 )
-    except (ReaderError, struct.error, ValueError):
+    except (ObjtrackError, ValueError):  # not a bag it can read (BagError), a message not JSON
         return False
     return False
