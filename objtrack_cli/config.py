@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import sys
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -240,8 +239,7 @@ def build_settings(
     try:
         params = params.with_(**changes) if changes else params.validate()
     except ConfigError as err:  # a value the file gave is named with the file
-        key = re.match(r"parameter '(\w+)'", str(err))
-        if config and key and key[1] in file["map"] and key[1] not in given_as_flag:
+        if config and err.key in file["map"] and err.key not in given_as_flag:
             raise ConfigError(f"{src}: {err}") from None
         raise
     derived = file["derived"].get("map.iou_effective") if "derived" in file else None

@@ -12,9 +12,14 @@ class ObjtrackError(Exception):
 
 
 class ConfigError(ObjtrackError):
-    """A flag, preset or config file value is wrong; raised before any work starts."""
+    """A flag, preset or config file value is wrong; raised before any work starts. `key`:
+    the map parameter it is about, when one (config.py names the file that gave it)."""
 
     exit_code = 2
+
+    def __init__(self, message: str, key: str | None = None) -> None:
+        super().__init__(message)
+        self.key = key
 
 
 class BagError(ObjtrackError):

@@ -65,7 +65,7 @@ class MapParams:
 
     def validate(self) -> MapParams:
         def bad(key: str, why: str) -> ConfigError:
-            return ConfigError(f"parameter '{key}' {why}")
+            return ConfigError(f"parameter '{key}' {why}", key=key)
 
         for f in fields(self):
             value = getattr(self, f.name)
@@ -158,7 +158,8 @@ def parse_up(text: str) -> tuple[float, float, float] | None:
     n = math.sqrt(sum(x * x for x in v)) if len(v) == 3 else 0.0
     if not (len(v) == 3 and all(map(math.isfinite, v)) and n > 1e-9):
         raise ConfigError(
-            f"parameter 'up' must be auto, x, -x, y, -y, z, -z or a non-zero vector ux,uy,uz; got {text!r}"
+            f"parameter 'up' must be auto, x, -x, y, -y, z, -z or a non-zero vector ux,uy,uz; got {text!r}",
+            key="up",
         )
     return (v[0] / n, v[1] / n, v[2] / n)
 
