@@ -13,6 +13,7 @@ import json
 import math
 import os
 import struct
+from collections import Counter
 from types import SimpleNamespace
 
 import numpy as np
@@ -190,6 +191,7 @@ def test_compare_sweeps(a, b, step):
 )
 def test_detections_file_lines(tmp_path_factory, stamp, box, score, class_id):
     from objtrack_cli.io.recorded import from_jsonl
+    from objtrack_cli.numbers import stamp as parse_stamp
 
     d = tmp_path_factory.mktemp("j")
     path = d / "d.jsonl"
@@ -197,7 +199,15 @@ def test_detections_file_lines(tmp_path_factory, stamp, box, score, class_id):
     good = {"stamp_ns": 5, "detections": []}
     path.write_text(json.dumps(line) + "\n" + json.dumps(good) + "\n")
     rec = from_jsonl(path)  # the good line keeps it from refusing the file
-    assert sum(rec.problems.values()) <= 1
+    problems = Counter(rec.problems)
+    # a random stamp equal to the good line's is a repeated stamp, said as such (and only then)
+    repeated = problems.pop("lines whose stamp_ns an earlier line has (their detections joined)", 0)
+    try:
+        same = parse_stamp(stamp, text=True) == 5
+    except ValueError:  # BadNumber: the line is broken, not indexed
+        same = False
+    assert repeated == int(same)
+    assert sum(problems.values()) <= 1
     for t in (5, stamp if isinstance(stamp, int) and 0 <= stamp < 2**63 else 0):
         for det in rec.for_stamp(t, 0) or []:
             assert all(math.isfinite(v) for v in det.box) and math.isfinite(det.score)
