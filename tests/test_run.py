@@ -406,3 +406,15 @@ def test_a_bag_file_the_digest_cannot_read_is_said_not_fatal(tmp_path, monkeypat
     assert got["sha256"] is None and got["digest_error"].endswith("notes.txt: Permission denied")
     monkeypatch.setattr(Path, "open", real_open)
     assert len(file_digest(tmp_path / "bag")["sha256"]) == 64
+
+
+def test_batch_names_differing_in_case_only_are_numbered():
+    """On a case-insensitive file system `Hall.bag` and `hall.bag` would share a folder."""
+    from objtrack_cli.cli.run import out_dirs
+
+    got = out_dirs(["a/Hall.bag", "b/hall.bag", "c/Caf\u00e9.bag"], "out")
+    assert [p.name for p in got] == ["00_Hall", "01_hall", "02_Caf\u00e9"]
+    nfd = "Cafe\u0301"  # the same name as macOS stores it (decomposed)
+    got = out_dirs(["x/Caf\u00e9.bag", f"y/{nfd}.bag"], "out")
+    assert [p.name for p in got] == ["00_Caf\u00e9", f"01_{nfd}"]
+    assert [p.name for p in out_dirs(["a/one.bag", "b/two.bag"], "out")] == ["one", "two"]

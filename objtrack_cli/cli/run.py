@@ -177,12 +177,17 @@ def _summary(result: dict, where: str) -> str:
 
 def out_dirs(bags: list[str], out: str | None) -> list[Path | str]:
     """The output of each bag: OUT itself for one bag, OUT/<bag name> for several (a URL
-    stays a URL)."""
+    stays a URL), numbered when two names would be one folder. Names are compared as a
+    case-insensitive, normalising file system (macOS, Windows) sees them, whatever this one
+    is: `Run.bag` and `run.bag` would otherwise write into one folder there."""
+    import unicodedata
+
     from objtrack_cli.remote import bag_stem, is_url, join, plain
 
     out = plain(out)
     names = [bag_stem(b) for b in bags]
-    if len(set(names)) != len(names):
+    folded = {unicodedata.normalize("NFC", n).casefold() for n in names}
+    if len(folded) != len(names):
         names = [f"{i:02d}_{n}" for i, n in enumerate(names)]
     if out is None:
         return [Path("objtrack-out") / n for n in names]
