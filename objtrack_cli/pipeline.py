@@ -162,6 +162,9 @@ def opened(
         dets = open_detections(bag, settings.detection, detector)
         try:
             _refuse_detections_of_another_bag(dets, source, settings.detection)
+            if dets.recorded is not None:  # each frame its own detections, once
+                tol = int(settings.detection.match_tolerance_ms * 1e6)
+                dets.recorded.pair_frames(source.plan.stamps, tol)
             yield bag, source, dets
         finally:
             if dets.recorded is not None:

@@ -205,6 +205,43 @@ def test_recorded_detection2darray_round_trips(tmp_path, fmt):
     assert rec.for_stamp(2 * 10**9 + 3_000_000) is got  # nearest within tolerance
 
 
+def test_an_unstamped_detections_array_takes_its_detections_stamp(tmp_path):
+    """A Detection2DArray whose header is unset, each Detection2D stamped with its image, and
+    received 80 ms later: its stamp is the image's, not the receive time (which gave each frame
+    the boxes of two frames before). With no stamp at all the receive time is used, counted."""
+    path = tmp_path / "d"
+    with BagWriter(path, "ros2-mcap") as w:
+        w.add("/detections", "vision_msgs/msg/Detection2DArray")
+        for k in range(3):
+            s = 10**9 + k * 33_333_333
+            m = w.detections(s, "cam", [(1, 1, 20, 20, "chair", 0.9)])
+            m.header = w.header(0, "cam")
+            if k == 2:
+                m.detections[0].header = w.header(0, "cam")
+            w.write("/detections", s + 80_000_000, m)
+    with Bag(path) as b:
+        rec = from_topic(b, "/detections")
+    assert rec.span() == (10**9, 10**9 + 2 * 33_333_333 + 80_000_000)
+    assert rec.problems["messages without a stamp (their receive time used)"] == 1
+
+
+def test_paired_frames_take_only_their_own_detections():
+    """60 Hz frames with detections for every other one: a frame the detector skipped gets
+    none, instead of its neighbour's (each detection counted twice)."""
+    from objtrack_cli.core.types import Detection
+    from objtrack_cli.io.recorded import RecordedDetections
+
+    dt = 16_666_667
+    stamps = [0, 2 * dt, 4 * dt + 1_000_000]
+    det = [Detection((1, 1, 9, 9), 56, "chair", 0.9)]
+    rec = RecordedDetections(stamps, [0, 0, 0], [1, 1, 1], lambda start, n: det, "test")
+    frames = np.arange(6) * dt
+    assert rec.for_stamp(int(frames[1])) is not None  # unpaired: the nearest within 25 ms
+    rec.pair_frames(frames, 25_000_000)
+    got = [rec.for_stamp(int(t)) is not None for t in frames]
+    assert got == [True, False, True, False, True, False]
+
+
 def test_recorded_classes_that_are_empty_padded_or_huge(tmp_path):
     """A ROS 2 hypothesis class that is empty is counted and left out (objects.json would hold
     a class eval refuses); " 56 " is class 56; a 5000-digit id is beyond 64 bits (int() of it

@@ -227,6 +227,39 @@ def test_pairing_takes_the_nearest_depth_once_closest_first():
     assert empty.rgb_index.size == 0 and empty.unmatched == 0
 
 
+def test_pairing_reaches_every_depth_within_the_tolerance():
+    """Depth at -20 and -5 ms, colour at -4 and +5 ms, 30 ms apart at most: -5 goes to -4 (the
+    closest pair), and +5 takes -20, the second depth before it (only one was looked at)."""
+    ms = 1_000_000
+    got = pair_nearest(np.array([-4, 5]) * ms, np.array([-20, -5]) * ms, 30 * ms)
+    assert got.rgb_index.tolist() == [0, 1] and got.depth_index.tolist() == [1, 0]
+    assert got.unmatched == 0
+
+
+def test_pairing_matches_a_brute_force_of_its_rule():
+    """Every pair within the tolerance, closest first (ties by colour then depth index), each
+    stamp once: on random jittered streams with drops."""
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        rgb = np.sort(rng.choice(np.arange(0, 400, 3), rng.integers(0, 12), replace=False))
+        depth = rng.integers(0, 400, rng.integers(0, 12))
+        tol = int(rng.integers(0, 40))
+        pairs = sorted(
+            (abs(int(d) - int(r)), i, j)
+            for i, r in enumerate(rgb)
+            for j, d in enumerate(depth)
+            if abs(int(d) - int(r)) <= tol
+        )
+        used_r, used_d, want = set(), set(), {}
+        for _dt, i, j in pairs:
+            if i not in used_r and j not in used_d:
+                used_r.add(i)
+                used_d.add(j)
+                want[i] = j
+        got = pair_nearest(rgb, depth, tol)
+        assert dict(zip(got.rgb_index.tolist(), got.depth_index.tolist(), strict=True)) == want
+
+
 def test_pairing_rejects_what_it_cannot_pair():
     with pytest.raises(SyncError, match="integer nanoseconds"):
         pair_nearest(np.array([0.5]), np.array([1]), 5)

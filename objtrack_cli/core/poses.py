@@ -246,9 +246,10 @@ class TfTree:
             out.update((p, c))
         return out
 
-    def parents(self, frame: str) -> list[str]:
-        """Ancestors of `frame`, nearest first."""
-        up = {c: p for p, c in list(self.static) + list(self.dynamic)}
+    def parents(self, frame: str, static_only: bool = False) -> list[str]:
+        """Ancestors of `frame`, nearest first (through fixed transforms only: the mount)."""
+        edges = list(self.static) + ([] if static_only else list(self.dynamic))
+        up = {c: p for p, c in edges}
         out, seen = [], {frame}
         while frame in up and up[frame] not in seen:
             frame = up[frame]

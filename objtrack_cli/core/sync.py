@@ -50,10 +50,10 @@ def pair_nearest(rgb, depth, tolerance_ns: int) -> Pairing:
             repeated += 1
             continue
         seen.add(t)
-        k = int(np.searchsorted(ds, t))
-        for j in (k - 1, k, k + 1):
-            if 0 <= j < len(ds) and abs(int(ds[j]) - t) <= tolerance_ns:
-                candidates.append((abs(int(ds[j]) - t), i, int(order[j])))
+        lo = int(np.searchsorted(ds, t - tolerance_ns, side="left"))
+        hi = int(np.searchsorted(ds, t + tolerance_ns, side="right"))
+        for j in range(lo, hi):  # every depth within the tolerance: a few at camera rates
+            candidates.append((abs(int(ds[j]) - t), i, int(order[j])))
     candidates.sort()
     used_rgb: set[int] = set()
     used_depth: set[int] = set()

@@ -35,8 +35,10 @@ from objtrack_cli.io.streams import (
     StreamMap,
     StreamOptions,
     add_tf,
+    camera_matrix,
     distortion_model,
     intrinsics_of,
+    is_rectified,
     k_problem,
     msg_stamp,
     pose_of,
@@ -328,22 +330,28 @@ class FrameSource:
             )
         s.notes.extend(_series_notes(series))
         T_wb, code = series.at(stamps, gap, slack)
-        T_bc = self._extrinsic(stamps, gap, slack)
-        return T_wb @ T_bc, code
+        if s.pose_frame:  # poses in odom, the world asked for is map: through tf
+            got = self.tf.lookup(s.world_frame, s.pose_frame, stamps, gap, slack)
+            assert got is not None  # the chain was checked when the streams were chosen
+            T_wb, code = got[0] @ T_wb, np.maximum(code, got[1])
+            s.notes.append(f"{s.pose} poses moved from {s.pose_frame} into {s.world_frame} by tf")
+        T_bc, code_bc = self._extrinsic(stamps, gap, slack)
+        return T_wb @ T_bc, np.maximum(code, code_bc)
 
-    def _extrinsic(self, stamps, gap, slack) -> np.ndarray:
+    def _extrinsic(self, stamps, gap, slack) -> tuple[np.ndarray, np.ndarray]:
+        """body <- camera at each stamp and tf's reason codes (0 = ok): a moving mount (a pan
+        head) is interpolated as tf poses are, never extrapolated or bridged over a gap."""
         o, s = self.options, self.streams
         if o.extrinsic is not None:
             q = np.asarray(o.extrinsic[3:], dtype=float)
             norm = math.hypot(*q)  # not zero (the config refuses that); hypot: no overflow
             unit = "" if abs(norm - 1) < 1e-6 else f" (quaternion of norm {norm:g} normalised)"
             s.notes.append(f"camera extrinsic given by --extrinsic{unit}")
-            return make_transform(o.extrinsic[:3], q / norm)
+            return make_transform(o.extrinsic[:3], q / norm), np.zeros(len(stamps), np.int8)
+        if s.body_frame is None:
+            s.body_frame = self._pose_body()
         if s.body_frame is None or s.body_frame == s.camera_frame:
-            s.notes.append(
-                f"pose taken as the pose of camera frame {s.camera_frame!r} (no body frame known)"
-            )
-            return np.eye(4)
+            return np.broadcast_to(np.eye(4), (len(stamps), 4, 4)), np.zeros(len(stamps), np.int8)
         got = self.tf.lookup(s.body_frame, s.camera_frame, stamps, gap, slack)
         if got is None:
             raise StreamError(
@@ -351,7 +359,35 @@ class FrameSource:
                 "pass --extrinsic x,y,z,qx,qy,qz,qw (body -> camera)"
             )
         s.notes.append(f"camera extrinsic {s.body_frame} -> {s.camera_frame} from tf")
-        return got[0]
+        return got
+
+    def _pose_body(self) -> str | None:
+        """The frame a pose topic without a child frame (PoseStamped, PoseWithCovarianceStamped)
+        gives the pose of, when tf_static mounts the camera on something: a localiser's
+        PoseWithCovarianceStamped (amcl, robot_localization) is the robot's, the root of the
+        camera's mount; a PoseStamped may be the robot's or, from a visual SLAM, the camera's
+        own, so it stays the camera's, with a warning that names the flag."""
+        s = self.streams
+        mount = self.tf.parents(s.camera_frame, static_only=True)
+        if not mount:
+            s.notes.append(
+                f"pose taken as the pose of camera frame {s.camera_frame!r} (no body frame known)"
+            )
+            return None
+        root = mount[-1]
+        if self.bag.topics[s.pose].msgtype.endswith("/PoseWithCovarianceStamped"):
+            s.notes.append(
+                f"{s.pose} (a localiser's PoseWithCovarianceStamped) names no child frame: taken "
+                f"as the pose of {root!r}, on which tf_static mounts the camera; pass "
+                "--base-frame to name another"
+            )
+            return root
+        s.notes.append(
+            f"warning: {s.pose} names no child frame: its poses are taken as the camera's own "
+            f"({s.camera_frame!r}), though tf_static mounts the camera on {root!r}; pass "
+            f"--base-frame {root} if they are the robot's"
+        )
+        return None
 
     def _intrinsics(self) -> None:
         """K (and the lens distortion) from the first usable CameraInfo message; messages that
@@ -368,11 +404,13 @@ class FrameSource:
             return
         seen, undecodable, unusable = 0, 0, 0
         why_unusable = ""
+        rectified = is_rectified(s.rgb)
         for raw in bag.messages([s.camera_info]):
             seen += 1
             try:
                 msg = bag.decode(raw.topic, raw.data)
-                K, D, w, h, _ = intrinsics_of(msg)
+                _, _, w, h, _ = intrinsics_of(msg)
+                K, D, matrix_note = camera_matrix(msg, rectified)
             except (DecodeError, ValueError) as err:  # ValueError: a K that is not 3x3
                 undecodable += 1
                 last = err
@@ -382,7 +420,10 @@ class FrameSource:
                 unusable += 1
                 why_unusable = why_unusable or f"; the first: {problem}"
                 continue
+            K, w, h = self._cropped(msg, K, w, h)
             self.K, self.D = K, D
+            if matrix_note:
+                s.notes.append(f"{s.camera_info}: {matrix_note}")
             self.size = (w, h) if w > 0 and h > 0 else None
             self._info_size = self.size
             if self.size is None:
@@ -411,6 +452,24 @@ class FrameSource:
                 f"{skipped} CameraInfo messages before the first usable one skipped "
                 f"({undecodable} undecodable, {unusable} with an unusable K{why_unusable})"
             )
+
+    def _cropped(self, msg, K: np.ndarray, w: int, h: int) -> tuple[np.ndarray, int, int]:
+        """K and size for images cut to the CameraInfo's region of interest: its offset moves
+        the principal point (K describes the full sensor); binning is left to the size check,
+        whose scaling is the one binning needs."""
+        roi = getattr(msg, "roi", None)
+        rw, rh = (int(getattr(roi, "width", 0)), int(getattr(roi, "height", 0)))
+        if rw <= 0 or rh <= 0 or (rw, rh) == (w, h):
+            return K, w, h
+        x0, y0 = int(roi.x_offset), int(roi.y_offset)
+        K = np.array(K, dtype=float)
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        self.streams.notes.append(
+            f"{self.streams.camera_info}: region of interest {rw}x{rh} at ({x0}, {y0}) of "
+            f"{w}x{h}: the principal point moved into it"
+        )
+        return K, rw, rh
 
     def _setup_distortion(self) -> None:
         """Honour the CameraInfo's lens distortion (io/distortion.py), or say that it cannot."""
@@ -491,7 +550,7 @@ class FrameSource:
                 for t in bag.topics_of(INFO_TYPE)
                 if topic_namespace(t.rsplit("/", 1)[0] + "/image") == topic_namespace(s.depth)
             ]
-            Kd = self._depth_k(dinfo[0]) if path is not None and dinfo else None
+            Kd = self._depth_k(dinfo[0], msg) if path is not None and dinfo else None
             if Kd is not None:
                 T = self.tf.lookup(
                     s.camera_frame, depth_frame, np.zeros(1, np.int64), 2**62, 2**62
@@ -501,26 +560,63 @@ class FrameSource:
                     f"depth ({depth_frame}) registered into the colour camera ({s.camera_frame}) through tf"
                 )
             else:
-                why = (
-                    f"{dinfo[0]} has no usable CameraInfo"
-                    if path is not None and dinfo
-                    else "no transform or depth camera info is known"
-                )
+                if path is None:
+                    why = f"tf has no path from {depth_frame!r} to {s.camera_frame!r}"
+                elif not dinfo:
+                    why = f"no CameraInfo topic lies beside {s.depth}"
+                else:
+                    why = f"{dinfo[0]} has no usable CameraInfo"
                 s.notes.append(
-                    f"depth frame {depth_frame!r} differs from colour frame {s.camera_frame!r} and "
-                    f"{why}: depth is assumed registered to colour"
+                    f"warning: depth frame {depth_frame!r} differs from colour frame "
+                    f"{s.camera_frame!r} and {why}: depth is assumed registered to colour, "
+                    "objects may be placed off"
                 )
 
-    def _depth_k(self, topic: str) -> np.ndarray | None:
-        """The first usable K of the depth camera's CameraInfo topic (None: none)."""
+    def _depth_k(self, topic: str, first_depth) -> np.ndarray | None:
+        """The depth camera's matrix from the first usable message of its CameraInfo topic,
+        for the depth images' own size (None: none usable). A CameraInfo of another resolution
+        (a binned or decimated republish) is scaled as the colour camera's is; one of another
+        aspect ratio is refused."""
+        s = self.streams
         for raw in self.bag.messages([topic]):
             try:
-                Kd = intrinsics_of(self.bag.decode(raw.topic, raw.data))[0]
+                msg = self.bag.decode(raw.topic, raw.data)
+                Kd, Dd, note = camera_matrix(msg, is_rectified(s.depth))
+                iw, ih = int(msg.width), int(msg.height)
             except (DecodeError, ValueError):
                 continue
             if usable_k(Kd):
-                return Kd
-        return None
+                break
+        else:
+            return None
+        if note:
+            s.notes.append(f"{topic}: {note}")
+        if distortion_of_any(Dd):
+            s.notes.append(
+                f"warning: {topic}: the depth camera's lens distortion (D = "
+                f"{', '.join(f'{v:.4g}' for v in Dd)}) is not applied in registration: depth "
+                "near the image edges may land a few pixels off"
+            )
+        w, h = self._depth_size(first_depth)
+        if iw > 0 and ih > 0 and w and (iw, ih) != (w, h):
+            Kd = scaled_k(Kd, (iw, ih), (w, h), s.depth, topic)
+            s.notes.append(
+                f"{topic} describes {iw}x{ih} but depth images are {w}x{h}: depth intrinsics "
+                f"scaled by {w / iw:g}"
+            )
+        return Kd
+
+    def _depth_size(self, msg) -> tuple[int, int]:
+        """(width, height) of a depth message: from the message, else by decoding it ((0, 0)
+        when it does not decode: the registration then keeps the CameraInfo's size)."""
+        w, h = int(getattr(msg, "width", 0)), int(getattr(msg, "height", 0))
+        if w > 0 and h > 0:
+            return w, h
+        try:
+            d = decode_depth(self.bag.topics[self.streams.depth].msgtype, msg, None)
+        except DecodeError:
+            return 0, 0
+        return d.shape[1], d.shape[0]
 
     # ------------------------------------------------------------ pass 2
     def __len__(self) -> int:
@@ -614,18 +710,11 @@ class FrameSource:
             self._setup_distortion()
             return
         iw, ih = self.size
-        sx, sy = w / iw, h / ih
-        if abs(sx - sy) > 0.01 * max(sx, sy):
-            raise StreamError(
-                f"{self.streams.rgb}: images are {w}x{h} but {self.streams.camera_info} describes "
-                f"{iw}x{ih} (another aspect ratio); pass --intrinsics fx,fy,cx,cy for the images"
-            )
-        K = self.K.copy()
-        K[0, 0], K[0, 2] = K[0, 0] * sx, (K[0, 2] + 0.5) * sx - 0.5
-        K[1, 1], K[1, 2] = K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5
-        self.K, self.size = K, (w, h)
+        self.K = scaled_k(self.K, self.size, (w, h), self.streams.rgb, self.streams.camera_info)
+        self.size = (w, h)
         self.streams.notes.append(
-            f"camera info describes {iw}x{ih} but images are {w}x{h}: intrinsics scaled by {sx:g}"
+            f"camera info describes {iw}x{ih} but images are {w}x{h}: intrinsics scaled by "
+            f"{w / iw:g}"
         )
         self._setup_distortion()
 
@@ -675,6 +764,28 @@ class FrameSource:
             },
             "image_size": list(self.size) if self.size else None,
         }
+
+
+def scaled_k(K: np.ndarray, given: tuple[int, int], size: tuple[int, int], images: str, info: str):
+    """K of a CameraInfo for `given` (w, h) rescaled to images of `size`, pixel centres kept
+    (a downscaled republish); another aspect ratio is refused: no scale makes it fit."""
+    (iw, ih), (w, h) = given, size
+    sx, sy = w / iw, h / ih
+    if abs(sx - sy) > 0.01 * max(sx, sy):
+        raise StreamError(
+            f"{images}: images are {w}x{h} but {info} describes {iw}x{ih} (another aspect "
+            "ratio); pass --intrinsics fx,fy,cx,cy for the images"
+        )
+    K = np.array(K, dtype=float)
+    K[0, 0], K[0, 2] = K[0, 0] * sx, (K[0, 2] + 0.5) * sx - 0.5
+    K[1, 1], K[1, 2] = K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5
+    return K
+
+
+def distortion_of_any(D: np.ndarray) -> bool:
+    """Whether distortion coefficients distort at all (finite, not all zero)."""
+    D = np.asarray(D, dtype=float).reshape(-1)
+    return bool(D.size) and bool(np.any(D[np.isfinite(D)]))
 
 
 __all__ = [

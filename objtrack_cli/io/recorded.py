@@ -55,6 +55,7 @@ class RecordedDetections:
         self.source = source
         self.problems = problems or Counter()
         self._cache: dict[int, list[Detection]] = {}
+        self._paired: dict[int, int] | None = None  # frame stamp -> its detections' stamp
         self.close = close or (lambda: None)  # the file the lines are read from, for one
 
     def __len__(self) -> int:
@@ -91,9 +92,26 @@ class RecordedDetections:
         """The first and last stamp with detections, ns."""
         return (int(self._stamps[0]), int(self._stamps[-1])) if len(self._stamps) else None
 
+    def pair_frames(self, frame_stamps: np.ndarray, tolerance_ns: int) -> None:
+        """Pair the frames with the detection stamps one to one, nearest first (core.sync, as
+        colour with depth): `for_stamp` then gives each frame only its own detections. Without
+        it, a frame the detector skipped takes its neighbour's within the tolerance, which at
+        60 Hz or with a half-rate detector counts each detection twice."""
+        from objtrack_cli.core.sync import pair_nearest
+
+        mine = np.unique(self._stamps)
+        frames = np.asarray(frame_stamps, dtype=np.int64)
+        got = pair_nearest(frames, mine, tolerance_ns)
+        self._paired = dict(
+            zip(frames[got.rgb_index].tolist(), mine[got.depth_index].tolist(), strict=True)
+        )
+
     def for_stamp(self, stamp_ns: int, tolerance_ns: int = 25_000_000) -> list[Detection] | None:
         if not len(self._stamps):
             return None
+        if self._paired is not None:
+            own = self._paired.get(int(stamp_ns))
+            return None if own is None else self._at(own)
         i = int(np.searchsorted(self._stamps, stamp_ns))
         if i < len(self._stamps) and int(self._stamps[i]) == stamp_ns:
             return self._at(stamp_ns)
@@ -155,7 +173,7 @@ def from_topic(bag: Bag, topic: str, labels: list[str] | None = None) -> Recorde
             problems["undecodable detections message"] += 1
             failed = failed or err
             continue
-        stamps.append(_stamp_of(msg, raw.log_ns))
+        stamps.append(_stamp_of(msg, raw.log_ns, problems))
         starts.append(len(packed))
         lengths.append(packed.add(_message_detections(msg, names_by_id, names, problems)))
     if seen and problems["undecodable detections message"] == seen:
@@ -201,11 +219,24 @@ class _Packed:
         ]
 
 
-def _stamp_of(msg, log_ns: int) -> int:
-    """A detections message's header.stamp (its receive time where the header has none)."""
-    st = msg.header.stamp
-    ns = int(st.sec) * 1_000_000_000 + int(getattr(st, "nanosec", getattr(st, "nsec", 0)))
-    return ns if ns > 0 else log_ns
+def _stamp_of(msg, log_ns: int, problems: Counter) -> int:
+    """A detections message's stamp: its header's; where that is unset, its first detection's
+    own header (Detection2D has one in ROS 1 and ROS 2 up to Humble, and some nodes stamp only
+    those with the image's time); else its receive time, which is the image's plus the
+    detector's latency, and is counted."""
+    ns = _ns(msg.header.stamp)
+    if ns > 0:
+        return ns
+    for d in msg.detections[:1]:
+        h = getattr(d, "header", None)
+        if h is not None and (ns := _ns(h.stamp)) > 0:
+            return ns
+    problems["messages without a stamp (their receive time used)"] += 1
+    return log_ns
+
+
+def _ns(st) -> int:
+    return int(st.sec) * 1_000_000_000 + int(getattr(st, "nanosec", getattr(st, "nsec", 0)))
 
 
 def _message_detections(msg, names_by_id: dict, names: list[str], problems: Counter) -> list:

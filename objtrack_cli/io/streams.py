@@ -56,6 +56,9 @@ class StreamMap:
     body_frame: str | None
     why: dict[str, str] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    # The frame a pose topic's messages are in, when --world-frame names another: the poses
+    # are moved into the world through tf (None: they are in the world frame).
+    pose_frame: str | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -68,6 +71,7 @@ class StreamMap:
             "body_frame": self.body_frame,
             "why": self.why,
             "notes": self.notes,
+            **({"pose_frame": self.pose_frame} if self.pose_frame else {}),
         }
 
 
@@ -87,19 +91,16 @@ def _rank_image_topics(topics: list[str], prefer: tuple[str, ...]) -> list[str]:
 
 
 def topic_namespace(topic: str) -> str:
+    """The camera namespace a topic belongs to: its path without the image's own name
+    (`image_raw`, `image_rect_raw` as realsense2_camera names depth, `image_rect_color`, ...)
+    and transport suffixes, so that `.../depth/image_rect_raw` finds `.../depth/camera_info`."""
     parts = topic.strip("/").split("/")
-    while parts and parts[-1] in (
-        "compressed",
-        "compressedDepth",
-        "image_raw",
-        "image_rect_color",
-        "image_rect",
-        "image_color",
-        "image",
-        "qoi",
-    ):
+    while parts and (parts[-1].startswith("image") or parts[-1] in TRANSPORTS):
         parts.pop()
     return "/".join(parts)
+
+
+TRANSPORTS = ("compressed", "compressedDepth", "qoi", "theora", "zstd")
 
 
 def msg_stamp(msg, fallback: int) -> int:
@@ -222,6 +223,37 @@ def intrinsics_of(msg) -> tuple[np.ndarray, np.ndarray, int, int, str]:
     K = np.asarray(getattr(msg, "k", getattr(msg, "K", None)), dtype=float).reshape(3, 3)
     D = np.asarray(getattr(msg, "d", getattr(msg, "D", [])), dtype=float).reshape(-1)
     return K, D, int(msg.width), int(msg.height), msg.header.frame_id.lstrip("/")
+
+
+def projection_of(msg) -> np.ndarray | None:
+    """The camera matrix of the CameraInfo's P (its left 3x3), or None when P is not 3x4."""
+    P = np.asarray(getattr(msg, "p", getattr(msg, "P", [])), dtype=float).reshape(-1)
+    return P.reshape(3, 4)[:, :3].copy() if P.size == 12 else None
+
+
+def is_rectified(topic: str) -> bool:
+    """Whether a topic's name says its images are already rectified (image_proc's
+    `image_rect`, `image_rect_color`, realsense2_camera's depth `image_rect_raw`). Such images
+    share the raw camera's CameraInfo, whose D describes the raw lens and whose P, not K, is
+    their camera matrix (REP 104 / sensor_msgs/CameraInfo)."""
+    parts = topic.strip("/").split("/")
+    while parts and parts[-1] in TRANSPORTS:
+        parts.pop()
+    return bool(parts) and parts[-1].startswith("image_rect")
+
+
+def camera_matrix(msg, rectified: bool) -> tuple[np.ndarray, np.ndarray, str]:
+    """K and D to project a topic's images with, and a note when they are not the message's
+    K and D: P and no distortion for rectified images, and P when K is unset (zeros) but P is
+    a camera's."""
+    K, D = intrinsics_of(msg)[:2]
+    P = projection_of(msg)
+    p_ok = P is not None and k_problem(P) is None
+    if rectified and p_ok:
+        return P, np.zeros(0), "rectified images: the camera matrix is P, no distortion applied"
+    if k_problem(K) is not None and p_ok:
+        return P, np.zeros(0), "K is unusable: the camera matrix is taken from P"
+    return K, D, ""
 
 
 def distortion_model(msg) -> str:
@@ -404,11 +436,14 @@ class StreamChooser:
         else:
             why["camera_info"] = "--intrinsics given"
 
+        self._pose_frame: str | None = None
         pose, world, body = self._choose_pose(camera_frame, why, notes)
         two = _parents_text(self.tf)
         if two:
             notes.append(f"{two}: tf must be a tree; the chain objtrack follows may be wrong")
-        return StreamMap(rgb, depth, info_topic, pose, world, camera_frame, body, why, notes)
+        return StreamMap(
+            rgb, depth, info_topic, pose, world, camera_frame, body, why, notes, self._pose_frame
+        )
 
     def _tf_split(self, camera_frame: str) -> str:
         """Where the tf tree breaks, for the error message ('' when tf says nothing useful)."""
@@ -503,6 +538,15 @@ class StreamChooser:
         except DecodeError as err:
             raise StreamError(f"{topic}: its first pose message does not decode ({err})") from err
         parent, child, _, _ = pose_of(self.bag.topics[topic].msgtype, msg)
+        parent = (parent or "").lstrip("/")
         world = (self.options.world_frame or parent or "world").lstrip("/")
+        if self.options.world_frame and parent and world != parent:
+            # --world-frame map with /odom in odom: the poses go through tf's map -> odom
+            if self.tf.path(world, parent) is None:
+                raise StreamError(
+                    f"--world-frame {world}: tf has no chain from {world} to {parent}, the frame "
+                    f"of {topic}'s poses; drop --world-frame to map in {parent}"
+                )
+            self._pose_frame = parent
         body = (self.options.base_frame or child or "").lstrip("/") or None
         return topic, world, body

@@ -1,0 +1,312 @@
+"""Camera calibration and mounting as real drivers record them: rectified topics (P, not K),
+RealSense's depth topic names, a depth CameraInfo of another resolution, the depth camera's
+own distortion, pose topics without a child frame, and a moving camera mount."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from objtrack_cli.core.types import Detection
+from objtrack_cli.errors import StreamError
+from objtrack_cli.io.bags import Bag
+from objtrack_cli.io.bagwriter import BagWriter
+from objtrack_cli.io.frames import FrameSource, StreamOptions
+
+W, H = 64, 48
+K = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
+T0 = 10**18
+DT = 33_333_333
+OPTICAL = (-0.5, 0.5, -0.5, 0.5)  # camera_link (x forward) -> optical frame (z forward)
+
+
+def camera_info(
+    w: BagWriter, stamp: int, frame: str, K=K, size=(W, H), D=None, P=None, roi=None, binning=1
+):
+    msg = w.camera_info(stamp, frame, K, *size)
+    if roi is not None:
+        msg.roi.x_offset, msg.roi.y_offset, msg.roi.width, msg.roi.height = roi
+    msg.binning_x = msg.binning_y = binning
+    if D is not None:
+        msg.d, msg.distortion_model = np.asarray(D, float), "plumb_bob"
+    if P is not None:
+        msg.p = np.asarray(P, float).reshape(-1)
+    return msg
+
+
+def rgbd_bag(
+    path: Path,
+    rgb="/camera/color/image_raw",
+    depth="/camera/depth/image_raw",
+    rgb_frame="cam",
+    depth_frame="cam",
+    rgb_info: dict | None = None,
+    depth_info: dict | None = None,
+    mounts=(),
+    odom_child="cam",
+    n=6,
+    extra=None,
+) -> Path:
+    """A tiny ROS 2 MCAP bag: colour, 16UC1 depth at 2 m, the colour CameraInfo beside the
+    colour topic (and a depth one beside the depth topic when `depth_info` is given), /odom,
+    and `mounts` (parent, child, xyz, xyzw) in /tf_static."""
+    ns = lambda t: t.rsplit("/", 1)[0]  # noqa: E731
+    with BagWriter(path, "ros2-mcap") as w:
+        w.add(rgb, "sensor_msgs/msg/Image")
+        w.add(depth, "sensor_msgs/msg/Image")
+        w.add(ns(rgb) + "/camera_info", "sensor_msgs/msg/CameraInfo")
+        if depth_info is not None:
+            w.add(ns(depth) + "/camera_info", "sensor_msgs/msg/CameraInfo")
+        w.add("/tf_static", "tf2_msgs/msg/TFMessage")
+        if mounts:
+            w.write("/tf_static", T0, w.tf([w.transform(T0, *m) for m in mounts]))
+        if odom_child:
+            w.add("/odom", "nav_msgs/msg/Odometry")
+            for k in range(-2, n + 3):
+                s = T0 + k * DT
+                w.write(
+                    "/odom", s, w.odometry(s, "odom", odom_child, (0.01 * k, 0, 0), (0, 0, 0, 1))
+                )
+        for k in range(n):
+            s = T0 + k * DT
+            cw, ch = (rgb_info or {}).get("image_size", (W, H))
+            w.write(rgb, s, w.image(s, rgb_frame, np.full((ch, cw, 3), 90, np.uint8), "bgr8"))
+            dsize = (depth_info or {}).get("image_size", (cw, ch))
+            img = np.full(dsize[::-1], 2000, np.uint16)
+            w.write(depth, s, w.image(s, depth_frame, img, "16UC1"))
+            kw = {k: v for k, v in (rgb_info or {}).items() if k != "image_size"}
+            w.write(ns(rgb) + "/camera_info", s, camera_info(w, s, rgb_frame, **kw))
+            if depth_info is not None:
+                kw = {k: v for k, v in depth_info.items() if k != "image_size"}
+                w.write(ns(depth) + "/camera_info", s, camera_info(w, s, depth_frame, **kw))
+        if extra:
+            extra(w)
+    return path
+
+
+def source(path: Path, **options) -> FrameSource:
+    return FrameSource(Bag(path), StreamOptions(**options))
+
+
+def test_a_rectified_colour_topic_is_not_undistorted_again_and_projects_with_p(tmp_path):
+    """image_proc's image_rect_color shares the raw camera's CameraInfo: its D is the raw
+    lens's, its camera matrix is P."""
+    P = [[48.0, 0, 31, 0], [0, 48.0, 23, 0], [0, 0, 1, 0]]
+    bag = rgbd_bag(
+        tmp_path / "rect",
+        rgb="/camera/rgb/image_rect_color",
+        depth="/camera/depth_registered/image_rect",
+        rgb_info={"D": [-0.28, 0.07, 0, 0, 0], "P": P},
+    )
+    fs = source(bag)
+    assert np.allclose(fs.K, np.asarray(P)[:, :3])
+    assert fs.undistortion is None
+    assert any("rectified images: the camera matrix is P" in n for n in fs.streams.notes)
+    frame = next(iter(fs))
+    box = (2.0, 2.0, 20.0, 16.0)
+    assert frame.undistorted([Detection(box, 41, "cup", 0.9)])[0].box == box
+    # The same CameraInfo on a raw topic is the raw camera's: K, and its distortion honoured.
+    raw = source(rgbd_bag(tmp_path / "raw", rgb_info={"D": [-0.28, 0.07, 0, 0, 0], "P": P}))
+    assert np.allclose(raw.K, K) and raw.undistortion is not None
+
+
+def test_a_camera_info_with_only_p_filled_is_used(tmp_path):
+    bag = rgbd_bag(
+        tmp_path / "p", rgb_info={"K": np.zeros((3, 3)), "P": np.hstack([K, np.zeros((3, 1))])}
+    )
+    fs = source(bag)
+    assert np.allclose(fs.K, K)
+    assert any("K is unusable: the camera matrix is taken from P" in n for n in fs.streams.notes)
+
+
+REALSENSE = [
+    ("camera_link", "camera_color_optical_frame", (0, 0, 0), OPTICAL),
+    ("camera_link", "camera_depth_optical_frame", (0, 0.015, 0), OPTICAL),
+]
+
+
+def test_realsense_depth_topic_names_find_their_camera_info_and_are_registered(tmp_path):
+    """realsense2_camera's defaults: colour .../color/image_raw, depth .../depth/image_rect_raw,
+    each with its camera_info beside it, both optical frames under camera_link."""
+    bag = rgbd_bag(
+        tmp_path / "rs",
+        rgb="/camera/camera/color/image_raw",
+        depth="/camera/camera/depth/image_rect_raw",
+        rgb_frame="camera_color_optical_frame",
+        depth_frame="camera_depth_optical_frame",
+        depth_info={},
+        mounts=REALSENSE,
+        odom_child="camera_link",
+    )
+    fs = source(bag)
+    assert fs.register is not None
+    Kd, T = fs.register
+    assert np.allclose(Kd, K) and np.allclose(np.abs(T[:3, 3]).max(), 0.015)
+
+
+def test_an_unregistered_depth_without_its_camera_info_is_a_warning_that_says_why(tmp_path):
+    bag = rgbd_bag(
+        tmp_path / "rs",
+        depth="/camera/depth/image_rect_raw",
+        rgb_frame="camera_color_optical_frame",
+        depth_frame="camera_depth_optical_frame",
+        mounts=REALSENSE,
+        odom_child="camera_link",
+    )
+    notes = source(bag).streams.notes
+    assert any(
+        n.startswith("warning: depth frame") and "no CameraInfo topic lies beside" in n
+        for n in notes
+    ), notes
+
+
+def test_a_depth_camera_info_of_another_resolution_is_scaled_to_the_depth_images(tmp_path):
+    """A CameraInfo recorded at 128x96 for 64x48 depth images (a binned republish): every depth
+    pixel of two identical cameras at one place must land on the colour image."""
+    mounts = [
+        ("camera_link", "rgb_optical", (0, 0, 0), (0, 0, 0, 1)),
+        ("camera_link", "depth_optical", (0, 0, 0), (0, 0, 0, 1)),
+    ]
+    full = np.array([[100.0, 0, 64], [0, 100.0, 48], [0, 0, 1]])
+    bag = rgbd_bag(
+        tmp_path / "binned",
+        rgb_frame="rgb_optical",
+        depth_frame="depth_optical",
+        depth_info={"K": full, "size": (128, 96)},
+        mounts=mounts,
+        odom_child="camera_link",
+    )
+    fs = source(bag)
+    assert np.allclose(fs.register[0], [[50, 0, 31.75], [0, 50, 23.75], [0, 0, 1]])
+    assert any("depth intrinsics scaled by 0.5" in n for n in fs.streams.notes)
+    assert np.isfinite(next(iter(fs)).depth).all()
+
+
+def test_the_depth_cameras_own_distortion_is_a_warning(tmp_path):
+    mounts = [
+        ("camera_link", "rgb_optical", (0, 0, 0), (0, 0, 0, 1)),
+        ("camera_link", "depth_optical", (0.02, 0, 0), (0, 0, 0, 1)),
+    ]
+    bag = rgbd_bag(
+        tmp_path / "dd",
+        rgb_frame="rgb_optical",
+        depth_frame="depth_optical",
+        depth_info={"D": [-0.35, 0.12, 0, 0, 0]},
+        mounts=mounts,
+        odom_child="camera_link",
+    )
+    fs = source(bag)
+    assert fs.register is not None
+    assert any("warning:" in n and "lens distortion" in n for n in fs.streams.notes)
+
+
+def _localiser_bag(path: Path, msgtype: str) -> Path:
+    """A robot whose pose comes as `msgtype` in map (no child frame), with the camera 1.2 m up
+    on base_link, looking along the robot's x."""
+    short = msgtype.rsplit("/", 1)[1]
+
+    def poses(w: BagWriter) -> None:
+        w.add("/robot_pose", msgtype)
+        for k in range(-2, 9):
+            s = T0 + k * DT
+            pose = w._pose((0, 0, 0), (0, 0, 0, 1))
+            if short == "PoseWithCovarianceStamped":
+                body = w.T["geometry_msgs/msg/PoseWithCovariance"](
+                    pose=pose, covariance=np.zeros(36)
+                )
+            else:
+                body = pose
+            w.write("/robot_pose", s, w.T[msgtype](header=w.header(s, "map"), pose=body))
+
+    return rgbd_bag(
+        path,
+        rgb_frame="cam_optical",
+        depth_frame="cam_optical",
+        mounts=[("base_link", "cam_optical", (0.1, 0, 1.2), OPTICAL)],
+        odom_child=None,
+        extra=poses,
+    )
+
+
+def test_a_localisers_pose_is_the_robots_and_the_camera_mount_applies(tmp_path):
+    """amcl's PoseWithCovarianceStamped gives base_link's pose: the camera is 1.2 m above it,
+    looking along x, not on the floor looking up."""
+    fs = source(_localiser_bag(tmp_path / "amcl", "geometry_msgs/msg/PoseWithCovarianceStamped"))
+    T = next(iter(fs)).T_world_cam
+    assert np.allclose(T[:3, 3], [0.1, 0, 1.2]) and np.allclose(T[:3, 2], [1, 0, 0])
+    assert any("taken as the pose of 'base_link'" in n for n in fs.streams.notes)
+
+
+def test_a_pose_stamped_without_child_frame_on_a_mounted_camera_is_a_warning(tmp_path):
+    """A PoseStamped may be the robot's or (visual SLAM) the camera's own: kept as the
+    camera's, with a warning that names the mount's root and the flag."""
+    bag = _localiser_bag(tmp_path / "ps", "geometry_msgs/msg/PoseStamped")
+    fs = source(bag)
+    assert np.allclose(next(iter(fs)).T_world_cam[:3, 3], 0)
+    assert any(n.startswith("warning:") and "--base-frame base_link" in n for n in fs.streams.notes)
+    mounted = source(bag, base_frame="base_link")
+    assert np.allclose(next(iter(mounted)).T_world_cam[:3, 3], [0.1, 0, 1.2])
+
+
+def test_a_moving_mount_whose_tf_stops_is_not_held_at_its_last_sample(tmp_path):
+    """A pan joint base_link -> cam published for the first 3 frames only: later frames have
+    no camera pose, as with tf for the base, rather than the joint's last angle."""
+
+    def pan(w: BagWriter) -> None:
+        w.add("/tf", "tf2_msgs/msg/TFMessage")
+        for k in range(3):
+            s = T0 + k * DT
+            w.write(
+                "/tf",
+                s,
+                w.tf([w.transform(s, "base_link", "cam", (0, 0, 0.5), (0, 0, 0.1 * k, 1))]),
+            )
+
+    fs = source(
+        rgbd_bag(tmp_path / "pan", n=10, odom_child="base_link", extra=pan), pose_topic="/odom"
+    )
+    assert len(fs) == 3
+    assert sum(fs.drops.values()) == 7
+
+
+def _odom_in_map_bag(path: Path) -> Path:
+    """/odom in odom, and tf's map -> odom 5 m along x (a localiser's correction)."""
+
+    def map_odom(w: BagWriter) -> None:
+        w.add("/tf", "tf2_msgs/msg/TFMessage")
+        for k in range(-2, 9):
+            s = T0 + k * DT
+            w.write("/tf", s, w.tf([w.transform(s, "map", "odom", (5, 0, 0), (0, 0, 0, 1))]))
+
+    return rgbd_bag(path, odom_child="cam", extra=map_odom)
+
+
+def test_world_frame_with_a_pose_topic_moves_the_poses_through_tf(tmp_path):
+    bag = _odom_in_map_bag(tmp_path / "w")
+    odom = source(bag, pose_topic="/odom")
+    assert odom.streams.world_frame == "odom"
+    assert np.isclose(next(iter(odom)).T_world_cam[0, 3], 0.0)
+    in_map = source(bag, pose_topic="/odom", world_frame="map")
+    assert in_map.streams.world_frame == "map" and in_map.streams.pose_frame == "odom"
+    assert np.isclose(next(iter(in_map)).T_world_cam[0, 3], 5.0)
+
+
+def test_world_frame_without_a_tf_chain_to_the_pose_frame_is_refused(tmp_path):
+    bag = rgbd_bag(tmp_path / "w")
+    with pytest.raises(StreamError, match="--world-frame map: tf has no chain from map to odom"):
+        source(bag, pose_topic="/odom", world_frame="map")
+
+
+@pytest.mark.parametrize("binning", [1, 2])
+def test_a_region_of_interest_moves_the_principal_point(tmp_path, binning):
+    """Images cut to the CameraInfo's ROI (the bottom-right quarter of a 64x48 sensor), and
+    binned 2x2 on top: K describes the full sensor, so the principal point moves into the ROI
+    (and binning halves it), it is not scaled as a whole."""
+    size = (32 // binning, 24 // binning)
+    info = {"roi": (32, 24, 32, 24), "binning": binning, "image_size": size}
+    fs = source(rgbd_bag(tmp_path / "roi", rgb_info=info))
+    f, c = 50.0 / binning, (0.0 + 0.5) / binning - 0.5
+    assert np.allclose(fs.K, [[f, 0, c], [0, f, c], [0, 0, 1]])
+    assert any("region of interest 32x24 at (32, 24)" in n for n in fs.streams.notes)
