@@ -264,6 +264,27 @@ def world_frames(map_path: Path, gt_path: Path) -> tuple[str | None, str | None]
     return names[0], names[1]
 
 
+def foreign_class_note(metrics: dict) -> str | None:
+    """A note when matched objects carry classes the ground truth never uses (COCO's 'dining
+    table' against BenchBot's 'table', 'couch' against 'sofa'): their class counts as wrong,
+    which more often means two label sets than a wrong detector."""
+    gt_classes = {row["gt_class"] for row in metrics.get("per_object", [])}
+    foreign: dict[str, int] = {}
+    for row in metrics.get("per_object", []):
+        name = row.get("map_class")
+        if name is not None and name not in gt_classes:
+            foreign[name] = foreign.get(name, 0) + 1
+    if not foreign:
+        return None
+    listed = ", ".join(
+        f"'{n}' ({c})" for n, c in sorted(foreign.items(), key=lambda x: (-x[1], x[0]))
+    )
+    return (
+        f"matched objects of classes the ground truth never uses: {listed}; each counts as a "
+        "wrong class (are map and ground truth named from different label sets?)"
+    )
+
+
 def load_gt(path: Path) -> list[GtEntry]:
     """The `simulate` sidecar (<bag>.gt.json) or BenchBot-style ground truth (see the module doc)."""
     data = _read_json(path, "--gt")
@@ -276,7 +297,8 @@ def load_gt(path: Path) -> list[GtEntry]:
         if not isinstance(gid, (int, str)) or isinstance(gid, bool):
             gid = str(gid)
         label = _class_of(o, classes, what)
-        out.append(GtEntry(gid, label, aabb, _flag(o, "difficult", what), centre))
+        difficult, group = _flag(o, "difficult", what), _flag(o, "isgroup", what)
+        out.append(GtEntry(gid, label, aabb, difficult, centre, group))
     if not out:
         raise ConfigError(f"--gt {path}: no objects in ground truth")
     return out

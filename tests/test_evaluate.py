@@ -58,6 +58,67 @@ def test_omq_background_is_not_a_false_positive_cost():
     assert res["fp_cost"] == pytest.approx(0.3) and res["omq"] == 0.0 and res["fn"] == 1
 
 
+SHELF = np.array([[-0.5, -0.15, 0.35], [0.5, 0.15, 0.65]])  # a 1 m shelf of books
+
+
+@pytest.mark.parametrize(
+    "group, probs, box, counts",
+    [
+        # BenchBot's isgroup rule: the second book inside the group is no false positive
+        (True, {"book": 0.9}, ([0.02, -0.15, 0.35], [0.47, 0.15, 0.65]), (1, 0, 0.0)),
+        (False, {"book": 0.9}, ([0.02, -0.15, 0.35], [0.47, 0.15, 0.65]), (1, 1, 0.9)),
+        # its top class is not the group's (background aside)
+        (True, {"cup": 0.5, "book": 0.4}, ([0.02, -0.15, 0.35], [0.47, 0.15, 0.65]), (1, 1, 0.5)),
+        # less than half of it inside the group's box
+        (True, {"book": 0.9}, ([0.3, -0.15, 0.35], [1.1, 0.15, 0.65]), (1, 1, 0.9)),
+    ],
+)
+def test_omq_group_rule_as_benchbot(group, probs, box, counts):
+    """Two books on a shelf annotated as one `isgroup` object: one pairs with it, the other
+    is forgiven only when it is of the group's class and at least half inside it."""
+    gt = [GtEntry("books", "book", SHELF.copy(), group=group)]
+    first = _entry([-0.47, -0.15, 0.35], [-0.02, 0.15, 0.65], {"book": 0.9}, 1)
+    second = _entry(*box, probs, 2)
+    res = omq([first, second], gt)
+    assert (res["tp"], res["fp"], res["fp_cost"]) == pytest.approx(counts)
+    if counts[1] == 0:
+        assert res["omq"] == pytest.approx(np.sqrt(0.45 * 0.9), abs=1e-6)
+
+
+def test_eval_reads_isgroup_and_says_when_classes_are_of_another_label_set(tmp_path):
+    """BenchBot ground truth with `isgroup` read from the file; matched COCO names that the
+    ground truth never uses ('dining table' against 'table') are noted."""
+    from typer.testing import CliRunner
+
+    from objtrack_cli.cli import app
+
+    gt = {
+        "class_list": ["table", "book", "background"],
+        "objects": [
+            {"class_id": 1, "centroid": [0, 0, 0.5], "extent": [1, 0.3, 0.3], "isgroup": True},
+            {"class_id": 0, "centroid": [3, 0, 0.4], "extent": [1.5, 0.8, 0.8]},
+        ],
+    }
+    ours = {
+        "class_list": ["book", "dining table", "background"],
+        "objects": [
+            {"centroid": [-0.25, 0, 0.5], "extent": [0.45, 0.3, 0.3], "label_probs": [0.9, 0, 0.1]},
+            {"centroid": [0.25, 0, 0.5], "extent": [0.45, 0.3, 0.3], "label_probs": [0.9, 0, 0.1]},
+            {"centroid": [3, 0, 0.4], "extent": [1.5, 0.8, 0.8], "label_probs": [0, 0.8, 0.2]},
+        ],
+    }
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    (tmp_path / "map.json").write_text(json.dumps(ours))
+    res = CliRunner().invoke(
+        app, ["eval", str(tmp_path / "map.json"), "--gt", str(tmp_path / "gt.json"), "--json"]
+    )
+    assert res.exit_code == 0, res.output
+    m = json.loads(res.stdout)
+    # the second book is forgiven; the dining table, of a class the table is not, is the FP
+    assert m["omq_detail"]["fp"] == 1 and m["omq_detail"]["fp_cost"] == pytest.approx(0.8)
+    assert "'dining table' (1)" in m["note"] and "label sets" in m["note"]
+
+
 def test_difficult_objects_are_dont_care():
     """A map object on a difficult object is neither a hit nor a false positive; a difficult
     object left unmatched is not a miss. With count_difficult they count like the others."""
@@ -227,3 +288,17 @@ def test_matching_is_the_full_tables_hungarian(monkeypatch, seed, layout):
         near = [c for c in matched if D[r, c] <= 0.5]
         dups.append(min(near, key=lambda c: D[r, c]) if near else None)
     assert [f["duplicate_of"] for f in res["false_positives"]] == dups
+
+
+def test_class_aware_f1_matches_within_each_class():
+    """One chair; a chair 0.30 m from it and a table 0.05 m from it. The class-blind matching
+    pairs the chair with the nearer table (class accuracy 0); class-aware F1 matches the chair
+    with the chair (1 of 2 objects, 1 of 1 ground truth: 2/3), where counting the right-class
+    pairs of the class-blind matching gave 0."""
+    gt = [GtEntry("chair_1", "chair", UNIT.copy())]
+    chair = _entry([0.3, 0, 0], [1.3, 1, 1], {"chair": 0.9}, 1)
+    table = _entry([0.05, 0, 0], [1.05, 1, 1], {"dining table": 0.9}, 2)
+    m = evaluate([chair, table], gt)
+    assert m["per_object"][0]["object_id"] == 2 and m["class_accuracy"] == 0.0
+    assert m["class_f1"] == pytest.approx(2 / 3, abs=1e-4)
+    assert evaluate([chair], gt)["class_f1"] == 1.0

@@ -39,8 +39,9 @@ def eval_cmd(
 
     Lists which object matched each ground-truth object, and the false positives.
     """
+    from objtrack_cli.cli.term import visible
     from objtrack_cli.core.evaluate import evaluate
-    from objtrack_cli.evaluation import load_gt, load_map, world_frames
+    from objtrack_cli.evaluation import foreign_class_note, load_gt, load_map, world_frames
     from objtrack_cli.numbers import BadNumber, number
 
     try:
@@ -48,13 +49,18 @@ def eval_cmd(
     except BadNumber as err:
         raise ConfigError(str(err)) from None
     metrics = evaluate(load_map(map_path), load_gt(gt), gate)
+    notes = []
     ours, theirs = world_frames(map_path, gt)
     if ours and theirs and ours != theirs:
-        metrics["note"] = (
+        notes.append(
             f"the map is in frame '{ours}', the ground truth in '{theirs}': scored as if they "
             "were one frame"
         )
-        typer.echo(f"objtrack: note: {metrics['note']}", err=True)
+    notes += [n for n in (foreign_class_note(metrics),) if n]
+    if notes:
+        metrics["note"] = "; ".join(notes)
+        for note in notes:
+            typer.echo(f"objtrack: note: {visible(note)}", err=True)
     if json_out:
         typer.echo(json.dumps(metrics, indent=2))
         return

@@ -1,14 +1,20 @@
 """Score a map against ground truth: detection metrics by centre distance, and BenchBot's OMQ.
 
-Two matchings, each the one its metric is defined with:
-- precision / recall / F1, class accuracy, class-aware F1 and duplicates pair map objects with
-  ground-truth objects by centre distance (Hungarian, pairs farther than `gate` never match);
+Matchings, each the one its metric is defined with:
+- precision / recall / F1, class accuracy and duplicates pair map objects with ground-truth
+  objects by centre distance (Hungarian, pairs farther than `gate` never match);
+- class-aware F1 matches the same way within each class (a true positive is an object of the
+  ground truth's class within the gate), over the same objects and ground truth;
 - OMQ is BenchBot's object map quality exactly (benchbot-addons/eval_omq): pairwise quality is
   the geometric mean of the 3D IoU (axis-aligned boxes) and the probability the object gives
   the true class; the Hungarian assignment minimises 1 - quality over a square table padded
   with zero-quality pairs, with no gate; assigned pairs of quality > 0 are true positives, other
   objects false positives that cost their highest class probability (background excluded),
-  other ground-truth objects false negatives; OMQ = sum(quality) / (TP + FN + FP cost).
+  other ground-truth objects false negatives; OMQ = sum(quality) / (TP + FN + FP cost). An
+  unassigned object is no false positive (and costs nothing) when, as BenchBot's `isgroup`
+  rule says, the ground-truth object it pairs best with is a group (`isgroup`), its most
+  probable class other than background is the group's class, and at least half of its box
+  lies inside the group's box.
 
 Ground-truth objects marked `difficult` (seen in a few frames, heavily truncated, or with an
 uncertain box) are "don't care", as in PASCAL VOC: a map object that matches one counts neither
@@ -20,6 +26,7 @@ difficult objects like any other.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -47,6 +54,7 @@ class GtEntry:
     aabb: np.ndarray
     difficult: bool = False
     center_: np.ndarray | None = field(default=None, repr=False)
+    group: bool = False  # BenchBot's `isgroup`: a group of like objects (books on a shelf)
 
     @property
     def center(self) -> np.ndarray:
@@ -259,13 +267,16 @@ def omq(objects: list[MapEntry], gt: list[GtEntry]) -> dict:
             pairs[c] = (r, q)
     tp, fn = len(pairs), len(gt) - len(pairs)
     matched = {r for r, _ in pairs.values()}
+    grouped = _in_groups(objects, gt, matched, cs, rs, costs)
     # fsum: the false positives' order is the assignment's, which ties leave open
-    fp_cost = math.fsum(v for r, v in enumerate(fp_cost_of) if r not in matched)
+    fp_cost = math.fsum(
+        v for r, v in enumerate(fp_cost_of) if r not in matched and r not in grouped
+    )
     denom = tp + fn + fp_cost
     return {
         "omq": total / denom if denom > 0 else 0.0,
         "tp": tp,
-        "fp": len(objects) - tp,
+        "fp": len(objects) - tp - len(grouped),
         "fn": fn,
         "fp_cost": fp_cost,
         "avg_pairwise": total / tp if tp else 0.0,
@@ -273,6 +284,37 @@ def omq(objects: list[MapEntry], gt: list[GtEntry]) -> dict:
         "avg_label": float(tot_label / tp) if tp else 0.0,
         "pairs": pairs,
     }
+
+
+def _in_groups(objects, gt, matched: set[int], cs, rs, costs) -> set[int]:
+    """The unassigned objects BenchBot's `isgroup` rule keeps from being false positives: the
+    ground-truth object of best positive quality (the first of equals) is a group, of the
+    object's top class (background aside), and holds at least half of the object's box."""
+    if not any(g.group for g in gt):
+        return set()
+    best: dict[int, tuple[float, int]] = {}  # object -> (lowest cost, its gt index)
+    for c, r, cost in zip(
+        np.asarray(cs).tolist(), np.asarray(rs).tolist(), np.asarray(costs).tolist(), strict=True
+    ):
+        if r not in matched and (r not in best or (cost, c) < best[r]):
+            best[r] = (cost, c)
+    out = set()
+    for r, (_, c) in best.items():
+        g, o = gt[c], objects[r]
+        probs = {k: v for k, v in o.label_probs.items() if k != "background"}
+        top = max(probs, key=probs.__getitem__) if probs else None
+        if g.group and top == g.class_name and _inside_share(o.aabb, g.aabb) >= 0.5:
+            out.add(r)
+    return out
+
+
+def _inside_share(box: np.ndarray, container: np.ndarray) -> float:
+    """The share of `box`'s volume inside `container` (both (2, 3) min/max corners)."""
+    lo = np.maximum(box[0], container[0])
+    hi = np.minimum(box[1], container[1])
+    inter = float(np.prod(np.clip(hi - lo, 0.0, None)))
+    vol = float(np.prod(box[1] - box[0]))
+    return inter / vol if vol > 0 else 0.0
 
 
 def _split_difficult(
@@ -293,12 +335,26 @@ def _split_difficult(
     return [r for r in range(len(objects)) if r not in gone], easy, ignored
 
 
+def _class_matches(objects: list[MapEntry], gt: list[GtEntry], gate: float) -> int:
+    """How many ground-truth objects a map object of their own class matches, class by class
+    (centre distance within the gate): the true positives of class-aware F1. Matching within
+    each class, not counting the right-class pairs of the class-blind matching, keeps a nearer
+    object of another class from hiding a right one."""
+    total = 0
+    for name in sorted({g.class_name for g in gt}):
+        mine = [o for o in objects if o.class_name == name]
+        theirs = [g for g in gt if g.class_name == name]
+        if mine:
+            total += len(match_by_distance(mine, theirs, gate))
+    return total
+
+
 def evaluate(
     objects: list[MapEntry], gt: list[GtEntry], gate: float = 0.5, count_difficult: bool = False
 ) -> dict:
     """Every figure `objtrack eval` prints, and a row per ground-truth object and per false positive."""
     if count_difficult:
-        gt = [GtEntry(g.id, g.class_name, g.aabb, False, g.center_) for g in gt]
+        gt = [dataclasses.replace(g, difficult=False) for g in gt]
 
     def by_distance(objs, gts):
         return [(r, c) for r, c, _ in match_by_distance(objs, gts, gate)]
@@ -317,8 +373,9 @@ def evaluate(
     recall = tp / m if m else 0.0
     f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
     correct = sum(objects[r].class_name == gt[c].class_name for r, c, _ in matches)
-    cp = correct / n if n else 0.0
-    cr = correct / m if m else 0.0
+    by_class = _class_matches(objs, gts, gate)
+    cp = by_class / n if n else 0.0
+    cr = by_class / m if m else 0.0
     matched_obj = {r for r, _, _ in matches}
     ignored_obj = {r for r, _ in ignored}
     centres, gt_centres = _centres(objects), _centres(gt)
