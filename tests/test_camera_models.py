@@ -202,9 +202,10 @@ def test_the_depth_cameras_own_distortion_is_a_warning(tmp_path):
     assert any("warning:" in n and "lens distortion" in n for n in fs.streams.notes)
 
 
-def _localiser_bag(path: Path, msgtype: str) -> Path:
+def _localiser_bag(path: Path, msgtype: str, static_world: bool = False) -> Path:
     """A robot whose pose comes as `msgtype` in map (no child frame), with the camera 1.2 m up
-    on base_link, looking along the robot's x."""
+    on base_link, looking along the robot's x (and, with `static_world`, a map -> base_link
+    in tf_static too, as a careless launch file publishes it)."""
     short = msgtype.rsplit("/", 1)[1]
 
     def poses(w: BagWriter) -> None:
@@ -224,16 +225,20 @@ def _localiser_bag(path: Path, msgtype: str) -> Path:
         path,
         rgb_frame="cam_optical",
         depth_frame="cam_optical",
-        mounts=[("base_link", "cam_optical", (0.1, 0, 1.2), OPTICAL)],
+        mounts=[("base_link", "cam_optical", (0.1, 0, 1.2), OPTICAL)]
+        + ([("map", "base_link", (0, 0, 0), (0, 0, 0, 1))] if static_world else []),
         odom_child=None,
         extra=poses,
     )
 
 
-def test_a_localisers_pose_is_the_robots_and_the_camera_mount_applies(tmp_path):
+@pytest.mark.parametrize("static_world", [False, True])
+def test_a_localisers_pose_is_the_robots_and_the_camera_mount_applies(tmp_path, static_world):
     """amcl's PoseWithCovarianceStamped gives base_link's pose: the camera is 1.2 m above it,
-    looking along x, not on the floor looking up."""
-    fs = source(_localiser_bag(tmp_path / "amcl", "geometry_msgs/msg/PoseWithCovarianceStamped"))
+    looking along x, not on the floor looking up; a static map frame above base_link is the
+    world, not the mount."""
+    kind = "geometry_msgs/msg/PoseWithCovarianceStamped"
+    fs = source(_localiser_bag(tmp_path / "amcl", kind, static_world))
     T = next(iter(fs)).T_world_cam
     assert np.allclose(T[:3, 3], [0.1, 0, 1.2]) and np.allclose(T[:3, 2], [1, 0, 0])
     assert any("taken as the pose of 'base_link'" in n for n in fs.streams.notes)

@@ -16,6 +16,7 @@ from array import array
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
+from itertools import takewhile
 
 import numpy as np
 
@@ -31,6 +32,7 @@ from objtrack_cli.io.streams import (
     INFO_TYPE,
     POSE_TYPES,
     TF_TYPE,
+    WORLD_FRAME_PREFERENCE,
     StreamChooser,
     StreamMap,
     StreamOptions,
@@ -368,7 +370,10 @@ class FrameSource:
         camera's mount; a PoseStamped may be the robot's or, from a visual SLAM, the camera's
         own, so it stays the camera's, with a warning that names the flag."""
         s = self.streams
-        mount = self.tf.parents(s.camera_frame, static_only=True)
+        # The mount ends below the world: a map or odom frame published as static is not
+        # the robot the pose is of.
+        worlds = {*WORLD_FRAME_PREFERENCE, s.world_frame}
+        mount = list(takewhile(lambda f: f not in worlds, self.tf.parents(s.camera_frame, True)))
         if not mount:
             s.notes.append(
                 f"pose taken as the pose of camera frame {s.camera_frame!r} (no body frame known)"
