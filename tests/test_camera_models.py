@@ -48,6 +48,7 @@ def rgbd_bag(
     odom_child="cam",
     n=6,
     extra=None,
+    dt=DT,
 ) -> Path:
     """A tiny ROS 2 MCAP bag: colour, 16UC1 depth at 2 m, the colour CameraInfo beside the
     colour topic (and a depth one beside the depth topic when `depth_info` is given), /odom,
@@ -65,12 +66,12 @@ def rgbd_bag(
         if odom_child:
             w.add("/odom", "nav_msgs/msg/Odometry")
             for k in range(-2, n + 3):
-                s = T0 + k * DT
+                s = T0 + k * dt
                 w.write(
                     "/odom", s, w.odometry(s, "odom", odom_child, (0.01 * k, 0, 0), (0, 0, 0, 1))
                 )
         for k in range(n):
-            s = T0 + k * DT
+            s = T0 + k * dt
             cw, ch = (rgb_info or {}).get("image_size", (W, H))
             w.write(rgb, s, w.image(s, rgb_frame, np.full((ch, cw, 3), 90, np.uint8), "bgr8"))
             dsize = (depth_info or {}).get("image_size", (cw, ch))
@@ -315,3 +316,23 @@ def test_a_region_of_interest_moves_the_principal_point(tmp_path, binning):
     f, c = 50.0 / binning, (0.0 + 0.5) / binning - 0.5
     assert np.allclose(fs.K, [[f, 0, c], [0, f, c], [0, 0, 1]])
     assert any("region of interest 32x24 at (32, 24)" in n for n in fs.streams.notes)
+
+
+def test_a_run_gives_each_frame_only_its_own_recorded_detections(tmp_path):
+    """60 Hz frames, a detections file with lines for every other frame (a detector at half
+    rate): through `opened`, as run, compare and detect read them, the frames between get
+    none instead of a neighbour's 17 ms away."""
+    import json
+
+    from objtrack_cli.config import build_settings
+    from objtrack_cli.pipeline import opened
+
+    dt = 16_666_667
+    bag = rgbd_bag(tmp_path / "fast", n=8, dt=dt)
+    box = {"box": [10, 10, 30, 30], "class_id": 56, "class": "chair", "score": 0.9}
+    lines = [{"stamp_ns": T0 + k * dt, "detections": [box]} for k in range(0, 8, 2)]
+    dets = tmp_path / "d.jsonl"
+    dets.write_text("".join(json.dumps(line) + "\n" for line in lines))
+    with opened(bag, build_settings(detections=str(dets))) as (_, source, got):
+        have = [got.fn(f, None) is not None for f in source]
+    assert have == [True, False] * 4
