@@ -300,3 +300,13 @@ def test_paper_preset_decisions_are_unchanged(tmp_path):
 
 
 PAPER_DECISIONS_SHA256 = "beb99e9430c57a20fa5b8f413587a61ef3789342cdfd44e4e3b9dea42cae023e"
+
+
+def test_cross3_is_np_cross_bit_for_bit():
+    from objtrack_cli.core.geometry import cross3
+
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        a = rng.normal(size=3) * 10 ** rng.uniform(-6, 6, 3)
+        b = rng.normal(size=3) * 10 ** rng.uniform(-6, 6, 3)
+        assert np.array_equal(cross3(a, b), np.cross(a, b))

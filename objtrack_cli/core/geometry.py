@@ -366,10 +366,19 @@ class UprightBox:
 
     def axes(self) -> np.ndarray:
         """Columns: the box's own axes in the world (length, width, up)."""
-        e2 = np.cross(self.up, self.axis0)
+        e2 = cross3(self.up, self.axis0)
         c, s = np.cos(self.yaw), np.sin(self.yaw)
         a = c * self.axis0 + s * e2
-        return np.stack((a, np.cross(self.up, a), self.up), axis=1)
+        return np.stack((a, cross3(self.up, a), self.up), axis=1)
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross of two 3-vectors, the same arithmetic bit for bit, on floats: np.cross costs
+    ~24 us a call (its broadcasting set-up), this ~1 us, and the MCAP writer asks for two per
+    upright box it writes."""
+    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
+    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
+    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
 
 
 def horizontal_axes(up) -> tuple[np.ndarray, np.ndarray]:
@@ -387,7 +396,7 @@ def _horizontal_axes(up: tuple[float, float, float]) -> tuple[np.ndarray, np.nda
     axis = np.eye(3)[int(np.argmin(np.abs(u)))]
     e1 = axis - (axis @ u) * u
     e1 /= np.linalg.norm(e1)
-    return e1, np.cross(u, e1)
+    return e1, cross3(u, e1)
 
 
 def upright_box(points: np.ndarray, up, quantile: float = 0.02) -> UprightBox | None:
