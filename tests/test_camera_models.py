@@ -122,6 +122,7 @@ def test_a_camera_info_with_only_p_filled_is_used(tmp_path):
     assert any("K is unusable: the camera matrix is taken from P" in n for n in fs.streams.notes)
 
 
+KD = np.array([[45.0, 0, 31.5], [0, 45.0, 23.5], [0, 0, 1]])  # a depth camera's own, wider K
 REALSENSE = [
     ("camera_link", "camera_color_optical_frame", (0, 0, 0), OPTICAL),
     ("camera_link", "camera_depth_optical_frame", (0, 0.015, 0), OPTICAL),
@@ -137,14 +138,35 @@ def test_realsense_depth_topic_names_find_their_camera_info_and_are_registered(t
         depth="/camera/camera/depth/image_rect_raw",
         rgb_frame="camera_color_optical_frame",
         depth_frame="camera_depth_optical_frame",
-        depth_info={},
+        depth_info={"K": KD},
         mounts=REALSENSE,
         odom_child="camera_link",
     )
     fs = source(bag)
     assert fs.register is not None
     Kd, T = fs.register
-    assert np.allclose(Kd, K) and np.allclose(np.abs(T[:3, 3]).max(), 0.015)
+    assert np.allclose(Kd, KD) and np.allclose(np.abs(T[:3, 3]).max(), 0.015)
+
+
+@pytest.mark.parametrize("why", ["name", "same camera"])
+def test_depth_the_driver_registered_is_not_registered_again(tmp_path, why):
+    """Depth labelled with the depth camera's frame but registered by the driver: said by the
+    topic's name (openni's depth_registered, realsense2's aligned_depth_to_color), or by a depth
+    CameraInfo that is the colour camera's (OpenNI hardware registration, TUM RGB-D's bags)."""
+    depth = "/camera/depth_registered/image_raw" if why == "name" else "/camera/depth/image_raw"
+    bag = rgbd_bag(
+        tmp_path / why,
+        depth=depth,
+        rgb_frame="camera_color_optical_frame",
+        depth_frame="camera_depth_optical_frame",
+        depth_info={"K": KD if why == "name" else K},
+        mounts=REALSENSE,
+        odom_child="camera_link",
+    )
+    fs = source(bag)
+    assert fs.register is None
+    said = "by its name (depth_registered)" if why == "name" else "describes the colour camera"
+    assert any(said in n for n in fs.streams.notes), fs.streams.notes
 
 
 def test_an_unregistered_depth_without_its_camera_info_is_a_warning_that_says_why(tmp_path):
@@ -194,7 +216,7 @@ def test_the_depth_cameras_own_distortion_is_a_warning(tmp_path):
         tmp_path / "dd",
         rgb_frame="rgb_optical",
         depth_frame="depth_optical",
-        depth_info={"D": [-0.35, 0.12, 0, 0, 0]},
+        depth_info={"K": KD, "D": [-0.35, 0.12, 0, 0, 0]},
         mounts=mounts,
         odom_child="camera_link",
     )

@@ -555,7 +555,23 @@ class FrameSource:
                 for t in bag.topics_of(INFO_TYPE)
                 if topic_namespace(t.rsplit("/", 1)[0] + "/image") == topic_namespace(s.depth)
             ]
+            said = registered_by_name(s.depth)
+            if said:
+                s.notes.append(
+                    f"depth topic {s.depth} is registered to colour by its name ({said}): its "
+                    f"frame {depth_frame!r} is taken as the colour camera's"
+                )
+                return
             Kd = self._depth_k(dinfo[0], msg) if path is not None and dinfo else None
+            if Kd is not None and self.size is not None and np.allclose(Kd, self.K, rtol=1e-6):
+                # OpenNI's hardware registration (TUM RGB-D's bags, Xtion) publishes depth in
+                # the colour camera's model under the depth frame's name: the same K at the
+                # same size says the depth camera is the colour camera.
+                s.notes.append(
+                    f"{dinfo[0]} describes the colour camera (the same K and size): depth in "
+                    f"frame {depth_frame!r} taken as registered by the driver"
+                )
+                return
             if Kd is not None:
                 T = self.tf.lookup(
                     s.camera_frame, depth_frame, np.zeros(1, np.int64), 2**62, 2**62
@@ -769,6 +785,16 @@ class FrameSource:
             },
             "image_size": list(self.size) if self.size else None,
         }
+
+
+def registered_by_name(topic: str) -> str:
+    """The part of a depth topic's name that says it is registered to colour (openni's and
+    freenect's `depth_registered`, realsense2's `aligned_depth_to_color`), or ''. Some
+    drivers label such images with the depth camera's frame; the name is the contract."""
+    for part in topic.strip("/").split("/"):
+        if part == "depth_registered" or part.startswith("aligned_depth_to_"):
+            return part
+    return ""
 
 
 def scaled_k(K: np.ndarray, given: tuple[int, int], size: tuple[int, int], images: str, info: str):
