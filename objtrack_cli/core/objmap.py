@@ -491,7 +491,6 @@ class ObjectMap:
             distance=obs.distance,
             first_seen_ns=obs.stamp_ns,
             last_seen_ns=obs.stamp_ns,
-            n_obs=0,
             up=self.up,
         )
         self.objects[oid] = o

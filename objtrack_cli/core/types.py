@@ -121,7 +121,7 @@ class MapObject:
     distance: float
     first_seen_ns: int
     last_seen_ns: int
-    n_obs: int = 1
+    n_obs: int = 0  # observations fused into it (the map counts the first one too)
     n_view: int = 0  # frames it was in view since first seen (with min_detection_rate)
     class_counts: dict[str, int] = field(default_factory=dict)
     log_probs: dict[str, float] = field(default_factory=dict)
