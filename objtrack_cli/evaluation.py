@@ -214,7 +214,7 @@ def load_map(path: Path) -> list[MapEntry]:
             history = o.get("class_history") or {label: 1}
             if not isinstance(history, dict):
                 raise ConfigError(f"{what}: class_history must map classes to counts")
-            history = _probabilities_counts(history, what)
+            history = _class_numbers(history, what + " class_history {k}", at_least=0.0)
             s_poc = _number(o.get("s_poc", 0.0), f"{what} s_poc", at_least=0.0, at_most=1.0)
             probs = history_probs(history, label, float(s_poc))
         flips = _number(
@@ -232,23 +232,15 @@ def _number(value, what: str, **bounds) -> float | int:
         raise ConfigError(str(err)[:300]) from None
 
 
-def _probabilities_counts(raw: dict, what: str) -> dict[str, float]:
-    """A class history's counts: numbers of at least 0 (text, NaN, booleans refused)."""
-    return {
-        str(k): float(_number(v, f"{what} class_history {k!r}", at_least=0.0))
-        for k, v in raw.items()
-    }
+def _class_numbers(raw: dict, name: str, **bounds) -> dict[str, float]:
+    """A class -> number table's values as floats within `bounds` (NaN, infinities, text and
+    booleans refused, exit 2); `name` says where, with `{k}` for the class: label_probs are
+    probabilities in [0, 1], a class_history's counts are at least 0."""
+    return {str(k): float(_number(v, name.format(k=repr(k)), **bounds)) for k, v in raw.items()}
 
 
 def _probabilities(raw: dict, what: str) -> dict[str, float]:
-    """Class probabilities as numbers in [0, 1] (NaN, infinities, text or booleans refused)."""
-    try:
-        return {
-            str(k): float(number(v, f"{what} label_probs[{k!r}]", at_least=0.0, at_most=1.0))
-            for k, v in raw.items()
-        }
-    except BadNumber as err:
-        raise ConfigError(str(err)) from None
+    return _class_numbers(raw, what + " label_probs[{k}]", at_least=0.0, at_most=1.0)
 
 
 def world_frames(map_path: Path, gt_path: Path) -> tuple[str | None, str | None]:
