@@ -562,8 +562,9 @@ class FrameSource:
                     f"frame {depth_frame!r} is taken as the colour camera's"
                 )
                 return
-            Kd = self._depth_k(dinfo[0], msg) if path is not None and dinfo else None
-            if Kd is not None and self.size is not None and np.allclose(Kd, self.K, rtol=1e-6):
+            got = self._depth_k(dinfo[0], msg) if path is not None and dinfo else None
+            Kd, Dd, size = got if got is not None else (None, None, None)
+            if Kd is not None and size == self.size and np.allclose(Kd, self.K, rtol=1e-6):
                 # OpenNI's hardware registration (TUM RGB-D's bags, Xtion) publishes depth in
                 # the colour camera's model under the depth frame's name: the same K at the
                 # same size says the depth camera is the colour camera.
@@ -580,6 +581,12 @@ class FrameSource:
                 s.notes.append(
                     f"depth ({depth_frame}) registered into the colour camera ({s.camera_frame}) through tf"
                 )
+                if distortion_of_any(Dd):
+                    s.notes.append(
+                        f"warning: {dinfo[0]}: the depth camera's lens distortion (D = "
+                        f"{', '.join(f'{v:.4g}' for v in Dd)}) is not applied in registration: "
+                        "depth near the image edges may land a few pixels off"
+                    )
             else:
                 if path is None:
                     why = f"tf has no path from {depth_frame!r} to {s.camera_frame!r}"
@@ -593,11 +600,11 @@ class FrameSource:
                     "objects may be placed off"
                 )
 
-    def _depth_k(self, topic: str, first_depth) -> np.ndarray | None:
-        """The depth camera's matrix from the first usable message of its CameraInfo topic,
-        for the depth images' own size (None: none usable). A CameraInfo of another resolution
-        (a binned or decimated republish) is scaled as the colour camera's is; one of another
-        aspect ratio is refused."""
+    def _depth_k(self, topic: str, first_depth) -> tuple | None:
+        """(K, D, (width, height)) of the depth camera from the first usable message of its
+        CameraInfo topic, K for the depth images' own size (None: none usable). A CameraInfo
+        of another resolution (a binned or decimated republish) is scaled as the colour
+        camera's is; one of another aspect ratio is refused."""
         s = self.streams
         for raw in self.bag.messages([topic]):
             try:
@@ -612,12 +619,6 @@ class FrameSource:
             return None
         if note:
             s.notes.append(f"{topic}: {note}")
-        if distortion_of_any(Dd):
-            s.notes.append(
-                f"warning: {topic}: the depth camera's lens distortion (D = "
-                f"{', '.join(f'{v:.4g}' for v in Dd)}) is not applied in registration: depth "
-                "near the image edges may land a few pixels off"
-            )
         w, h = self._depth_size(first_depth)
         if iw > 0 and ih > 0 and w and (iw, ih) != (w, h):
             Kd = scaled_k(Kd, (iw, ih), (w, h), s.depth, topic)
@@ -625,7 +626,7 @@ class FrameSource:
                 f"{topic} describes {iw}x{ih} but depth images are {w}x{h}: depth intrinsics "
                 f"scaled by {w / iw:g}"
             )
-        return Kd
+        return Kd, Dd, (w, h) if w else (iw, ih)
 
     def _depth_size(self, msg) -> tuple[int, int]:
         """(width, height) of a depth message: from the message, else by decoding it ((0, 0)
