@@ -241,7 +241,7 @@ def _check_remote(
             names = [str(e).rstrip("/").rsplit("/", 1)[-1] for e in fs.ls(path, detail=False)]
         except OSError as err:
             raise OutputError(f"cannot list {shown} to check what it holds: {err}") from err
-        refuse_foreign(shown, names, by)
+        refuse_foreign(shown, names, by, path.rstrip("/").rsplit("/", 1)[-1])
     if kind == "file" and fs.isdir(path):
         raise OutputError(f"{shown} is a folder; give a file name for the output")
     if kind == "file":

@@ -491,3 +491,27 @@ def test_outputs_blocked_by_a_file_or_a_link_say_so(tmp_path, monkeypatch):
     (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
     fails(["run", SAMPLE, "-o", "dangling", "-q"], 6, "is a symbolic link")
     assert (tmp_path / "notes.txt").read_text() == "mine" and (tmp_path / "dangling").is_symlink()
+
+
+def test_simulate_force_keeps_other_recordings_in_the_bag_folder(tmp_path, monkeypatch):
+    """A ROS 2 bag folder `s` holds s.mcap (or s.db3): only that bag is simulate's. A recording
+    copied in beside it, another .mcap or .db3, is the user's: --force is refused, exit 6,
+    every byte kept (it was deleted with the folder)."""
+    monkeypatch.chdir(tmp_path)
+    small = ("--width", "32", "--height", "32", "--duration", "0.5", "-q")
+    assert _run("simulate", "s", *small).exit_code == 0
+    for name in ("robot_recording.mcap", "other.db3"):
+        mine = tmp_path / "s" / name
+        mine.write_bytes(b"a recording")
+        before = {p.name: p.read_bytes() for p in (tmp_path / "s").iterdir()}
+        res = _run("simulate", "s", *small, "--force")
+        assert res.exit_code == 6 and name in res.output, res.output
+        assert {p.name: p.read_bytes() for p in (tmp_path / "s").iterdir()} == before
+        mine.unlink()
+    res = _run("simulate", "s", *small, "--force", "--format", "ros2-db3")
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in (tmp_path / "s").iterdir()) == [
+        ".objtrack",
+        "metadata.yaml",
+        "s.db3",
+    ]

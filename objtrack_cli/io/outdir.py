@@ -152,23 +152,26 @@ OWN_ENTRIES = {
         "benchbot.json",
     ),
     "compare": ("compare.csv", "compare.json", "compare.png"),
-    "simulate": ("metadata.yaml", "*.mcap", "*.db3"),
+    # a ROS 2 bag folder OUT holds OUT.mcap or OUT.db3: only the bag named after its folder
+    # is simulate's, a recording copied in beside it is the user's
+    "simulate": ("metadata.yaml", "{folder}.mcap", "{folder}.db3"),
 }
 
 
-def foreign_entries(names, by: str) -> list[str]:
-    """Of the entries (`names`) of an objtrack output folder, those its command `by` does not
-    write (none for a command this version does not know), sorted."""
+def foreign_entries(names, by: str, folder: str = "") -> list[str]:
+    """Of the entries (`names`) of an objtrack output folder named `folder`, those its
+    command `by` does not write (none for a command this version does not know), sorted."""
     own = OWN_ENTRIES.get(by)
     if own is None:
         return []
-    own = (MARKER, *own, *SYSTEM_ENTRIES)
+    named = [p.replace("{folder}", glob.escape(folder)) for p in own]
+    own = (MARKER, *named, *SYSTEM_ENTRIES)
     return sorted(n for n in names if not any(fnmatch.fnmatchcase(n, p) for p in own))
 
 
-def refuse_foreign(shown, names, by: str) -> None:
+def refuse_foreign(shown, names, by: str, folder: str = "") -> None:
     """--force replaces a folder only when it holds nothing but what command `by` writes."""
-    foreign = foreign_entries(names, by)
+    foreign = foreign_entries(names, by, folder)
     if foreign:
         more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
         raise OutputError(
@@ -286,7 +289,7 @@ def check_replace(
             names = os.listdir(out)
         except OSError as err:
             raise OutputError(f"cannot list {out} to check what it holds: {err.strerror}") from err
-        refuse_foreign(out, names, by)
+        refuse_foreign(out, names, by, out.name)
     elif out.is_dir():
         raise OutputError(f"{out} is a folder; give a file name for the output")
     else:
