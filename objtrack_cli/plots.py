@@ -11,6 +11,12 @@ from objtrack_cli.core.types import MapObject
 
 
 def _pyplot():
+    """pyplot on the Agg backend, whatever MPLBACKEND says: objtrack only writes PNG files,
+    and `import matplotlib` refuses a backend name it does not know (a typo in a shell
+    profile) with an error that would have thrown away a finished run."""
+    import os
+
+    os.environ["MPLBACKEND"] = "agg"
     import matplotlib
 
     matplotlib.use("Agg")

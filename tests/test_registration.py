@@ -240,15 +240,18 @@ def test_pairing_matches_a_brute_force_of_its_rule():
     """Every pair within the tolerance, closest first (ties by colour then depth index), each
     stamp once: on random jittered streams with drops."""
     rng = np.random.default_rng(5)
-    for _ in range(300):
-        rgb = np.sort(rng.choice(np.arange(0, 400, 3), rng.integers(0, 12), replace=False))
-        depth = rng.integers(0, 400, rng.integers(0, 12))
+    for _ in range(600):  # repeated stamps on both sides, colour unsorted
+        rgb = rng.integers(0, 80, rng.integers(0, 14))
+        depth = rng.integers(0, 80, rng.integers(0, 14))
         tol = int(rng.integers(0, 40))
+        first = {}
+        for i, r in enumerate(rgb.tolist()):
+            first.setdefault(r, i)  # a repeated colour stamp is skipped
         pairs = sorted(
-            (abs(int(d) - int(r)), i, j)
-            for i, r in enumerate(rgb)
+            (abs(int(d) - r), i, j)
+            for r, i in first.items()
             for j, d in enumerate(depth)
-            if abs(int(d) - int(r)) <= tol
+            if abs(int(d) - r) <= tol
         )
         used_r, used_d, want = set(), set(), {}
         for _dt, i, j in pairs:
@@ -258,6 +261,15 @@ def test_pairing_matches_a_brute_force_of_its_rule():
                 want[i] = j
         got = pair_nearest(rgb, depth, tol)
         assert dict(zip(got.rgb_index.tolist(), got.depth_index.tolist(), strict=True)) == want
+
+
+def test_pairing_with_a_huge_tolerance_is_the_nearest_pairing():
+    """A minute of tolerance at 30 Hz (every depth within reach of every frame) pairs as a
+    small one does when each frame has its own depth 5 ms away."""
+    rgb = np.arange(2000, dtype=np.int64) * 33_333_333
+    depth = rgb[::-1] + 5_000_000
+    small, huge = pair_nearest(rgb, depth, 30_000_000), pair_nearest(rgb, depth, 60 * 10**9)
+    assert huge.depth_index.tolist() == small.depth_index.tolist() == list(range(1999, -1, -1))
 
 
 def test_pairing_rejects_what_it_cannot_pair():

@@ -7,6 +7,8 @@ images goes to the nearer one, and the other colour image takes its next-nearest
 
 from __future__ import annotations
 
+import heapq
+from bisect import bisect_left
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,37 +38,85 @@ def _stamps(name: str, a) -> np.ndarray:
 
 
 def pair_nearest(rgb, depth, tolerance_ns: int) -> Pairing:
-    """Nearest depth within `tolerance_ns` of each colour stamp, each depth used at most once."""
+    """Nearest depth within `tolerance_ns` of each colour stamp, each depth used at most once.
+
+    The pairs are settled closest first (ties: colour index, then depth index), as sorting
+    every pair within the tolerance would; but each colour stamp offers one candidate at a
+    time, its nearest depth not yet taken, from a heap. The work grows with the stamps, not
+    with the tolerance: a tolerance of a minute at 30 Hz made ~3600 candidates per frame."""
     if tolerance_ns < 0:
         raise SyncError(f"tolerance must not be negative (got {tolerance_ns} ns)")
     rgb, dep = _stamps("colour", rgb), _stamps("depth", depth)
     order = np.argsort(dep, kind="stable")
-    ds = dep[order]
-    candidates: list[tuple[int, int, int]] = []
+    ds = dep[order].tolist()
+    index = order.tolist()
     seen: set[int] = set()
     repeated = 0
+    heap: list[tuple[int, int, int]] = []
+    cursors: dict[int, _Nearest] = {}
     for i, t in enumerate(rgb.tolist()):
         if t in seen:
             repeated += 1
             continue
         seen.add(t)
-        lo = int(np.searchsorted(ds, t - tolerance_ns, side="left"))
-        hi = int(np.searchsorted(ds, t + tolerance_ns, side="right"))
-        for j in range(lo, hi):  # every depth within the tolerance: a few at camera rates
-            candidates.append((abs(int(ds[j]) - t), i, int(order[j])))
-    candidates.sort()
-    used_rgb: set[int] = set()
-    used_depth: set[int] = set()
+        cursors[i] = cur = _Nearest(ds, index, t, tolerance_ns)
+        first = cur.next()
+        if first is not None:
+            heap.append((first[0], i, first[1]))
+    heapq.heapify(heap)
+    used: set[int] = set()
     pairs: dict[int, int] = {}
-    for _dt, i, j in candidates:
-        if i in used_rgb or j in used_depth:
+    while heap:
+        _, i, j = heapq.heappop(heap)
+        if j not in used:
+            used.add(j)
+            pairs[i] = j
             continue
-        used_rgb.add(i)
-        used_depth.add(j)
-        pairs[i] = j
+        nxt = cursors[i].next()  # that depth went to a closer pair: the next nearest
+        if nxt is not None:
+            heapq.heappush(heap, (nxt[0], i, nxt[1]))
     ri = np.array(sorted(pairs), dtype=np.int64)
     di = np.array([pairs[i] for i in ri.tolist()], dtype=np.int64)
     return Pairing(ri, di, repeated, len(seen) - len(pairs))
 
 
-__all__ = ["Pairing", "SyncError", "pair_nearest"]
+class _Nearest:
+    """The depths within the tolerance of one stamp `t`, nearest first (ties: the lower
+    depth index), one at a time: the sorted depths on each side of t, merged. Equal stamps
+    on the left are given in index order, as on the right (a stable sort keeps them so)."""
+
+    def __init__(self, ds: list[int], index: list[int], t: int, tol: int) -> None:
+        self.ds, self.index, self.t, self.tol = ds, index, t, tol
+        self.right = bisect_left(ds, t)  # next position on the right (stamps >= t)
+        self.left = self.right - 1  # next position on the left, walking down
+        self.run: list[int] = []  # positions of a run of equal stamps on the left, to give
+
+    def _left(self) -> tuple[int, int, int] | None:
+        if not self.run:
+            p = self.left
+            if p < 0 or self.t - self.ds[p] > self.tol:
+                return None
+            q = p
+            while q > 0 and self.ds[q - 1] == self.ds[p]:
+                q -= 1
+            self.run = list(range(p, q - 1, -1))  # popped from the end: index order
+            self.left = q - 1
+        p = self.run[-1]
+        return self.t - self.ds[p], self.index[p], p
+
+    def _right(self) -> tuple[int, int, int] | None:
+        p = self.right
+        if p >= len(self.ds) or self.ds[p] - self.t > self.tol:
+            return None
+        return self.ds[p] - self.t, self.index[p], p
+
+    def next(self) -> tuple[int, int] | None:
+        """(distance, depth index) of the next nearest depth, or None: none left."""
+        a, b = self._left(), self._right()
+        if a is None and b is None:
+            return None
+        if b is None or (a is not None and a[:2] < b[:2]):
+            self.run.pop()
+            return a[0], a[1]
+        self.right += 1
+        return b[0], b[1]
