@@ -1258,3 +1258,20 @@ def test_detect_one_bag_into_a_folder(tmp_path):
     )
     assert res.exit_code == 0, res.output
     assert (tmp_path / "there" / "b.jsonl").is_file()
+
+
+def test_an_unknown_mplbackend_does_not_throw_away_the_run(tmp_path):
+    """MPLBACKEND=bogus (a typo in a shell profile) made `import matplotlib` raise in the map
+    child and again in the parent: an internal error, and the finished maps were discarded.
+    objtrack only writes PNGs: Agg, whatever MPLBACKEND says."""
+    env = {**os.environ, "MPLBACKEND": "bogus"}
+    out = tmp_path / "o"
+    res = subprocess.run(
+        [*objtrack_command(), "run", str(SAMPLE), "-o", str(out), "-q"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr
+    assert (out / "objects.json").is_file() and (out / "map.png").stat().st_size > 1000
