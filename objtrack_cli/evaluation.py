@@ -9,6 +9,7 @@ Ground truth: the `simulate` sidecar (`<bag>.gt.json`, objects with `aabb`), or 
 from __future__ import annotations
 
 import json
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -260,12 +261,11 @@ def foreign_class_note(metrics: dict) -> str | None:
     """A note when matched objects carry classes the ground truth never uses (COCO's 'dining
     table' against BenchBot's 'table', 'couch' against 'sofa'): their class counts as wrong,
     which more often means two label sets than a wrong detector."""
-    gt_classes = {row["gt_class"] for row in metrics.get("per_object", [])}
-    foreign: dict[str, int] = {}
-    for row in metrics.get("per_object", []):
-        name = row.get("map_class")
-        if name is not None and name not in gt_classes:
-            foreign[name] = foreign.get(name, 0) + 1
+    rows = metrics.get("per_object", [])
+    gt_classes = {row["gt_class"] for row in rows}
+    foreign = Counter(
+        row["map_class"] for row in rows if row.get("map_class") not in (None, *gt_classes)
+    )
     if not foreign:
         return None
     listed = ", ".join(

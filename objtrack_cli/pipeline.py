@@ -164,7 +164,7 @@ def opened(
             _refuse_detections_of_another_bag(dets, source, settings.detection)
             if dets.recorded is not None:  # each frame its own detections, once
                 tol = int(settings.detection.match_tolerance_ms * 1e6)
-                dets.recorded.pair_frames(source.plan.stamps, tol)
+                dets.recorded.pair_frames(source.colour_stamps, tol)
             yield bag, source, dets
         finally:
             if dets.recorded is not None:

@@ -49,6 +49,7 @@ def rgbd_bag(
     n=6,
     extra=None,
     dt=DT,
+    no_depth=(),
 ) -> Path:
     """A tiny ROS 2 MCAP bag: colour, 16UC1 depth at 2 m, the colour CameraInfo beside the
     colour topic (and a depth one beside the depth topic when `depth_info` is given), /odom,
@@ -76,7 +77,8 @@ def rgbd_bag(
             w.write(rgb, s, w.image(s, rgb_frame, np.full((ch, cw, 3), 90, np.uint8), "bgr8"))
             dsize = (depth_info or {}).get("image_size", (cw, ch))
             img = np.full(dsize[::-1], 2000, np.uint16)
-            w.write(depth, s, w.image(s, depth_frame, img, "16UC1"))
+            if k not in no_depth:
+                w.write(depth, s, w.image(s, depth_frame, img, "16UC1"))
             kw = {k: v for k, v in (rgb_info or {}).items() if k != "image_size"}
             w.write(ns(rgb) + "/camera_info", s, camera_info(w, s, rgb_frame, **kw))
             if depth_info is not None:
@@ -340,21 +342,127 @@ def test_a_region_of_interest_moves_the_principal_point(tmp_path, binning):
     assert any("region of interest 32x24 at (32, 24)" in n for n in fs.streams.notes)
 
 
-def test_a_run_gives_each_frame_only_its_own_recorded_detections(tmp_path):
-    """60 Hz frames, a detections file with lines for every other frame (a detector at half
-    rate): through `opened`, as run, compare and detect read them, the frames between get
-    none instead of a neighbour's 17 ms away."""
+def _frames_with_detections(tmp_path, detection_frames, **bag):
+    """{frame index: has detections} of a 60 Hz bag read through `opened` (as run, compare
+    and detect read it), with detections lines at the given frames, and its problems."""
     import json
 
     from objtrack_cli.config import build_settings
     from objtrack_cli.pipeline import opened
 
     dt = 16_666_667
-    bag = rgbd_bag(tmp_path / "fast", n=8, dt=dt)
+    path = rgbd_bag(tmp_path / "fast", n=8, dt=dt, **bag)
     box = {"box": [10, 10, 30, 30], "class_id": 56, "class": "chair", "score": 0.9}
-    lines = [{"stamp_ns": T0 + k * dt, "detections": [box]} for k in range(0, 8, 2)]
+    lines = [{"stamp_ns": T0 + round(k * dt), "detections": [box]} for k in detection_frames]
     dets = tmp_path / "d.jsonl"
     dets.write_text("".join(json.dumps(line) + "\n" for line in lines))
-    with opened(bag, build_settings(detections=str(dets))) as (_, source, got):
-        have = [got.fn(f, None) is not None for f in source]
-    assert have == [True, False] * 4
+    with opened(path, build_settings(detections=str(dets))) as (_, source, got):
+        have = {f.index: got.fn(f, None) is not None for f in source}
+        return [have[k] for k in sorted(have)], got.recorded.problems
+
+
+def test_a_run_gives_each_frame_only_its_own_recorded_detections(tmp_path):
+    """A detector at half a 60 Hz camera's rate: the frames between get none instead of a
+    neighbour's 17 ms away."""
+    have, problems = _frames_with_detections(tmp_path, range(0, 8, 2))
+    assert have == [True, False] * 4 and not problems
+
+
+def test_a_dropped_frames_detections_go_to_no_neighbour(tmp_path):
+    """Frame 2 has no depth (dropped before the map): its detections are not lent to frame 1
+    or 3, which have none of their own."""
+    have, _ = _frames_with_detections(tmp_path, range(0, 8, 2), no_depth={2})
+    assert have == [True, False, False, True, False, True, False]
+
+
+def test_detections_faster_than_the_camera_are_counted_not_doubled(tmp_path):
+    """Two detections stamps per frame (a detector at twice the camera's rate, half a frame
+    apart): each frame takes its nearer one, the others are counted as left over."""
+    have, problems = _frames_with_detections(tmp_path, [k / 2 for k in range(16)])
+    assert have == [True] * 8
+    assert problems["detection stamps left over (their frame took a nearer one)"] == 8
+
+
+def test_a_localised_robot_with_a_pan_head(tmp_path):
+    """amcl places base_link at x = 3 in map; tf moves only the head: base_link -> pan (1 m up,
+    turned 90 degrees), pan -> camera (0.1 m forward, 0.2 m up). The camera is at (3, 0.1, 1.2)
+    looking along y: the mount goes through the moving joint, and tf's root base_link is not
+    taken for the world (a map in the robot's own frame)."""
+
+    def head(w: BagWriter) -> None:
+        kind = "geometry_msgs/msg/PoseWithCovarianceStamped"
+        w.add("/robot_pose", kind)
+        w.add("/tf", "tf2_msgs/msg/TFMessage")
+        turn = (0, 0, 0.7071068, 0.7071068)
+        for k in range(-2, 9):
+            s = T0 + k * DT
+            pose = w._pose((3, 0, 0), (0, 0, 0, 1))
+            body = w.T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36))
+            w.write("/robot_pose", s, w.T[kind](header=w.header(s, "map"), pose=body))
+            w.write("/tf", s, w.tf([w.transform(s, "base_link", "pan", (0, 0, 1.0), turn)]))
+
+    bag = rgbd_bag(
+        tmp_path / "pan",
+        rgb_frame="cam_optical",
+        depth_frame="cam_optical",
+        mounts=[("pan", "cam_optical", (0.1, 0, 0.2), OPTICAL)],
+        odom_child=None,
+        extra=head,
+    )
+    fs = source(bag)
+    assert (fs.streams.pose, fs.streams.world_frame, fs.streams.body_frame) == (
+        "/robot_pose",
+        "map",
+        "base_link",
+    )
+    T = next(iter(fs)).T_world_cam
+    assert np.allclose(T[:3, 3], [3, 0.1, 1.2], atol=1e-6) and np.allclose(T[:3, 2], [0, 1, 0])
+    assert any("through the moving joint(s) base_link -> pan" in n for n in fs.streams.notes)
+
+
+def test_a_region_of_interest_on_full_size_images_is_not_used(tmp_path):
+    """A CameraInfo that sets an ROI for images of the full size (it describes a region, or
+    the driver fills it wrongly): K stays the sensor's, not scaled by the ROI's size."""
+    fs = source(rgbd_bag(tmp_path / "full", rgb_info={"roi": (16, 12, 32, 24)}))
+    assert np.allclose(fs.K, K)
+    assert any("set, but the images are 64x48: not used" in n for n in fs.streams.notes)
+
+
+def test_a_depth_camera_info_of_another_aspect_ratio_is_a_warning_not_a_stop(tmp_path):
+    """Depth images of 64x36 with a CameraInfo for 64x48: no scale fits, and no flag could
+    give the depth camera's K; the run goes on with depth taken as registered, saying why."""
+    mounts = [
+        ("camera_link", "rgb_optical", (0, 0, 0), (0, 0, 0, 1)),
+        ("camera_link", "depth_optical", (0.02, 0, 0), (0, 0, 0, 1)),
+    ]
+    bag = rgbd_bag(
+        tmp_path / "aspect",
+        rgb_frame="rgb_optical",
+        depth_frame="depth_optical",
+        depth_info={"K": KD, "image_size": (64, 36)},
+        mounts=mounts,
+        odom_child="camera_link",
+    )
+    fs = source(bag)
+    assert fs.register is None and len(fs) == 6
+    assert any(
+        n.startswith("warning:") and "64x36 (another aspect ratio)" in n for n in fs.streams.notes
+    ), fs.streams.notes
+
+
+@pytest.mark.parametrize(
+    "topic, namespace, rectified",
+    [
+        ("/camera/rgb/image_color", "camera/rgb", False),
+        ("/camera/rgb/image_color/compressed", "camera/rgb", False),
+        ("/camera/camera/depth/image_rect_raw", "camera/camera/depth", True),
+        ("/camera/depth_registered/image_rect/compressedDepth", "camera/depth_registered", True),
+        ("/kinect2/qhd/image_color_rect", "kinect2/qhd", True),
+        ("/imager_front/image_raw", "imager_front", False),  # a namespace named image*: kept
+        ("/image", "", False),
+    ],
+)
+def test_topic_names_give_the_camera_namespace_and_whether_rectified(topic, namespace, rectified):
+    from objtrack_cli.io.streams import is_rectified, topic_namespace
+
+    assert (topic_namespace(topic), is_rectified(topic)) == (namespace, rectified)

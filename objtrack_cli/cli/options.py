@@ -138,7 +138,7 @@ class StreamFlags(OptionGroup):
         _streams(
             "--base-frame",
             metavar="FRAME",
-            help="Frame a PoseStamped topic describes, to find the camera extrinsic in tf.",
+            help="Frame the pose topic gives the pose of (a PoseStamped or PoseWithCovarianceStamped names none; Odometry its child frame), to find the camera's extrinsic in tf. Default: a localiser's PoseWithCovarianceStamped is the pose of the camera mount's root (base_link), a PoseStamped the camera's own.",
         ),
     ] = None
     extrinsic: Annotated[

@@ -247,7 +247,8 @@ class TfTree:
         return out
 
     def parents(self, frame: str, static_only: bool = False) -> list[str]:
-        """Ancestors of `frame`, nearest first (through fixed transforms only: the mount)."""
+        """Ancestors of `frame`, nearest first; through fixed transforms only with
+        `static_only`, else through moving ones too."""
         edges = list(self.static) + ([] if static_only else list(self.dynamic))
         up = {c: p for p, c in edges}
         out, seen = [], {frame}

@@ -16,7 +16,7 @@ from array import array
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
-from itertools import takewhile
+from itertools import pairwise, takewhile
 
 import numpy as np
 
@@ -280,6 +280,9 @@ class FrameSource:
         self._probe_size(self._first[s.rgb])
         self._depth_setup(first_depth)
 
+        # Every usable colour stamp, before depth and pose drops: what recorded detections
+        # are paired with, so that a dropped frame's detections go to no neighbour.
+        self.colour_stamps = np.unique(rgb[rgb_ok])
         pairing = pair_nearest(rgb[rgb_ok], dep[dep_ok], tol)
         if pairing.repeated:
             self.drops["repeated colour stamp"] += pairing.repeated
@@ -353,7 +356,7 @@ class FrameSource:
         if s.body_frame is None:
             s.body_frame = self._pose_body()
         if s.body_frame is None or s.body_frame == s.camera_frame:
-            return np.broadcast_to(np.eye(4), (len(stamps), 4, 4)), np.zeros(len(stamps), np.int8)
+            return np.eye(4), np.zeros(len(stamps), np.int8)
         got = self.tf.lookup(s.body_frame, s.camera_frame, stamps, gap, slack)
         if got is None:
             raise StreamError(
@@ -365,34 +368,44 @@ class FrameSource:
 
     def _pose_body(self) -> str | None:
         """The frame a pose topic without a child frame (PoseStamped, PoseWithCovarianceStamped)
-        gives the pose of, when tf_static mounts the camera on something: a localiser's
+        gives the pose of, when tf mounts the camera on something: a localiser's
         PoseWithCovarianceStamped (amcl, robot_localization) is the robot's, the root of the
-        camera's mount; a PoseStamped may be the robot's or, from a visual SLAM, the camera's
-        own, so it stays the camera's, with a warning that names the flag."""
+        camera's mount (through moving joints too: a pan/tilt head's camera hangs under
+        head_pan, under base_link); a PoseStamped may be the robot's or, from a visual SLAM,
+        the camera's own, so it stays the camera's, with a warning that names the flag."""
         s = self.streams
-        # The mount ends below the world: a map or odom frame published as static is not
-        # the robot the pose is of.
-        worlds = {*WORLD_FRAME_PREFERENCE, s.world_frame}
-        mount = list(takewhile(lambda f: f not in worlds, self.tf.parents(s.camera_frame, True)))
+        # The mount ends below the world: map, odom (also when published as static) or the
+        # frame the poses are given in are not the robot the pose is of.
+        worlds = {*WORLD_FRAME_PREFERENCE, s.world_frame, s.pose_frame or s.world_frame}
+        mount = list(takewhile(lambda f: f not in worlds, self.tf.parents(s.camera_frame)))
         if not mount:
             s.notes.append(
                 f"pose taken as the pose of camera frame {s.camera_frame!r} (no body frame known)"
             )
             return None
         root = mount[-1]
-        if self.bag.topics[s.pose].msgtype.endswith("/PoseWithCovarianceStamped"):
+        if not self.bag.topics[s.pose].msgtype.endswith("/PoseWithCovarianceStamped"):
             s.notes.append(
-                f"{s.pose} (a localiser's PoseWithCovarianceStamped) names no child frame: taken "
-                f"as the pose of {root!r}, on which tf_static mounts the camera; pass "
-                "--base-frame to name another"
+                f"warning: {s.pose} names no child frame: its poses are taken as the camera's "
+                f"own ({s.camera_frame!r}), though tf mounts the camera on {root!r}; pass "
+                f"--base-frame {root} if they are the robot's"
             )
-            return root
-        s.notes.append(
-            f"warning: {s.pose} names no child frame: its poses are taken as the camera's own "
-            f"({s.camera_frame!r}), though tf_static mounts the camera on {root!r}; pass "
-            f"--base-frame {root} if they are the robot's"
+            return None
+        chain = [s.camera_frame, *mount]
+        moving = [f"{p} -> {c}" for c, p in pairwise(chain) if (p, c) in self.tf.dynamic]
+        how = f" through the moving joint(s) {', '.join(moving)}" if moving else ""
+        both = {"base_footprint", "base_link"} <= set(mount)
+        amcl = (
+            " (amcl's base_frame_id is base_footprint in Nav2, base_link in ROS 1: pass "
+            "--base-frame base_link for the latter)"
+            if both
+            else "; pass --base-frame to name another"
         )
-        return None
+        s.notes.append(
+            f"{s.pose} (a localiser's PoseWithCovarianceStamped) names no child frame: taken as "
+            f"the pose of {root!r}, on which tf mounts the camera{how}{amcl}"
+        )
+        return root
 
     def _intrinsics(self) -> None:
         """K (and the lens distortion) from the first usable CameraInfo message; messages that
@@ -401,6 +414,7 @@ class FrameSource:
         self._size_checked = False
         self._distortion = None
         self._info_size: tuple[int, int] | None = None
+        self._roi: tuple[int, int, int, int, int, int] | None = None
         if o.intrinsics is not None:
             fx, fy, cx, cy = o.intrinsics
             self.K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
@@ -425,7 +439,7 @@ class FrameSource:
                 unusable += 1
                 why_unusable = why_unusable or f"; the first: {problem}"
                 continue
-            K, w, h = self._cropped(msg, K, w, h)
+            self._roi = region_of(msg)
             self.K, self.D = K, D
             if matrix_note:
                 s.notes.append(f"{s.camera_info}: {matrix_note}")
@@ -457,24 +471,6 @@ class FrameSource:
                 f"{skipped} CameraInfo messages before the first usable one skipped "
                 f"({undecodable} undecodable, {unusable} with an unusable K{why_unusable})"
             )
-
-    def _cropped(self, msg, K: np.ndarray, w: int, h: int) -> tuple[np.ndarray, int, int]:
-        """K and size for images cut to the CameraInfo's region of interest: its offset moves
-        the principal point (K describes the full sensor); binning is left to the size check,
-        whose scaling is the one binning needs."""
-        roi = getattr(msg, "roi", None)
-        rw, rh = (int(getattr(roi, "width", 0)), int(getattr(roi, "height", 0)))
-        if rw <= 0 or rh <= 0 or (rw, rh) == (w, h):
-            return K, w, h
-        x0, y0 = int(roi.x_offset), int(roi.y_offset)
-        K = np.array(K, dtype=float)
-        K[0, 2] -= x0
-        K[1, 2] -= y0
-        self.streams.notes.append(
-            f"{self.streams.camera_info}: region of interest {rw}x{rh} at ({x0}, {y0}) of "
-            f"{w}x{h}: the principal point moved into it"
-        )
-        return K, rw, rh
 
     def _setup_distortion(self) -> None:
         """Honour the CameraInfo's lens distortion (io/distortion.py), or say that it cannot."""
@@ -563,7 +559,7 @@ class FrameSource:
                 )
                 return
             got = self._depth_k(dinfo[0], msg) if path is not None and dinfo else None
-            Kd, Dd, size = got if got is not None else (None, None, None)
+            Kd, Dd, size = got if isinstance(got, tuple) else (None, None, None)
             if Kd is not None and size == self.size and np.allclose(Kd, self.K, rtol=1e-6):
                 # OpenNI's hardware registration (TUM RGB-D's bags, Xtion) publishes depth in
                 # the colour camera's model under the depth frame's name: the same K at the
@@ -593,18 +589,18 @@ class FrameSource:
                 elif not dinfo:
                     why = f"no CameraInfo topic lies beside {s.depth}"
                 else:
-                    why = f"{dinfo[0]} has no usable CameraInfo"
+                    why = got or f"{dinfo[0]} has no usable CameraInfo"
                 s.notes.append(
                     f"warning: depth frame {depth_frame!r} differs from colour frame "
                     f"{s.camera_frame!r} and {why}: depth is assumed registered to colour, "
                     "objects may be placed off"
                 )
 
-    def _depth_k(self, topic: str, first_depth) -> tuple | None:
+    def _depth_k(self, topic: str, first_depth) -> tuple | str | None:
         """(K, D, (width, height)) of the depth camera from the first usable message of its
         CameraInfo topic, K for the depth images' own size (None: none usable). A CameraInfo
         of another resolution (a binned or decimated republish) is scaled as the colour
-        camera's is; one of another aspect ratio is refused."""
+        camera's is; one of another aspect ratio fits no scale: why, as text."""
         s = self.streams
         for raw in self.bag.messages([topic]):
             try:
@@ -621,6 +617,8 @@ class FrameSource:
             s.notes.append(f"{topic}: {note}")
         w, h = self._depth_size(first_depth)
         if iw > 0 and ih > 0 and w and (iw, ih) != (w, h):
+            if not same_aspect((iw, ih), (w, h)):
+                return f"{topic} describes {iw}x{ih}, the depth images are {w}x{h} (another aspect ratio)"
             Kd = scaled_k(Kd, (iw, ih), (w, h), s.depth, topic)
             s.notes.append(
                 f"{topic} describes {iw}x{ih} but depth images are {w}x{h}: depth intrinsics "
@@ -727,6 +725,7 @@ class FrameSource:
         """Check the camera info against the real image size, once; scale K when only the
         resolution differs (a downscaled republish), refuse when the aspect ratio differs."""
         self._size_checked = True
+        self._crop(w, h)
         if self.size is None or self.size == (w, h):
             self.size = (w, h)
             self._setup_distortion()
@@ -739,6 +738,31 @@ class FrameSource:
             f"{w / iw:g}"
         )
         self._setup_distortion()
+
+    def _crop(self, w: int, h: int) -> None:
+        """Images cut to the CameraInfo's region of interest (and binned): K describes the
+        whole sensor, so the ROI's offset moves the principal point and the ROI's size is what
+        the images are scaled from (the binning then scales it as a downscale would). An ROI
+        is taken only when the images have its size (binned or not): a driver that fills it
+        for full-size images (it describes a region, or is wrong) is noted and ignored."""
+        roi, size = self._roi, self.size
+        if roi is None or size is None:
+            return
+        x0, y0, rw, rh, bx, by = roi
+        if (w, h) not in ((rw, rh), (rw // bx, rh // by)):
+            self.streams.notes.append(
+                f"{self.streams.camera_info}: region of interest {rw}x{rh} at ({x0}, {y0}) set, "
+                f"but the images are {w}x{h}: not used"
+            )
+            return
+        K = np.array(self.K, dtype=float)
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        self.K, self.size = K, (rw, rh)
+        self.streams.notes.append(
+            f"{self.streams.camera_info}: images cut to the region of interest {rw}x{rh} at "
+            f"({x0}, {y0}) of {size[0]}x{size[1]}: the principal point moved into it"
+        )
 
     def _depth_loader(self, depth_type: str, dmsg, w: int, h: int):
         undistort = self.undistortion
@@ -788,6 +812,19 @@ class FrameSource:
         }
 
 
+def region_of(msg) -> tuple[int, int, int, int, int, int] | None:
+    """A CameraInfo's region of interest (x, y, width, height) and binning (x, y), when it
+    names a part of the sensor (None: no ROI, or the whole image)."""
+    roi = getattr(msg, "roi", None)
+    rw, rh = int(getattr(roi, "width", 0)), int(getattr(roi, "height", 0))
+    w, h = int(msg.width), int(msg.height)
+    if rw <= 0 or rh <= 0 or (rw, rh) == (w, h):
+        return None
+    bx = max(int(getattr(msg, "binning_x", 0)), 1)
+    by = max(int(getattr(msg, "binning_y", 0)), 1)
+    return int(roi.x_offset), int(roi.y_offset), rw, rh, bx, by
+
+
 def registered_by_name(topic: str) -> str:
     """The part of a depth topic's name that says it is registered to colour (openni's and
     freenect's `depth_registered`, realsense2's `aligned_depth_to_color`), or ''. Some
@@ -803,7 +840,7 @@ def scaled_k(K: np.ndarray, given: tuple[int, int], size: tuple[int, int], image
     (a downscaled republish); another aspect ratio is refused: no scale makes it fit."""
     (iw, ih), (w, h) = given, size
     sx, sy = w / iw, h / ih
-    if abs(sx - sy) > 0.01 * max(sx, sy):
+    if not same_aspect(given, size):
         raise StreamError(
             f"{images}: images are {w}x{h} but {info} describes {iw}x{ih} (another aspect "
             "ratio); pass --intrinsics fx,fy,cx,cy for the images"
@@ -812,6 +849,12 @@ def scaled_k(K: np.ndarray, given: tuple[int, int], size: tuple[int, int], image
     K[0, 0], K[0, 2] = K[0, 0] * sx, (K[0, 2] + 0.5) * sx - 0.5
     K[1, 1], K[1, 2] = K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5
     return K
+
+
+def same_aspect(a: tuple[int, int], b: tuple[int, int]) -> bool:
+    """Whether images of size `b` are those of size `a` scaled (within 1 %)."""
+    sx, sy = b[0] / a[0], b[1] / a[1]
+    return abs(sx - sy) <= 0.01 * max(sx, sy)
 
 
 def distortion_of_any(D: np.ndarray) -> bool:

@@ -30,7 +30,8 @@ LABELINFO_TYPE = "vision_msgs/msg/LabelInfo"
 
 
 class RecordedDetections:
-    """Detections by stamp; `for_stamp` matches a frame's colour stamp (exact, else nearest).
+    """Detections by stamp; `for_stamp` gives a frame's: those of the stamp `pair_frames`
+    paired with its colour stamp (before pairing: the nearest within a tolerance).
 
     Held as an index, not as objects: the sorted stamps and, for each, where its detections
     are (a line of the JSON Lines file, read again when asked; or a message's bytes, kept in
@@ -93,10 +94,12 @@ class RecordedDetections:
         return (int(self._stamps[0]), int(self._stamps[-1])) if len(self._stamps) else None
 
     def pair_frames(self, frame_stamps: np.ndarray, tolerance_ns: int) -> None:
-        """Pair the frames with the detection stamps one to one, nearest first (core.sync, as
-        colour with depth): `for_stamp` then gives each frame only its own detections. Without
-        it, a frame the detector skipped takes its neighbour's within the tolerance, which at
-        60 Hz or with a half-rate detector counts each detection twice."""
+        """Pair the bag's colour stamps (every one, also of frames dropped later) with the
+        detection stamps one to one, closest first (core.sync, as colour with depth):
+        `for_stamp` then gives each frame only its own detections. Without it, a frame the
+        detector skipped took its neighbour's within the tolerance, which at 60 Hz or with a
+        half-rate detector counted each detection twice. Detection stamps a frame had nearer
+        ones for (a detector faster than the camera) are counted, not used."""
         from objtrack_cli.core.sync import pair_nearest
 
         mine = np.unique(self._stamps)
@@ -105,8 +108,19 @@ class RecordedDetections:
         self._paired = dict(
             zip(frames[got.rgb_index].tolist(), mine[got.depth_index].tolist(), strict=True)
         )
+        left = np.setdiff1d(mine, mine[got.depth_index])
+        if len(left) and len(frames):
+            near = np.sort(frames)
+            k = np.searchsorted(near, left)
+            below = np.abs(left - near[np.clip(k - 1, 0, len(near) - 1)])
+            above = np.abs(near[np.clip(k, 0, len(near) - 1)] - left)
+            lost = int(np.count_nonzero(np.minimum(below, above) <= tolerance_ns))
+            if lost:
+                self.problems["detection stamps left over (their frame took a nearer one)"] += lost
 
     def for_stamp(self, stamp_ns: int, tolerance_ns: int = 25_000_000) -> list[Detection] | None:
+        """A frame's detections: after `pair_frames`, those of the stamp paired with it (the
+        tolerance given then counts); before, the nearest stamp within `tolerance_ns`."""
         if not len(self._stamps):
             return None
         if self._paired is not None:
@@ -221,8 +235,8 @@ class _Packed:
 
 def _stamp_of(msg, log_ns: int, problems: Counter) -> int:
     """A detections message's stamp: its header's; where that is unset, its first detection's
-    own header (Detection2D has one in ROS 1 and ROS 2 up to Humble, and some nodes stamp only
-    those with the image's time); else its receive time, which is the image's plus the
+    own header (Detection2D has one in ROS 1 and ROS 2, and some nodes stamp only those with
+    the image's time); else its receive time, which is the image's plus the
     detector's latency, and is counted."""
     ns = _ns(msg.header.stamp)
     if ns > 0:

@@ -90,14 +90,23 @@ def _rank_image_topics(topics: list[str], prefer: tuple[str, ...]) -> list[str]:
     return topics
 
 
-def topic_namespace(topic: str) -> str:
-    """The camera namespace a topic belongs to: its path without the image's own name
-    (`image_raw`, `image_rect_raw` as realsense2_camera names depth, `image_rect_color`, ...)
-    and transport suffixes, so that `.../depth/image_rect_raw` finds `.../depth/camera_info`."""
+def _image_parts(topic: str) -> tuple[list[str], str]:
+    """A topic's path without its transport suffixes (`compressed`, ...), split into the
+    namespace's parts and the image's own name (`image_raw`, `image_rect_color`, realsense2's
+    `image_rect_raw`, kinect2_bridge's `image_color_rect`; '' when the last part is no image
+    name)."""
     parts = topic.strip("/").split("/")
-    while parts and (parts[-1].startswith("image") or parts[-1] in TRANSPORTS):
+    while parts and parts[-1] in TRANSPORTS:
         parts.pop()
-    return "/".join(parts)
+    if parts and parts[-1].startswith("image"):
+        return parts[:-1], parts[-1]
+    return parts, ""
+
+
+def topic_namespace(topic: str) -> str:
+    """The camera namespace a topic belongs to, so that `.../depth/image_rect_raw` finds
+    `.../depth/camera_info`: its path without the image's own name and transport suffixes."""
+    return "/".join(_image_parts(topic)[0])
 
 
 TRANSPORTS = ("compressed", "compressedDepth", "qoi", "theora", "zstd")
@@ -233,13 +242,12 @@ def projection_of(msg) -> np.ndarray | None:
 
 def is_rectified(topic: str) -> bool:
     """Whether a topic's name says its images are already rectified (image_proc's
-    `image_rect`, `image_rect_color`, realsense2_camera's depth `image_rect_raw`). Such images
-    share the raw camera's CameraInfo, whose D describes the raw lens and whose P, not K, is
-    their camera matrix (REP 104 / sensor_msgs/CameraInfo)."""
-    parts = topic.strip("/").split("/")
-    while parts and parts[-1] in TRANSPORTS:
-        parts.pop()
-    return bool(parts) and parts[-1].startswith("image_rect")
+    `image_rect`, `image_rect_color`, realsense2_camera's depth `image_rect_raw`,
+    kinect2_bridge's `image_color_rect`). Such images share the raw camera's CameraInfo, whose
+    D describes the raw lens and whose P, not K, is their camera matrix (REP 104 /
+    sensor_msgs/CameraInfo)."""
+    name = _image_parts(topic)[1]
+    return name.startswith("image_rect") or name.endswith("_rect")
 
 
 def camera_matrix(msg, rectified: bool) -> tuple[np.ndarray, np.ndarray, str]:
@@ -498,6 +506,21 @@ class StreamChooser:
             dyn = world is not None and any(
                 e in self.tf.dynamic for e, _ in self.tf.path(world, camera_frame) or []
             )
+            if (
+                dyn
+                and not o.world_frame
+                and o.pose_topic != "tf"
+                and world not in WORLD_FRAME_PREFERENCE
+                and pose_topics
+            ):
+                # tf moves only the robot's joints (a pan head) up to a root that is no world
+                # frame (base_link): a map in the robot's own frame. The pose topic places
+                # the robot; tf's joints become its extrinsic.
+                notes.append(
+                    f"tf's root {world!r} above camera frame {camera_frame!r} is no world frame "
+                    "(map, odom, world): the pose topic places the robot"
+                )
+                dyn = False
             if world is not None and dyn:
                 if o.extrinsic is not None:
                     raise ConfigError(
