@@ -130,9 +130,32 @@ def _child_stop(_signum, _frame) -> None:
 
 
 def _child_init() -> None:
+    for sig in interrupts.stop_signals():
+        signal.signal(sig, _child_stop)
+    import threading
 
-    signal.signal(signal.SIGTERM, _child_stop)
-    signal.signal(signal.SIGINT, _child_stop)
+    watch = threading.Thread(target=_orphan_watch, args=(os.getppid(),), daemon=True)
+    watch.start()
+
+
+ORPHAN_POLL_S = 0.5  # how soon a pool process notices that the command is gone
+
+
+def _orphan_watch(parent: int) -> None:
+    """A pool process whose command died (SIGKILL, the OOM killer, a hard kill by a job
+    scheduler) stops: its piece as on cancel() (the temporary removed), then the process. Idle,
+    it would otherwise wait for ever on a queue that other workers keep open, and go on to
+    the queued bags first (seen: orphans writing every output, then hanging)."""
+    while os.getppid() == parent:
+        time.sleep(ORPHAN_POLL_S)
+    _child["stopped"] = True
+    interrupts.request()
+    if _child["running"]:
+        os.kill(os.getpid(), signal.SIGTERM)  # _child_stop interrupts the piece
+        deadline = time.monotonic() + CANCEL_GRACE_S
+        while _child["running"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+    os._exit(interrupts.EXIT_INTERRUPTED)
 
 
 def _pooled(fn: Callable, *args):
@@ -168,7 +191,7 @@ class _HeldSignals:
             return  # Python runs handlers on the main thread only: none lands in this one
         ok = False
         try:
-            for sig in (signal.SIGINT, signal.SIGTERM):
+            for sig in interrupts.stop_signals():
                 old = signal.getsignal(sig)
                 if callable(old):  # SIG_DFL, SIG_IGN: no Python code runs, none can land
                     self.saved[sig] = old

@@ -27,6 +27,20 @@ def check() -> None:
 POLL_S = 0.1  # how soon a swallowed stop ends a wait on another thread
 
 
+def stop_signals() -> tuple:
+    """The signals that stop a command as Ctrl-C does: SIGINT, SIGTERM and, where it exists,
+    SIGHUP (the terminal or SSH session closed), unless it is ignored (`nohup objtrack ...`
+    asks for the run to outlive the terminal). Without it a hang-up killed the command
+    outright, its temporary left behind, and its pool workers ran on as orphans."""
+    import signal
+
+    out = [signal.SIGINT, signal.SIGTERM]
+    hup = getattr(signal, "SIGHUP", None)
+    if hup is not None and signal.getsignal(hup) != signal.SIG_IGN:
+        out.append(hup)
+    return tuple(out)
+
+
 def result(future):
     """`future.result()`, but a stop asked for meanwhile ends the wait (KeyboardInterrupt).
 

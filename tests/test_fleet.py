@@ -200,9 +200,12 @@ def test_a_gpu_task_needs_onnxruntime_with_cuda(monkeypatch):
             providers(ort)
 
 
-def test_sigterm_stops_the_local_pool_with_nothing_partial(tmp_path):
-    """SIGTERM while two pool processes write: exit 130, no temporary left, and the bags not
-    started (one is already handed to a process by then) never run."""
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGHUP"])
+def test_sigterm_stops_the_local_pool_with_nothing_partial(tmp_path, name):
+    """SIGTERM (or SIGHUP: the terminal or SSH session closed) while two pool processes
+    write: exit 130, no temporary left, and the bags not started (one is already handed to a
+    process by then) never run. A hang-up used to kill the command outright and leave its
+    workers running the queued bags as orphans."""
     import os
     import signal
     import subprocess
@@ -211,6 +214,9 @@ def test_sigterm_stops_the_local_pool_with_nothing_partial(tmp_path):
     from bagcuts import SAMPLE
     from conftest import objtrack_command
 
+    sig = getattr(signal, name, None)
+    if sig is None:
+        pytest.skip(f"no {name} on this platform")
     given = []
     for i in range(5):
         given.append(tmp_path / f"bag{i}")
@@ -224,12 +230,61 @@ def test_sigterm_stops_the_local_pool_with_nothing_partial(tmp_path):
     while not (out.exists() and list(out.glob(".*.partial-*"))):
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.01)
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
     # Nothing partial, and nothing finished: the signal came as the first bag started, and
     # the bag already handed to a process was not run after it.
     assert list(out.iterdir()) == []
+
+
+def test_pool_processes_do_not_outlive_a_killed_command(tmp_path):
+    """The command SIGKILLed (the OOM killer, a scheduler's hard kill) while two pool
+    processes write: they stop within seconds, their temporaries removed, and run none of
+    the queued bags (they used to finish every bag, then wait for ever)."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from bagcuts import SAMPLE
+    from conftest import objtrack_command
+
+    given = []
+    for i in range(6):
+        given.append(tmp_path / f"bag{i}")
+        os.symlink(SAMPLE, given[-1])
+    out = tmp_path / "out"
+    args = ["run", *given, "-o", out, "-j", "2", "--with-images"]
+    proc = subprocess.Popen(
+        [*objtrack_command(), *map(str, args)],
+        cwd=tmp_path,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,  # its workers are found by the session, the command gone
+    )
+    deadline = time.monotonic() + 60
+    while not (out.exists() and list(out.glob(".*.partial-*"))):
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.01)
+    proc.kill()
+    proc.wait(timeout=10)
+
+    def session_alive() -> bool:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+
+    deadline = time.monotonic() + 30
+    while session_alive() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    alive = session_alive()
+    if alive:
+        os.killpg(proc.pid, signal.SIGKILL)
+    assert not alive, "pool processes outlived the command"
+    assert not list(out.glob(".*.partial-*")), list(out.iterdir())
+    assert len(list(out.iterdir())) < len(given)
 
 
 def test_compare_counts_its_settings_on_a_terminal(monkeypatch, tmp_path):

@@ -308,7 +308,7 @@ def _root(
     ctx.ensure_object(dict)["debug"] = debug
     interrupts.requested = False  # a command of its own (tests run many in one process)
     interrupts.announced = False
-    for sig in (signal.SIGTERM, signal.SIGINT):
+    for sig in interrupts.stop_signals():
         signal.signal(sig, _interrupt)
     sys.unraisablehook = _unraisable
 
