@@ -8,6 +8,9 @@ the record too, and a command that finishes after one is still an interrupted co
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 EXIT_INTERRUPTED = 130  # the code of an interrupted command (README: exit codes)
 requested = False
 announced = False  # the command said so (its one line printed)
@@ -25,6 +28,35 @@ def check() -> None:
 
 
 POLL_S = 0.1  # how soon a swallowed stop ends a wait on another thread
+
+
+@contextlib.contextmanager
+def deferred() -> Iterator[None]:
+    """Stop signals that come inside are acted on at its end, not where they land: for a few
+    renames that must all happen or none (results moving into an output folder one by one,
+    the old output set aside and the new one put in its place). Interrupted halfway, they
+    left half an output, or the old one half deleted, under a message that said nothing
+    partial was left."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield  # handlers run in the main thread only: none lands here
+        return
+    came: list[int] = []
+    saved = {}
+    try:
+        for sig in stop_signals():
+            old = signal.getsignal(sig)
+            if callable(old):
+                saved[sig] = old
+                signal.signal(sig, lambda signum, _frame: came.append(signum))
+        yield
+    finally:
+        for sig, old in saved.items():
+            signal.signal(sig, old)
+        if came:
+            saved[came[0]](came[0], None)
 
 
 def stop_signals() -> tuple:

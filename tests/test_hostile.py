@@ -731,6 +731,25 @@ def test_mcap_chunk_crc_mismatch(tmp_path):
     )
 
 
+def test_mcap_cut_short_is_a_warning_and_with_strict_exit_3(tmp_path):
+    """An MCAP cut at 60 % (recorder killed, disk full): its frames before the cut are used
+    with a warning; with --strict it is exit 3, as a damaged chunk is (it was exit 0)."""
+    src = rgbd_bag(tmp_path / "src", 30)
+    data = remux_with_crcs(next(src.glob("*.mcap")), tmp_path / "good.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 6 // 10])
+    r = run(cut, tmp_path / "o_cut")
+    assert 0 < r["summary"]["frames"] < 30
+    assert any("the rest is lost" in w for w in r["summary"]["warnings"])
+    fails(
+        ["run", cut, "-o", tmp_path / "o_strict", "--strict", "-q"],
+        3,
+        "stopped reading",
+        "--strict",
+        out=tmp_path / "o_strict",
+    )
+
+
 def test_16_bit_png_colour_keeps_its_brightness(tmp_path):
     """A 16-bit PNG colour image of value 0x6400 (100 in 8 bits) must not become white."""
     from mcap.reader import make_reader

@@ -515,3 +515,49 @@ def test_simulate_force_keeps_other_recordings_in_the_bag_folder(tmp_path, monke
         "metadata.yaml",
         "s.db3",
     ]
+
+
+@pytest.mark.parametrize("existing", ["empty folder", "old output"])
+def test_a_stop_during_the_final_renames_acts_after_them(tmp_path, monkeypatch, existing):
+    """Ctrl-C landing between the renames that put the results in place (into an empty
+    folder entry by entry, or the old output set aside and the new one put there) acts after
+    them: the output is whole, new, with nothing of the old one left beside it (it was half
+    an output, or the old one half deleted, under 'no partial results were left')."""
+    import signal
+
+    import objtrack_cli.io.outdir as outdir
+
+    out = tmp_path / "out"
+    out.mkdir()
+    if existing == "old output":
+        (out / MARKER).write_text('{"written_by": "objtrack", "command": "run"}\n')
+        (out / "objects.json").write_text("old")
+    real = os.rename
+    calls = []
+
+    def rename(src, dst):
+        real(src, dst)
+        calls.append(dst)
+        if len(calls) == 1:
+            signal.raise_signal(signal.SIGINT)  # lands right after the first rename
+
+    def stop(_signum, _frame):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(outdir.os, "rename", rename)
+    old = signal.signal(signal.SIGINT, stop)
+    try:
+        with (
+            pytest.raises(KeyboardInterrupt),
+            atomic_output(out, force=True, marker={"command": "run"}) as work,
+        ):
+            for name in ("objects.json", "run.json", "decisions.jsonl"):
+                (work / name).write_text("new")
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert len(calls) >= 2  # the renames all happened before the stop
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        [MARKER, "objects.json", "run.json", "decisions.jsonl"]
+    )
+    assert (out / "objects.json").read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]

@@ -88,7 +88,8 @@ def run(
         bool,
         option(
             "--strict",
-            help=f"Exit {EXIT_DROPPED} when frames were dropped, 3 at a damaged MCAP chunk.",
+            help=f"Exit {EXIT_DROPPED} when frames were dropped, 3 at a damaged MCAP chunk or an "
+            "MCAP cut short (its rest lost).",
         ),
     ] = False,
     config: Config = None,

@@ -27,7 +27,8 @@ from objtrack_cli.numbers import INT64_MAX
 
 
 class ChunkCrcError(BagError):
-    """A chunk's bytes do not match its CRC (with --strict: the run stops, exit 3)."""
+    """A chunk's bytes do not match its CRC, or the file ends inside a record (cut short):
+    with --strict the run stops, exit 3."""
 
 
 @dataclass
@@ -140,9 +141,17 @@ class McapFile:
                 else:
                     yield record
         except _read_errors() as err:
-            self.warn(
-                f"stopped reading at a damaged record ({type(err).__name__}): the rest is lost"
+            self._stopped(f"a damaged record ({type(err).__name__})")
+
+    def _stopped(self, where: str) -> None:
+        """Reading ends at `where` (a file cut short: recorder killed, disk full): the rest is
+        lost, a warning; with `strict` an error (exit 3), as a damaged chunk is."""
+        if self.strict:
+            raise ChunkCrcError(
+                f"{self.path}: stopped reading at {where}: the rest of the file is lost; "
+                "without --strict the messages before it are used"
             )
+        self.warn(f"stopped reading at {where}: the rest is lost")
 
     def _indexed(self, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
         """The wanted channels' messages from the chunks that hold them, in log-time order."""
@@ -177,9 +186,8 @@ class McapFile:
                             item = (r.log_time, c.chunk_start_offset, i, r.channel_id, r.data)
                             heapq.heappush(heap, item)
                 except _read_errors() as err:
-                    self.warn(
-                        f"stopped reading at a damaged chunk at byte {c.chunk_start_offset} "
-                        f"({type(err).__name__}): the rest is lost"
+                    self._stopped(
+                        f"a damaged chunk at byte {c.chunk_start_offset} ({type(err).__name__})"
                     )
                     break
             else:

@@ -36,6 +36,7 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import BinaryIO
 
+from objtrack_cli import interrupts
 from objtrack_cli.errors import OutputError
 
 MARKER = ".objtrack"  # in every output folder objtrack writes; --force replaces only those
@@ -341,7 +342,8 @@ def atomic_output(
             check_replace(out, force, kind, owned, command)
             if together is not None:
                 together()
-            _replace(work, target, parent, name)
+            with interrupts.deferred():  # all the renames, or none: a stop acts after them
+                _replace(work, target, parent, name)
         except (OutputError, OSError) as err:
             raise _kept_aside(work, out, parent, name, err) from err
     except BaseException as err:
