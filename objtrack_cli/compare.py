@@ -26,7 +26,7 @@ from objtrack_cli.core.types import Camera, Observation
 from objtrack_cli.errors import ConfigError
 from objtrack_cli.evaluation import entry_from_object, find_gt, load_gt
 from objtrack_cli.io.inputs import path_text
-from objtrack_cli.pipeline import frames_with_detections, opened, settle_up
+from objtrack_cli.pipeline import frames_with_detections, opened, reader_warnings, settle_up
 
 
 def _range(text: str) -> tuple[float, float, float, int]:
@@ -104,7 +104,7 @@ def collect(
     todo = {lift_key(p): p for p in lifts}
     timing: Counter = Counter()
     frames = []
-    with opened(bag_path, settings) as (_, source, dets):
+    with opened(bag_path, settings) as (bag, source, dets):
         with closing(frames_with_detections(source, dets, timing)) as pairs:
             up, stream = settle_up(settings.params, pairs)
             for frame, detections in stream:
@@ -121,6 +121,7 @@ def collect(
             "dropped": sum(source.drops.values()),
             "detections": dets.describe,
             "up": up.vector,
+            "warnings": reader_warnings(bag, source),
         }
     return frames, dets.class_names, info
 
@@ -246,6 +247,8 @@ def compare(
             }
             row.update(results[b, j])
             row["frames"] = infos[b]["frames"]
+            # a bag cut short or damaged is scored on what could be read: said with its rows
+            row["warnings"] = "; ".join(infos[b]["warnings"])
             rows.append(row)
     if len(bags) > 1:
         rows += aggregate(rows)

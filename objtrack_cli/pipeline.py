@@ -193,6 +193,13 @@ def _refuse_detections_of_another_bag(
     )
 
 
+def reader_warnings(bag: Bag, source: FrameSource) -> list[str]:
+    """What the reader met (damaged chunks, a file cut short, a bare .db3 of a split bag) and
+    what the streams could not honour (a distortion model): the summary line's warnings."""
+    notes = source.streams.notes
+    return bag.warnings + [n.removeprefix("warning: ") for n in notes if n.startswith("warning:")]
+
+
 def file_digest(path: Path) -> dict:
     """Size and sha256 of a bag (every file of a ROS2 folder); big files hash head and tail.
     A file that cannot be read (unreadable, gone meanwhile: the bag's reader may never need
@@ -655,9 +662,7 @@ def _run_record(
         "detection_problems": dict(sorted(dets.problems.items())),
         # What the reader met (damaged chunks, a bare .db3 of a split bag) and what the
         # streams could not honour (a distortion model): said on the summary line too.
-        "warnings": bag.warnings
-        + [n.removeprefix("warning: ") for n in source.streams.notes if n.startswith("warning:")]
-        + no_frames(done, source.drops),
+        "warnings": reader_warnings(bag, source) + no_frames(done, source.drops),
     }
     run = {
         "summary": summary,

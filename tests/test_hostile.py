@@ -748,6 +748,14 @@ def test_mcap_cut_short_is_a_warning_and_with_strict_exit_3(tmp_path):
         "--strict",
         out=tmp_path / "o_strict",
     )
+    # compare scores what could be read, and says so (it folded the bag in without a word)
+    res = CliRunner().invoke(
+        app, ["compare", str(cut), "--alpha", "0.3,0.5", "-o", str(tmp_path / "c")]
+    )
+    assert res.exit_code == 0, res.output
+    assert "warning:" in res.stderr and "the rest is lost" in res.stderr
+    rows = json.loads((tmp_path / "c" / "compare.json").read_text())["rows"]
+    assert all("the rest is lost" in r["warnings"] for r in rows if r["bag"] != "(all)")
 
 
 def test_16_bit_png_colour_keeps_its_brightness(tmp_path):

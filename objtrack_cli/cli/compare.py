@@ -176,6 +176,12 @@ def compare(
             )
         best = cmp.mark_best(rows)
         cmp.write_outputs(tmp, rows)
+    if not quiet:  # a bag cut short is scored on what could be read: said, not folded in
+        from objtrack_cli.cli.term import visible
+
+        said = {r["bag"]: r["warnings"] for r in rows if r.get("warnings")}
+        for bag, text in said.items():
+            typer.echo(f"objtrack: warning: {visible(bag)}: {visible(text)}", err=True)
     if json_out:
         typer.echo(json.dumps(rows, indent=1))
         return
