@@ -162,6 +162,7 @@ def opened(
         dets = open_detections(bag, settings.detection, detector)
         try:
             _refuse_detections_of_another_bag(dets, source, settings.detection)
+            _refuse_detections_of_another_size(dets, source)
             if dets.recorded is not None:  # each frame its own detections, once
                 tol = int(settings.detection.match_tolerance_ms * 1e6)
                 dets.recorded.pair_frames(source.colour_stamps, tol)
@@ -190,6 +191,26 @@ def _refuse_detections_of_another_bag(
         f"{rec.source}: no detections within {opts.match_tolerance_ms:g} ms of any frame of "
         f"{source.bag.path}: they are stamped {when(first, last)}, the frames "
         f"{when(int(stamps[0]), int(stamps[-1]))} (detections of another bag?)"
+    )
+
+
+def _refuse_detections_of_another_size(dets: DetectionSource, source: FrameSource) -> None:
+    """A detections file whose lines say their boxes are for images of another size than
+    this bag's frames (`detect` on another resolution, or on another camera of the bag whose
+    stamps match) would be lifted at the wrong pixels: said before any work (exit 5)."""
+    rec = dets.recorded
+    if rec is None or not rec.sizes or source.size is None:
+        return
+    other = {s: n for s, n in rec.sizes.items() if s != tuple(source.size)}
+    if not other:
+        return
+    w, h = source.size
+    said = ", ".join(f"{n} for {a}x{b}" for (a, b), n in sorted(other.items(), key=lambda x: -x[1]))
+    raise DetectorError(
+        f"{rec.source}: its lines say their boxes are for images of another size ({said}), "
+        f"but the frames of {source.bag.path} ({source.streams.rgb}) are {w}x{h}: detections "
+        "of another camera or resolution; run `objtrack detect` on this bag, or pass the "
+        "--rgb-topic they were made on"
     )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -316,3 +317,22 @@ def test_a_simulated_detections_topic_is_told_by_its_name_as_a_word():
 
     assert _simulated_topic("/detections/sim") and _simulated_topic("/d/dets_sim")
     assert not _simulated_topic("/a/simple_dets") and not _simulated_topic("/x/yolo_similar")
+
+
+def test_detections_for_another_image_size_are_refused(tmp_path):
+    """Lines that say their boxes are for 160x120 images, against the sample's frames of
+    another size (detect on another resolution or camera): exit 5 before any work, naming both
+    sizes; they were lifted at the wrong pixels without a word."""
+    from conftest import fails
+
+    from objtrack_cli.io.recorded import from_jsonl
+
+    sample = Path(__file__).resolve().parents[1] / "sample_data" / "room_loop"
+    det = {"box": [1, 1, 9, 9], "class_id": 56, "class": "chair", "score": 0.9}
+    line = {"stamp_ns": 1_700_000_000 * 10**9, "width": 160, "height": 120, "detections": [det]}
+    path = tmp_path / "d.jsonl"
+    path.write_text(json.dumps(line) + "\n")
+    rec = from_jsonl(path)
+    assert rec.sizes == {(160, 120): 1}
+    rec.close()
+    fails(["run", sample, "--detections", path, "-o", tmp_path / "o"], 5, "160x120", "another size")

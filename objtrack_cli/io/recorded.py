@@ -47,7 +47,9 @@ class RecordedDetections:
         source: str,
         problems: Counter | None = None,
         close=None,
+        sizes: Counter | None = None,
     ) -> None:
+        self.sizes = sizes or Counter()  # (width, height) the lines say their boxes are for
         order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")  # keeps file order
         self._stamps = np.asarray(stamps, dtype=np.int64)[order]
         self._starts = np.asarray(starts, dtype=np.int64)[order]
@@ -334,8 +336,11 @@ BOMS = {  # UTF-32's first: its little-endian mark starts as UTF-16's does
 }
 
 
-def _jsonl_line(line: bytes, names: list[str], problems: Counter) -> tuple[int, list] | None:
-    """(stamp, detections) of one line, or None for a broken line (counted)."""
+def _jsonl_line(
+    line: bytes, names: list[str], problems: Counter
+) -> tuple[int, list, tuple[int, int] | None] | None:
+    """(stamp, detections, (width, height) of the image the boxes are for, when the line
+    says) of one line, or None for a broken line (counted)."""
     try:
         row = json.loads(line)
         if not isinstance(row, dict):
@@ -353,7 +358,9 @@ def _jsonl_line(line: bytes, names: list[str], problems: Counter) -> tuple[int, 
             dets.append(parse_detection(obj, names))
         except ValueError:
             problems["broken detection in detections file"] += 1
-    return stamp, dets
+    w, h = row.get("width"), row.get("height")
+    size = (w, h) if all(isinstance(v, int) and not isinstance(v, bool) for v in (w, h)) else None
+    return stamp, dets, size
 
 
 def from_jsonl(path: str | Path, labels: list[str] | None = None) -> RecordedDetections:
@@ -362,6 +369,7 @@ def from_jsonl(path: str | Path, labels: list[str] | None = None) -> RecordedDet
     path = Path(path)
     names = labels or list(COCO80)
     problems: Counter = Counter()
+    sizes: Counter = Counter()
     stamps, starts, lengths = array("q"), array("q"), array("q")
     lines = 0
     try:
@@ -391,6 +399,8 @@ def from_jsonl(path: str | Path, labels: list[str] | None = None) -> RecordedDet
                 lines += 1
                 got = _jsonl_line(line, names, problems)
                 if got is not None:
+                    if got[2] is not None:
+                        sizes[got[2]] += 1
                     stamps.append(got[0])
                     starts.append(start)
                     lengths.append(len(line))
@@ -416,7 +426,9 @@ def from_jsonl(path: str | Path, labels: list[str] | None = None) -> RecordedDet
         got = _jsonl_line(line, names, Counter())
         return got[1] if got else []
 
-    return RecordedDetections(stamps, starts, lengths, read, f"file {path}", problems, f.close)
+    return RecordedDetections(
+        stamps, starts, lengths, read, f"file {path}", problems, f.close, sizes
+    )
 
 
 def is_detections_file(f) -> bool:
