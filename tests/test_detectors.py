@@ -336,3 +336,15 @@ def test_detections_for_another_image_size_are_refused(tmp_path):
     assert rec.sizes == {(160, 120): 1}
     rec.close()
     fails(["run", sample, "--detections", path, "-o", tmp_path / "o"], 5, "160x120", "another size")
+
+
+def test_a_model_format_the_outputs_do_not_have_is_refused(tmp_path):
+    """--model-format yolox for a YOLOv5 export (or any format its outputs do not have): exit 5
+    naming the layout the outputs fit; it crashed in the decoding or decoded nothing."""
+    cells = 80 * 80 + 40 * 40 + 20 * 20
+    out = np.zeros((1, 3 * cells, 5 + 80), np.float32)
+    path = _const_model(tmp_path / "v5.onnx", {"output": out}, [1, 3, 640, 640])
+    assert load_detector(path, "yolov5").layout == "yolov5"
+    for wrong in ("yolox", "ultralytics", "picodet", "rcnn"):
+        with pytest.raises(DetectorError, match=f"--model-format {wrong} does not fit.*yolov5"):
+            load_detector(path, wrong)

@@ -428,14 +428,16 @@ def _metadata_names(session, path: Path) -> list[str] | None:
         ) from err
 
 
-def _sniff_layout(session, probe_outputs) -> str:
+def _layouts_of(session, probe_outputs) -> list[str]:
+    """The layouts whose output shapes the model's test run has, most specific first."""
     outs = [np.asarray(o) for o in probe_outputs]
     names = " ".join(o.name.lower() for o in session.get_outputs())
     inp = session.get_inputs()[0]
+    fit = []
     if len(outs) in (3, 4) and (("box" in names and "score" in names) or len(inp.shape) == 3):
-        return "rcnn"
+        fit.append("rcnn")
     if len(outs) >= 4 and len(outs) % 2 == 0 and all(o.ndim == 3 for o in outs):
-        return "picodet"
+        fit.append("picodet")
     if len(outs) == 1 and outs[0].ndim == 3:
         _, a, b = outs[0].shape
         shape = inp.shape
@@ -443,14 +445,27 @@ def _sniff_layout(session, probe_outputs) -> str:
         w = shape[-1] if isinstance(shape[-1], int) else 640
         cells = sum(math.ceil(h / s) * math.ceil(w / s) for s in (8, 16, 32))
         if a < b and a > 4:
-            return "ultralytics"
+            fit.append("ultralytics")
         if a == cells:
-            return "yolox"
+            fit.append("yolox")
         if a == 3 * cells or a == 3 * (cells + math.ceil(h / 64) * math.ceil(w / 64)):
-            return "yolov5"
+            fit.append("yolov5")
+    return fit
+
+
+def _shapes(session, probe_outputs) -> str:
+    return ", ".join(
+        f"{o.name}{list(np.asarray(p).shape)}"
+        for o, p in zip(session.get_outputs(), probe_outputs, strict=True)
+    )
+
+
+def _sniff_layout(session, probe_outputs) -> str:
+    fit = _layouts_of(session, probe_outputs)
+    if fit:
+        return fit[0]
     raise DetectorError(
-        "cannot recognise the model's output layout "
-        f"({', '.join(f'{o.name}{list(np.asarray(p).shape)}' for o, p in zip(session.get_outputs(), probe_outputs, strict=True))}); "
+        f"cannot recognise the model's output layout ({_shapes(session, probe_outputs)}); "
         f"supported: {', '.join(LAYOUTS)}; pick one with --model-format"
     )
 
@@ -507,21 +522,30 @@ def load_detector(
             f"--model {path}: input '{inp.name}' has shape {inp.shape}; objtrack feeds colour "
             "images as [1, 3, H, W] (or [3, H, W]): export the model with a 3-channel image input"
         )
-    probe = None
+    # A test run, whatever the format: a format given that the outputs do not have (yolox
+    # named for a PicoDet) crashed in the decoding, or decoded nothing, without a word.
+    shape = [
+        d
+        if isinstance(d, int)
+        else (3 if i == len(inp.shape) - 3 else 1 if i == 0 and len(inp.shape) == 4 else 320)
+        for i, d in enumerate(inp.shape)
+    ]
+    try:
+        probe = session.run(None, {inp.name: np.zeros(shape, np.float32)})
+    except ort_errors() as err:
+        raise DetectorError(
+            f"--model {path}: a test run failed ({str(err).splitlines()[0][:200]}); pick --model-format"
+        ) from err
     if model_format == "auto":
-        shape = [
-            d
-            if isinstance(d, int)
-            else (3 if i == len(inp.shape) - 3 else 1 if i == 0 and len(inp.shape) == 4 else 320)
-            for i, d in enumerate(inp.shape)
-        ]
-        try:
-            probe = session.run(None, {inp.name: np.zeros(shape, np.float32)})
-        except ort_errors() as err:
-            raise DetectorError(
-                f"--model {path}: a test run failed ({str(err).splitlines()[0][:200]}); pick --model-format"
-            ) from err
         model_format = _sniff_layout(session, probe)
+    elif model_format not in (fit := _layouts_of(session, probe)):
+        looks = (
+            f"; its outputs are {fit[0]}'s: pass --model-format {fit[0]} (or auto)" if fit else ""
+        )
+        raise DetectorError(
+            f"--model {path}: --model-format {model_format} does not fit the model's outputs "
+            f"({_shapes(session, probe)}){looks}"
+        )
     if labels is not None:
         names = read_labels(labels)
     else:
