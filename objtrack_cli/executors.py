@@ -231,6 +231,7 @@ class PoolExecutor(Executor):
 
         self.workers = jobs
         self.deadline: float | None = None  # set by cancel(): when the workers must be gone
+        self.attempts: dict[Task, int] = {}  # pieces run again after a pool process died
         self.held = _HeldSignals()
         ok = False
         try:
@@ -250,14 +251,39 @@ class PoolExecutor(Executor):
         while True:
             self.held.act()  # a signal that came meanwhile: handled here, holding no lock
             interrupts.check()  # a swallowed Ctrl-C still stops the batch
-            if wait([t.handle for t in self.pending], interrupts.POLL_S, FIRST_COMPLETED)[0]:
+            if not wait([t.handle for t in self.pending], interrupts.POLL_S, FIRST_COMPLETED)[0]:
+                continue
+            task = next(t for t in self.pending if t.handle.done())
+            if not isinstance(task.handle.exception(), BrokenProcessPool):
                 break
-        task = next(t for t in self.pending if t.handle.done())
+            self._again(task)  # raises for a piece that died too often
         self.pending.remove(task)
-        try:
-            return task, task.handle.result()
-        except BrokenProcessPool as err:
-            raise _lost(task, f"a worker process died ({err})") from err
+        return task, task.handle.result()
+
+    def _again(self, broken: Task) -> None:
+        """A pool process died (the OOM killer, kill -9): concurrent.futures fails every
+        piece of the pool with it, those of the healthy processes and those not yet started
+        too. They run again in a fresh pool, as Ray runs a lost task again (its temporary
+        is removed by the next run of its output: its process is gone); a piece whose pool
+        broke RETRIES times is lost."""
+        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
+
+        err = broken.handle.exception()
+        old, self.pool = self.pool, ProcessPoolExecutor(self.workers, initializer=_child_init)
+        old.shutdown(wait=False, cancel_futures=True)
+        lost = None
+        for t in self.pending:
+            if t.handle.done() and not isinstance(t.handle.exception(), BrokenProcessPool):
+                continue  # finished before the break: its result stands
+            self.attempts[t] = self.attempts.get(t, 0) + 1
+            if self.attempts[t] > RETRIES:
+                lost = lost or t
+                continue
+            self._start(t)
+        if lost is not None:
+            self.pending.remove(lost)
+            raise _lost(lost, f"a worker process died ({RETRIES} retries): {err}")
 
     def cancel(self, outputs: Iterable = ()) -> None:
         """Queued pieces never start; running ones are interrupted (see _child_stop), and

@@ -451,3 +451,40 @@ def test_force_keeps_a_url_output_that_also_holds_the_users_files(memfs):
     assert memfs.cat("/out/x/notes.txt") == b"mine"
     memfs.rm("/out/x/notes.txt")
     assert cli("run", sample, "-o", "memory://out/x", "-q", "--no-plot", "--force").exit_code == 0
+
+
+def test_a_killed_pool_process_costs_no_bag(tmp_path):
+    """One of two pool processes SIGKILLed mid-batch (the OOM killer): concurrent.futures
+    fails every piece of the pool with it, and the whole batch failed; the pieces now run
+    again in a fresh pool, and every bag finishes, with no temporary left."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from bagcuts import SAMPLE
+    from conftest import objtrack_command
+
+    given = []
+    for i in range(4):
+        given.append(tmp_path / f"bag{i}")
+        os.symlink(SAMPLE, given[-1])
+    out = tmp_path / "out"
+    args = ["run", *given, "-o", out, "-j", "2", "--with-images", "-q"]
+    proc = subprocess.Popen(
+        [*objtrack_command(), *map(str, args)], cwd=tmp_path, stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.monotonic() + 60
+    while not (out.exists() and list(out.glob(".*.partial-*"))):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.01)
+    children = subprocess.run(
+        ["pgrep", "-P", str(proc.pid)], capture_output=True, text=True
+    ).stdout.split()
+    if not children:
+        proc.kill()
+        pytest.skip("no pool process found (pgrep)")
+    os.kill(int(children[0]), signal.SIGKILL)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert sorted(p.name for p in out.iterdir()) == [g.name for g in given]
