@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import os
 import platform
 import queue
 import re
@@ -212,6 +213,18 @@ def _refuse_detections_of_another_size(dets: DetectionSource, source: FrameSourc
         "of another camera or resolution; run `objtrack detect` on this bag, or pass the "
         "--rgb-topic they were made on"
     )
+
+
+def _reusable(parameters: dict) -> dict:
+    """The settings as run.json keeps them for `--config OUT/run.json`: the model, labels and
+    detections files as absolute paths. As typed (relative to where the run was started), a
+    run.json reused from another folder read another file of that name, or none."""
+    detection = dict(parameters["detection"])
+    for key in ("model", "labels", "detections"):
+        value = detection.get(key)
+        if isinstance(value, str) and value and "://" not in value:
+            detection[key] = os.path.abspath(os.path.expanduser(value))
+    return {**parameters, "detection": detection}
 
 
 def reader_warnings(bag: Bag, source: FrameSource) -> list[str]:
@@ -687,7 +700,7 @@ def _run_record(
     }
     run = {
         "summary": summary,
-        "parameters": settings.to_dict(),
+        "parameters": _reusable(settings.to_dict()),
         "inputs": [{**interrupts.result(digest), "path": names[0]}],
         "versions": versions(),
         "bag": {

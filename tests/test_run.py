@@ -418,3 +418,34 @@ def test_batch_names_differing_in_case_only_are_numbered():
     got = out_dirs(["x/Caf\u00e9.bag", f"y/{nfd}.bag"], "out")
     assert [p.name for p in got] == ["00_Caf\u00e9", f"01_{nfd}"]
     assert [p.name for p in out_dirs(["a/one.bag", "b/two.bag"], "out")] == ["one", "two"]
+
+
+def test_run_json_reused_from_another_folder_reads_the_same_detections(tmp_path, monkeypatch):
+    """run.json keeps the detections file's absolute path: `--config OUT/run.json` from another
+    folder read `det.jsonl` there (another file of that name, or none), as typed relative."""
+    from objtrack_cli.io.bags import Bag
+    from objtrack_cli.io.recorded import detection_to_json, from_topic
+
+    with Bag(SAMPLE) as bag:
+        rec = from_topic(bag, "/detections/sim")
+        lines = [
+            {
+                "stamp_ns": int(s),
+                "detections": [detection_to_json(d) for d in rec.for_stamp(int(s))],
+            }
+            for s in sorted(set(rec._stamps.tolist()))
+        ]
+    (tmp_path / "det.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    monkeypatch.chdir(tmp_path)
+    assert run_cli("run", SAMPLE, "--detections", "det.jsonl", "-o", "a", "-q").exit_code == 0
+    params = json.loads((tmp_path / "a" / "run.json").read_text())["parameters"]
+    assert params["detection"]["detections"] == str(tmp_path / "det.jsonl")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "det.jsonl").write_text(json.dumps(lines[0]) + "\n")  # another file, same name
+    monkeypatch.chdir(elsewhere)
+    res = run_cli("run", SAMPLE, "-c", tmp_path / "a" / "run.json", "-o", tmp_path / "b", "-q")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "b" / "objects.json").read_bytes() == (
+        tmp_path / "a" / "objects.json"
+    ).read_bytes()
