@@ -309,8 +309,15 @@ def test_loops_pipes_and_long_names_are_one_line_errors(tmp_path, monkeypatch):
     os.symlink("loopa", "loopb")
     os.mkfifo("pipe.mcap")
     os.mkfifo("pipe.jsonl")
+    for folder, name in (("fifo_meta", "metadata.yaml"), ("fifo_store", "room_loop.mcap")):
+        os.mkdir(folder)  # a ROS 2 bag folder whose metadata or storage file is a pipe
+        if name != "metadata.yaml":
+            shutil.copy(SAMPLE / "metadata.yaml", folder)
+        os.mkfifo(os.path.join(folder, name))
     long = "a" * 300
     cases = [
+        (("run", "fifo_meta", "-o", "x"), 3, "named pipe"),
+        (("info", "fifo_store"), 3, "named pipe"),
         (("run", SAMPLE, "-o", "loopa"), 6, "symbolic link loop"),
         (("run", "loopa", "-o", "x"), 3, "symbolic link loop"),
         (("info", "loopa"), 3, "symbolic link loop"),

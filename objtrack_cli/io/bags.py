@@ -138,6 +138,11 @@ def sniff(path: Path) -> str:
         raise BagError(f"{path}: no such file or directory")
     if path.is_dir():
         if (path / "metadata.yaml").exists():
+            # metadata.yaml and the storage files are read too: a named pipe or a device among
+            # them blocked the reader for ever (a db3's even past SIGTERM)
+            with contextlib.suppress(OSError):
+                for entry in sorted(path.iterdir()):
+                    check_input(entry, "", BagError, folders=True)
             return "ros2-dir"
         files = sorted(path.glob("*.mcap")) + sorted(path.glob("*.db3"))
         hint = f" (it holds {files[0].name}: pass that file)" if files else ""
