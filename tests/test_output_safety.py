@@ -568,3 +568,28 @@ def test_a_stop_during_the_final_renames_acts_after_them(tmp_path, monkeypatch, 
     )
     assert (out / "objects.json").read_text() == "new"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_results_move_into_an_empty_mount_point(tmp_path, monkeypatch):
+    """An empty folder that is a mount point (another file system than its parent, where the
+    temporary is): a rename into it fails with EXDEV, and the run ended in .kept-1; the
+    results are copied in instead."""
+    import objtrack_cli.io.outdir as outdir
+
+    out = tmp_path / "mnt"
+    out.mkdir()
+    real = os.rename
+
+    def rename(src, dst):
+        if Path(dst).parent == out:
+            raise OSError(errno.EXDEV, "Invalid cross-device link")
+        real(src, dst)
+
+    monkeypatch.setattr(outdir.os, "rename", rename)
+    with atomic_output(out, force=False, marker={"command": "run"}) as work:
+        (work / "objects.json").write_text("new")
+        (work / "sub").mkdir()
+        (work / "sub" / "x").write_text("x")
+    assert sorted(p.name for p in out.iterdir()) == [MARKER, "objects.json", "sub"]
+    assert (out / "sub" / "x").read_text() == "x"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mnt"]

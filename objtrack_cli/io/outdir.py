@@ -400,7 +400,13 @@ def _replace(work: Path, target: Path, parent: Path, name: str) -> None:
     if work.is_dir() and _empty_folder(target):
         entries = sorted(work.iterdir(), key=lambda e: e.name == MARKER)
         for entry in entries:
-            os.rename(entry, target / entry.name)
+            try:
+                os.rename(entry, target / entry.name)
+            except OSError as err:
+                if err.errno != errno.EXDEV:
+                    raise
+                # the empty folder is a mount point (another file system): copied in
+                shutil.move(entry, target / entry.name)
         work.rmdir()
         return
     old = None
