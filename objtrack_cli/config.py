@@ -210,7 +210,10 @@ def build_settings(
     name = preset_name if preset_name is not None else file["top"].get("preset", "robust")
     if not isinstance(name, str):
         raise ConfigError(f"{src}: 'preset' must be text (robust or paper), got {name!r}")
-    params = preset(name)
+    try:
+        params = preset(name)
+    except ConfigError as err:  # the file's preset is named with the file (a flag is itself)
+        raise (ConfigError(f"{src}: {err}") if preset_name is None and config else err) from None
     streams = StreamOptions()
     detection = DetectionOptions()
     merged = {s: dict(file[s]) for s in _SECTIONS}
@@ -259,8 +262,13 @@ def build_settings(
         **{k: typed(DetectionOptions, k, v) for k, v in merged["detection"].items()},
     )
     if detection.model_format not in MODEL_FORMATS:
+        where = (
+            "--model-format"
+            if "model_format" in given_as_flag or not config
+            else f"{src}: 'model_format'"
+        )
         raise ConfigError(
-            f"model_format must be one of {', '.join(MODEL_FORMATS)}; got {detection.model_format!r}"
+            f"{where} must be one of {', '.join(MODEL_FORMATS)}; got {detection.model_format!r}"
         )
     if streams.intrinsics is not None and streams.camera_info_topic:
         raise ConfigError(

@@ -257,6 +257,7 @@ def test_a_config_files_bad_value_is_named_with_the_file(tmp_path):
         ("up.toml", 'up = "sideways"\n', "up.toml: parameter 'up'"),
         ("table.toml", "map = 5\n", "'map' must be a table of settings"),
         ("table.json", '{"map": []}', "'map' must be a table of settings"),
+        ("preset.toml", 'preset = "bogus"\n', "preset.toml: unknown preset 'bogus'"),
     ):
         (tmp_path / name).write_text(text)
         fails(["run", sample, "-o", tmp_path / "o", "--config", tmp_path / name], 2, words)

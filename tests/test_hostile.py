@@ -1167,7 +1167,12 @@ def test_a_model_format_from_a_config_file_is_checked_too(tmp_path):
     config = tmp_path / "c.toml"
     config.write_text('[detection]\nmodel_format = "nope"\n')
     out = tmp_path / "o"
-    fails(["run", SAMPLE, "--config", config, "-o", out], 2, "model_format must be one of", out=out)
+    fails(
+        ["run", SAMPLE, "--config", config, "-o", out],
+        2,
+        "c.toml: 'model_format' must be one of",
+        out=out,
+    )
 
 
 # ====================================================================== hunt of this round
