@@ -282,7 +282,15 @@ def load_gt(path: Path) -> list[GtEntry]:
     data = _read_json(path, "--gt")
     classes = data.get("class_list") if isinstance(data, dict) else None
     out = []
-    for i, o in enumerate(_objects(data, path, "--gt")):
+    objects = _objects(data, path, "--gt")
+    if objects and all(
+        isinstance(o, dict) and {"s_obj", "observations"} <= o.keys() for o in objects
+    ):
+        raise ConfigError(
+            f"--gt {path}: this is an objtrack map (objects.json), not ground truth: give the "
+            "annotated objects (simulate's <bag>.gt.json, or BenchBot ground truth)"
+        )
+    for i, o in enumerate(objects):
         what = f"--gt {path} object {o.get('id', i)}"
         aabb, centre = _box(o, what)
         gid = o.get("id", i + 1)
@@ -293,6 +301,15 @@ def load_gt(path: Path) -> list[GtEntry]:
         out.append(GtEntry(gid, label, aabb, difficult, centre, group))
     if not out:
         raise ConfigError(f"--gt {path}: no objects in ground truth")
+    seen: dict = {}
+    for g in out:
+        seen[g.id] = seen.get(g.id, 0) + 1
+    twice = [str(k) for k, n in seen.items() if n > 1]
+    if twice:  # a file listed twice (concatenated): every miss counted twice, recall halved
+        raise ConfigError(
+            f"--gt {path}: {len(twice)} object id(s) appear more than once "
+            f"({', '.join(twice[:5])}{' ...' if len(twice) > 5 else ''}); each object once"
+        )
     return out
 
 

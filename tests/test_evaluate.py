@@ -302,3 +302,17 @@ def test_class_aware_f1_matches_within_each_class():
     assert m["per_object"][0]["object_id"] == 2 and m["class_accuracy"] == 0.0
     assert m["class_f1"] == pytest.approx(2 / 3, abs=1e-4)
     assert evaluate([chair], gt)["class_f1"] == 1.0
+
+
+def test_a_map_or_a_doubled_list_as_ground_truth_is_refused(tmp_path):
+    """`eval OUT --gt OUT/objects.json` scored 1.000 everywhere, and ground truth with every
+    object listed twice (a file concatenated to itself) halved recall without a word."""
+    from conftest import ROOT, fails
+
+    out = tmp_path / "out"
+    sample = ROOT / "sample_data" / "room_loop"
+    fails(["run", sample, "-o", out, "-q", "--no-plot"], 0)
+    fails(["eval", out, "--gt", out / "objects.json"], 2, "objtrack map", "not ground truth")
+    one = {"id": "cup_1", "class": "cup", "aabb": [[0, 0, 0], [1, 1, 1]]}
+    (tmp_path / "gt.json").write_text(json.dumps({"objects": [one, one]}))
+    fails(["eval", out, "--gt", tmp_path / "gt.json"], 2, "appear more than once", "cup_1")
