@@ -329,6 +329,28 @@ def _lost(task: Task, message: str) -> TaskLostError:
     return err
 
 
+RAY_CONNECT_S = 5.0  # how long a cluster's head may take to answer a connection
+
+
+def _refuse_unreachable(address: str) -> None:
+    """A `host:port` that nothing answers at (a port typo, a cluster that is down): Ray itself
+    retries for ever, printing its own warnings every 5 s, and a Ctrl-C took ~30 s to act."""
+    import socket
+
+    host, sep, port = address.rpartition(":")
+    if not sep or "://" in address or not port.isdigit() or not host:
+        return  # "auto", "local", ray://: Ray's own words
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_S):
+            return
+    except OSError as err:
+        raise ConfigError(
+            f"cannot join the Ray cluster at {address}: nothing answers there within "
+            f"{RAY_CONNECT_S:g} s ({err.strerror or err}); is the head node up "
+            "(`ray start --head`), and is the port its GCS port (default 6379)?"
+        ) from None
+
+
 def import_ray():
     try:
         import ray
@@ -375,10 +397,17 @@ class RayExecutor(Executor):
                 # Ray runs its workers at nice 15 (background work on a cluster node); here
                 # they are the command's own work, so they run as the command does.
                 os.environ.setdefault("RAY_worker_niceness", "0")
+            _refuse_unreachable(address)
             try:
                 ray.init(address=address, **kw)
             except (ConnectionError, ValueError, RuntimeError) as err:
                 raise ConfigError(f"cannot join the Ray cluster at {address}: {err}") from None
+            except Exception as err:  # Ray raises a bare Exception when its node cannot start
+                where = "start a local Ray" if address == "local" else f"join Ray at {address}"
+                raise ConfigError(
+                    f"cannot {where}: {str(err).splitlines()[0][:300]} (Ray keeps its files "
+                    "in RAY_TMPDIR, default /tmp/ray: is that folder writable and not full?)"
+                ) from None
             self.owned = True
         ok = False
         try:

@@ -210,3 +210,23 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_no_partial_folder(cluster, tmp_path
     assert len(done) < len(given)  # it stopped early: the rest were cancelled
     for name in done:  # what finished before the signal is complete
         assert (out / name / "objects.json").exists() and (out / name / ".objtrack").exists()
+
+
+def test_an_address_nothing_answers_at_is_exit_2_at_once(tmp_path):
+    """--ray-address of a port nothing listens on (a typo, a cluster that is down): exit 2
+    saying so within seconds; Ray itself retried for ever, printing its warnings."""
+    import socket
+
+    with socket.socket() as s:  # a port that was free a moment ago: nothing listens there
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    args = ["run", SAMPLE, "-o", tmp_path / "o", "--executor", "ray"]
+    res = subprocess.run(
+        [*objtrack_command(), *map(str, args), "--ray-address", f"127.0.0.1:{port}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 2, res.stderr
+    assert "nothing answers there" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "o").exists()
