@@ -54,7 +54,7 @@ class ExecutorOptions:
     def __post_init__(self) -> None:
         if self.kind not in EXECUTORS:
             raise ConfigError(f"unknown --executor {self.kind}; available: {', '.join(EXECUTORS)}")
-        if self.gpus_per_task < 0:
+        if not 0 <= self.gpus_per_task < float("inf"):  # NaN too: it acted as 0
             raise ConfigError(f"--ray-gpus-per-task must be 0 or more, got {self.gpus_per_task:g}")
         if self.kind == "local" and (self.address or self.gpus_per_task):
             flag = "--ray-address" if self.address else "--ray-gpus-per-task"

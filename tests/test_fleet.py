@@ -163,6 +163,7 @@ def test_executor_flags_are_checked_before_any_work(tmp_path):
         (["--ray-address", "10.0.0.1:6379"], "--ray-address needs --executor ray"),
         (["--ray-gpus-per-task", "1"], "--ray-gpus-per-task needs --executor ray"),
         (["--executor", "ray", "--ray-gpus-per-task", "-1"], "must be 0 or more"),
+        (["--executor", "ray", "--ray-gpus-per-task", "nan"], "must be 0 or more"),
     ):
         res = cli("run", bag, "-o", out, *args)
         assert res.exit_code == 2, res.output
