@@ -370,3 +370,15 @@ def test_a_swallowed_ctrl_c_ends_every_wait_on_a_stuck_thread(monkeypatch):
             next(read_ahead(frames()))
         assert time.monotonic() - started < 5
         stuck.set()
+
+
+def test_a_ros2_folder_with_its_mcap_cut_short_says_how_to_read_it(tmp_path):
+    """rosbags will not open a ROS 2 folder whose MCAP was cut short; objtrack reads the bare
+    file up to the cut, and the error now says to pass it (it said only 'File end magic')."""
+    bag = tmp_path / "cut"
+    bag.mkdir()
+    sample = ROOT / "sample_data" / "room_loop"
+    shutil.copy(sample / "metadata.yaml", bag)
+    data = (sample / "room_loop.mcap").read_bytes()
+    (bag / "room_loop.mcap").write_bytes(data[: len(data) // 2])
+    fails(["info", bag], 3, "pass that file", "room_loop.mcap")

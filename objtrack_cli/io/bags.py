@@ -366,7 +366,8 @@ class Bag:
                     "short (recorder killed, disk full) has none: rebuild it with `rosbag reindex "
                     f"{self.path.name}` and run again"
                 ) from err
-            raise BagError(f"{self.path}: cannot open bag: {err}") from err
+            why = str(err).rstrip(".")
+            raise BagError(f"{self.path}: cannot open bag: {why}{self._salvage()}") from err
         for w in caught:
             self.warn(str(w.message))
         self._closers.append(reader.close)
@@ -398,6 +399,14 @@ class Bag:
             )
         total = sum(c.msgcount for c in conns)
         self.start_ns, self.end_ns = (reader.start_time, reader.end_time) if total else (0, 0)
+
+    def _salvage(self) -> str:
+        """A hint for a ROS 2 folder whose one MCAP file will not open through its metadata
+        (cut short: recorder killed, disk full): objtrack reads a bare MCAP up to the damage."""
+        files = sorted(self.path.glob("*.mcap")) if self.kind != "ros1" else []
+        if len(files) != 1:
+            return ""
+        return f"; if {files[0].name} was cut short, pass that file to read what it holds"
 
     def _typestores(self, conns, ros1: bool):
         """The bag's own definitions as a typestore (as rosbags' AnyReader builds it, with no
