@@ -449,3 +449,13 @@ def test_run_json_reused_from_another_folder_reads_the_same_detections(tmp_path,
     assert (tmp_path / "b" / "objects.json").read_bytes() == (
         tmp_path / "a" / "objects.json"
     ).read_bytes()
+
+
+def test_a_batch_whose_every_bag_fails_leaves_no_empty_output_folder(tmp_path):
+    """`run a b -o many` with every bag failing (missing, a full disk) left an empty many/;
+    a folder that was there before stays."""
+    res = run_cli("run", tmp_path / "x.mcap", tmp_path / "y.mcap", "-o", tmp_path / "many")
+    assert res.exit_code == 3 and not (tmp_path / "many").exists(), res.output
+    (tmp_path / "mine").mkdir()
+    res = run_cli("run", tmp_path / "x.mcap", tmp_path / "y.mcap", "-o", tmp_path / "mine")
+    assert res.exit_code == 3 and (tmp_path / "mine").is_dir()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import traceback
 from pathlib import Path
 from typing import Annotated
@@ -121,6 +122,11 @@ def run(
     )
     work = list(zip(bags, out_dirs(bags, out), strict=True))
     debug = debug_of(ctx)
+    # several bags write into OUT/<bag>: an OUT this command made and no bag wrote into goes
+    root = (
+        Path(out).expanduser() if out is not None and len(bags) > 1 and "://" not in out else None
+    )
+    made = root is not None and not root.exists()
 
     def here(i: int, given: str, target) -> dict:
         """A bag run in this process, with its progress bar over frames."""
@@ -129,18 +135,31 @@ def run(
         with ProgressBar(quiet or json_out, what, "objects") as tick:
             return run_one(given, target, settings, outputs, debug, tick)
 
-    run_batch(
-        work,
-        execution.options(jobs, settings, debug),
-        verb="run",
-        here=here,
-        remote=run_one,
-        remote_args=lambda given, target, cwd: (given, target, settings, outputs, debug, None, cwd),
-        line=_summary,
-        json_out=json_out,
-        quiet=quiet,
-        strict=strict,
-    )
+    try:
+        run_batch(
+            work,
+            execution.options(jobs, settings, debug),
+            verb="run",
+            here=here,
+            remote=run_one,
+            remote_args=lambda given, target, cwd: (
+                given,
+                target,
+                settings,
+                outputs,
+                debug,
+                None,
+                cwd,
+            ),
+            line=_summary,
+            json_out=json_out,
+            quiet=quiet,
+            strict=strict,
+        )
+    finally:
+        if made:  # every bag failed (a full disk): no empty OUT left behind
+            with contextlib.suppress(OSError):
+                root.rmdir()
 
 
 def run_one(given: str, out, settings, outputs, debug: bool, tick=None, cwd=None) -> dict:
