@@ -187,22 +187,28 @@ def test_an_unregistered_depth_without_its_camera_info_is_a_warning_that_says_wh
     ), notes
 
 
-def test_a_depth_camera_info_of_another_resolution_is_scaled_to_the_depth_images(tmp_path):
-    """A CameraInfo recorded at 128x96 for 64x48 depth images (a binned republish): every depth
-    pixel of two identical cameras at one place must land on the colour image."""
+def _two_cameras(path: Path, baseline: float, depth_info: dict) -> Path:
+    """A colour and a depth camera side by side under camera_link, `baseline` metres apart
+    along x, the depth camera with its own CameraInfo (`depth_info`)."""
     mounts = [
         ("camera_link", "rgb_optical", (0, 0, 0), (0, 0, 0, 1)),
-        ("camera_link", "depth_optical", (0, 0, 0), (0, 0, 0, 1)),
+        ("camera_link", "depth_optical", (baseline, 0, 0), (0, 0, 0, 1)),
     ]
-    full = np.array([[100.0, 0, 64], [0, 100.0, 48], [0, 0, 1]])
-    bag = rgbd_bag(
-        tmp_path / "binned",
+    return rgbd_bag(
+        path,
         rgb_frame="rgb_optical",
         depth_frame="depth_optical",
-        depth_info={"K": full, "size": (128, 96)},
+        depth_info=depth_info,
         mounts=mounts,
         odom_child="camera_link",
     )
+
+
+def test_a_depth_camera_info_of_another_resolution_is_scaled_to_the_depth_images(tmp_path):
+    """A CameraInfo recorded at 128x96 for 64x48 depth images (a binned republish): every depth
+    pixel of two identical cameras at one place must land on the colour image."""
+    full = np.array([[100.0, 0, 64], [0, 100.0, 48], [0, 0, 1]])
+    bag = _two_cameras(tmp_path / "binned", 0.0, {"K": full, "size": (128, 96)})
     fs = source(bag)
     assert np.allclose(fs.register[0], [[50, 0, 31.75], [0, 50, 23.75], [0, 0, 1]])
     assert any("depth intrinsics scaled by 0.5" in n for n in fs.streams.notes)
@@ -210,18 +216,7 @@ def test_a_depth_camera_info_of_another_resolution_is_scaled_to_the_depth_images
 
 
 def test_the_depth_cameras_own_distortion_is_a_warning(tmp_path):
-    mounts = [
-        ("camera_link", "rgb_optical", (0, 0, 0), (0, 0, 0, 1)),
-        ("camera_link", "depth_optical", (0.02, 0, 0), (0, 0, 0, 1)),
-    ]
-    bag = rgbd_bag(
-        tmp_path / "dd",
-        rgb_frame="rgb_optical",
-        depth_frame="depth_optical",
-        depth_info={"K": KD, "D": [-0.35, 0.12, 0, 0, 0]},
-        mounts=mounts,
-        odom_child="camera_link",
-    )
+    bag = _two_cameras(tmp_path / "dd", 0.02, {"K": KD, "D": [-0.35, 0.12, 0, 0, 0]})
     fs = source(bag)
     assert fs.register is not None
     assert any("warning:" in n and "lens distortion" in n for n in fs.streams.notes)
@@ -431,18 +426,7 @@ def test_a_region_of_interest_on_full_size_images_is_not_used(tmp_path):
 def test_a_depth_camera_info_of_another_aspect_ratio_is_a_warning_not_a_stop(tmp_path):
     """Depth images of 64x36 with a CameraInfo for 64x48: no scale fits, and no flag could
     give the depth camera's K; the run goes on with depth taken as registered, saying why."""
-    mounts = [
-        ("camera_link", "rgb_optical", (0, 0, 0), (0, 0, 0, 1)),
-        ("camera_link", "depth_optical", (0.02, 0, 0), (0, 0, 0, 1)),
-    ]
-    bag = rgbd_bag(
-        tmp_path / "aspect",
-        rgb_frame="rgb_optical",
-        depth_frame="depth_optical",
-        depth_info={"K": KD, "image_size": (64, 36)},
-        mounts=mounts,
-        odom_child="camera_link",
-    )
+    bag = _two_cameras(tmp_path / "aspect", 0.02, {"K": KD, "image_size": (64, 36)})
     fs = source(bag)
     assert fs.register is None and len(fs) == 6
     assert any(

@@ -201,42 +201,49 @@ def test_a_gpu_task_needs_onnxruntime_with_cuda(monkeypatch):
             providers(ort)
 
 
-@pytest.mark.parametrize("name", ["SIGTERM", "SIGHUP"])
-def test_sigterm_stops_the_local_pool_with_nothing_partial(tmp_path, name):
-    """SIGTERM (or SIGHUP: the terminal or SSH session closed) while two pool processes
-    write: exit 130, no temporary left, and the bags not started (one is already handed to a
-    process by then) never run. A hang-up used to kill the command outright and leave its
-    workers running the queued bags as orphans."""
+def _pool_batch_writing(tmp_path, bags: int, **popen):
+    """`run` of `bags` links to the sample with -j 2 (slowed by --with-images), started as a
+    process and returned once a pool process writes its first temporary: (process, -o, bags)."""
     import os
-    import signal
     import subprocess
     import time
 
     from bagcuts import SAMPLE
     from conftest import objtrack_command
 
-    sig = getattr(signal, name, None)
-    if sig is None:
-        pytest.skip(f"no {name} on this platform")
     given = []
-    for i in range(5):
+    for i in range(bags):
         given.append(tmp_path / f"bag{i}")
         os.symlink(SAMPLE, given[-1])
     out = tmp_path / "out"
     args = ["run", *given, "-o", out, "-j", "2", "--with-images"]
-    proc = subprocess.Popen(
-        [*objtrack_command(), *map(str, args)], cwd=tmp_path, stderr=subprocess.PIPE, text=True
-    )
+    popen = {"stderr": subprocess.PIPE, "text": True, **popen}
+    proc = subprocess.Popen([*objtrack_command(), *map(str, args)], cwd=tmp_path, **popen)
     deadline = time.monotonic() + 60
     while not (out.exists() and list(out.glob(".*.partial-*"))):
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.01)
+    return proc, out, given
+
+
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGHUP"])
+def test_sigterm_stops_the_local_pool_with_nothing_partial(tmp_path, name):
+    """SIGTERM (or SIGHUP: the terminal or SSH session closed) while two pool processes
+    write: exit 130, no temporary left, and the bags not started (one is already handed to a
+    process by then) never run. A hang-up used to kill the command outright and leave its
+    workers running the queued bags as orphans."""
+    import signal
+
+    sig = getattr(signal, name, None)
+    if sig is None:
+        pytest.skip(f"no {name} on this platform")
+    proc, out, _ = _pool_batch_writing(tmp_path, 5)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
     # Nothing partial, and nothing finished: the signal came as the first bag started, and
-    # the bag already handed to a process was not run after it.
-    assert list(out.iterdir()) == []
+    # the bag already handed to a process was not run after it (the -o it made is gone too).
+    assert not out.exists() or list(out.iterdir()) == []
 
 
 def test_pool_processes_do_not_outlive_a_killed_command(tmp_path):
@@ -248,25 +255,10 @@ def test_pool_processes_do_not_outlive_a_killed_command(tmp_path):
     import subprocess
     import time
 
-    from bagcuts import SAMPLE
-    from conftest import objtrack_command
-
-    given = []
-    for i in range(6):
-        given.append(tmp_path / f"bag{i}")
-        os.symlink(SAMPLE, given[-1])
-    out = tmp_path / "out"
-    args = ["run", *given, "-o", out, "-j", "2", "--with-images"]
-    proc = subprocess.Popen(
-        [*objtrack_command(), *map(str, args)],
-        cwd=tmp_path,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,  # its workers are found by the session, the command gone
+    # its workers are found by the session once the command is gone
+    proc, out, given = _pool_batch_writing(
+        tmp_path, 6, stderr=subprocess.DEVNULL, start_new_session=True
     )
-    deadline = time.monotonic() + 60
-    while not (out.exists() and list(out.glob(".*.partial-*"))):
-        assert proc.poll() is None and time.monotonic() < deadline
-        time.sleep(0.01)
     proc.kill()
     proc.wait(timeout=10)
 
@@ -461,24 +453,8 @@ def test_a_killed_pool_process_costs_no_bag(tmp_path):
     import os
     import signal
     import subprocess
-    import time
 
-    from bagcuts import SAMPLE
-    from conftest import objtrack_command
-
-    given = []
-    for i in range(4):
-        given.append(tmp_path / f"bag{i}")
-        os.symlink(SAMPLE, given[-1])
-    out = tmp_path / "out"
-    args = ["run", *given, "-o", out, "-j", "2", "--with-images", "-q"]
-    proc = subprocess.Popen(
-        [*objtrack_command(), *map(str, args)], cwd=tmp_path, stderr=subprocess.PIPE, text=True
-    )
-    deadline = time.monotonic() + 60
-    while not (out.exists() and list(out.glob(".*.partial-*"))):
-        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-        time.sleep(0.01)
+    proc, out, given = _pool_batch_writing(tmp_path, 4, stdout=subprocess.DEVNULL)
     children = subprocess.run(
         ["pgrep", "-P", str(proc.pid)], capture_output=True, text=True
     ).stdout.split()

@@ -1128,7 +1128,7 @@ def test_a_camera_info_flag_naming_another_type(tmp_path):
     "args, words",
     [
         (["run", SAMPLE, "--preset", ""], "unknown preset"),
-        (["run", SAMPLE, "--model-format", "nope"], "model_format must be one of"),
+        (["run", SAMPLE, "--model-format", "nope"], "--model-format must be one of"),
         (["compare", SAMPLE, "--alpha", ",,"], "names no value"),
         (["compare", SAMPLE, "--association", ""], "names nothing"),
         (["compare", SAMPLE, "--preset", ","], "names nothing"),

@@ -421,6 +421,8 @@ def test_no_broad_except_hides_bugs():
     # atomic_output removes its temporary whatever stops the command, then re-raises;
     # read_ahead hands any error of its thread to the consumer, who raises it.
     allowed |= {("io/outdir.py", "atomic_output"), ("pipeline.py", "produce")}
+    # ray.init raises a bare Exception when its node cannot start (a full RAY_TMPDIR)
+    allowed |= {("executors.py", "__init__")}
     assert sorted(set(found) - allowed) == []
 
 

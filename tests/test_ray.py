@@ -205,6 +205,8 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_no_partial_folder(cluster, tmp_path
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
+    if not out.exists():  # no bag finished: the -o the command made went with it
+        return
     assert _partials(out) == []
     done = sorted(p.name for p in out.iterdir())
     assert len(done) < len(given)  # it stopped early: the rest were cancelled

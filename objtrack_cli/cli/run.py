@@ -135,6 +135,9 @@ def run(
         with ProgressBar(quiet or json_out, what, "objects") as tick:
             return run_one(given, target, settings, outputs, debug, tick)
 
+    def remote_args(given: str, target, cwd) -> tuple:
+        return given, target, settings, outputs, debug, None, cwd
+
     try:
         run_batch(
             work,
@@ -142,15 +145,7 @@ def run(
             verb="run",
             here=here,
             remote=run_one,
-            remote_args=lambda given, target, cwd: (
-                given,
-                target,
-                settings,
-                outputs,
-                debug,
-                None,
-                cwd,
-            ),
+            remote_args=remote_args,
             line=_summary,
             json_out=json_out,
             quiet=quiet,
