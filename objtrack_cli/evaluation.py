@@ -302,9 +302,11 @@ def load_gt(path: Path) -> list[GtEntry]:
     if not out:
         raise ConfigError(f"--gt {path}: no objects in ground truth")
     seen: dict = {}
-    for g in out:
-        seen[g.id] = seen.get(g.id, 0) + 1
-    twice = [str(k) for k, n in seen.items() if n > 1]
+    for o in objects:  # the ids the file gives (an object without one is numbered, not listed)
+        if isinstance(o, dict) and "id" in o:
+            key = repr(o["id"])
+            seen[key] = seen.get(key, 0) + 1
+    twice = [k for k, n in seen.items() if n > 1]
     if twice:  # a file listed twice (concatenated): every miss counted twice, recall halved
         raise ConfigError(
             f"--gt {path}: {len(twice)} object id(s) appear more than once "

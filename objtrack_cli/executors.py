@@ -72,6 +72,7 @@ class Task:
     keep: bool = False
     handle: object = None
     seq: int = field(default_factory=itertools.count().__next__)
+    pool: object = None  # the local pool it was handed to (PoolExecutor)
 
 
 class Executor:
@@ -129,24 +130,39 @@ def _child_stop(_signum, _frame) -> None:
         raise KeyboardInterrupt
 
 
-def _child_init() -> None:
+def _child_init(command: int) -> None:
     for sig in interrupts.stop_signals():
         signal.signal(sig, _child_stop)
     import threading
 
-    watch = threading.Thread(target=_orphan_watch, args=(os.getppid(),), daemon=True)
-    watch.start()
+    args = (command, os.getppid())
+    threading.Thread(target=_orphan_watch, args=args, daemon=True).start()
 
 
 ORPHAN_POLL_S = 0.5  # how soon a pool process notices that the command is gone
 
 
-def _orphan_watch(parent: int) -> None:
+def _alive(pid: int) -> bool:
+    """Whether process `pid` still exists (POSIX: signal 0; elsewhere: not known, True)."""
+    if os.name != "posix":
+        return True  # Windows' os.kill(pid, 0) is a Ctrl-C event, not a probe
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True  # EPERM: it exists
+    return True
+
+
+def _orphan_watch(command: int, parent: int) -> None:
     """A pool process whose command died (SIGKILL, the OOM killer, a hard kill by a job
     scheduler) stops: its piece as on cancel() (the temporary removed), then the process. Idle,
     it would otherwise wait for ever on a queue that other workers keep open, and go on to
-    the queued bags first (seen: orphans writing every output, then hanging)."""
-    while os.getppid() == parent:
+    the queued bags first (seen: orphans writing every output, then hanging). The command is
+    watched by its pid as well as by this process's parent: under forkserver (Python 3.14's
+    default on Linux) the parent is the fork server, which outlives the command."""
+    while os.getppid() == parent and _alive(command):
         time.sleep(ORPHAN_POLL_S)
     _child["stopped"] = True
     interrupts.request()
@@ -227,7 +243,6 @@ class PoolExecutor(Executor):
 
     def __init__(self, jobs: int) -> None:
         super().__init__()
-        from concurrent.futures import ProcessPoolExecutor
 
         self.workers = jobs
         self.deadline: float | None = None  # set by cancel(): when the workers must be gone
@@ -235,14 +250,32 @@ class PoolExecutor(Executor):
         self.held = _HeldSignals()
         ok = False
         try:
-            self.pool = ProcessPoolExecutor(max_workers=jobs, initializer=_child_init)
+            self.pool = self._new_pool()
             ok = True
         finally:
             if not ok:
                 self.held.release()
 
+    def _new_pool(self):
+        from concurrent.futures import ProcessPoolExecutor
+
+        return ProcessPoolExecutor(
+            max_workers=self.workers, initializer=_child_init, initargs=(os.getpid(),)
+        )
+
     def _start(self, task: Task) -> None:
-        task.handle = self.pool.submit(_pooled, task.fn, *task.args)
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            task.handle = self.pool.submit(_pooled, task.fn, *task.args)
+        except BrokenProcessPool:  # a process died before this piece was handed out
+            self._replace_pool()
+            task.handle = self.pool.submit(_pooled, task.fn, *task.args)
+        task.pool = self.pool
+
+    def _replace_pool(self) -> None:
+        old, self.pool = self.pool, self._new_pool()
+        old.shutdown(wait=False, cancel_futures=True)
 
     def wait_any(self) -> tuple[Task, object]:
         from concurrent.futures import FIRST_COMPLETED, wait
@@ -265,22 +298,27 @@ class PoolExecutor(Executor):
         piece of the pool with it, those of the healthy processes and those not yet started
         too. They run again in a fresh pool, as Ray runs a lost task again (its temporary
         is removed by the next run of its output: its process is gone); a piece whose pool
-        broke RETRIES times is lost."""
-        from concurrent.futures import ProcessPoolExecutor
+        broke RETRIES times is lost. Each piece is charged, the dead one's neighbours too:
+        which process ran which piece is not known here. A piece of a pool replaced already
+        (its failure seen late) runs again in the current pool, which stays."""
         from concurrent.futures.process import BrokenProcessPool
 
         err = broken.handle.exception()
-        old, self.pool = self.pool, ProcessPoolExecutor(self.workers, initializer=_child_init)
-        old.shutdown(wait=False, cancel_futures=True)
+        suspects = [broken]
+        if broken.pool is self.pool:
+            self._replace_pool()
+            suspects = [
+                t
+                for t in self.pending
+                if t.handle.done() and isinstance(t.handle.exception(), BrokenProcessPool)
+            ]  # the others of the old pool, failed later, come one at a time
         lost = None
-        for t in self.pending:
-            if t.handle.done() and not isinstance(t.handle.exception(), BrokenProcessPool):
-                continue  # finished before the break: its result stands
+        for t in suspects:
             self.attempts[t] = self.attempts.get(t, 0) + 1
-            if self.attempts[t] > RETRIES:
-                lost = lost or t
-                continue
-            self._start(t)
+            if self.attempts[t] <= RETRIES:
+                self._start(t)
+            elif lost is None:  # one at a time: the others are raised as they are seen
+                lost = t
         if lost is not None:
             self.pending.remove(lost)
             raise _lost(lost, f"a worker process died ({RETRIES} retries): {err}")
@@ -340,9 +378,16 @@ def _refuse_unreachable(address: str) -> None:
     host, sep, port = address.rpartition(":")
     if not sep or "://" in address or not port.isdigit() or not host:
         return  # "auto", "local", ray://: Ray's own words
+    if ":" in host and not host.startswith("["):
+        return  # a bare IPv6 address without a port: Ray's own words
     try:
         with socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_S):
             return
+    except socket.gaierror as err:
+        raise ConfigError(
+            f"cannot join the Ray cluster at {address}: cannot resolve the host name "
+            f"{host!r} ({err.strerror or err})"
+        ) from None
     except OSError as err:
         raise ConfigError(
             f"cannot join the Ray cluster at {address}: nothing answers there within "
@@ -403,10 +448,13 @@ class RayExecutor(Executor):
             except (ConnectionError, ValueError, RuntimeError) as err:
                 raise ConfigError(f"cannot join the Ray cluster at {address}: {err}") from None
             except Exception as err:  # Ray raises a bare Exception when its node cannot start
+                if type(err) is not Exception:
+                    raise  # a bug (ours or Ray's): the internal error it is
                 where = "start a local Ray" if address == "local" else f"join Ray at {address}"
+                first = (str(err).splitlines() or ["no message"])[0][:300]
                 raise ConfigError(
-                    f"cannot {where}: {str(err).splitlines()[0][:300]} (Ray keeps its files "
-                    "in RAY_TMPDIR, default /tmp/ray: is that folder writable and not full?)"
+                    f"cannot {where}: {first} (Ray keeps its files in RAY_TMPDIR, default "
+                    "/tmp/ray: is that folder writable and not full?)"
                 ) from None
             self.owned = True
         ok = False

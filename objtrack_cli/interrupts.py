@@ -45,17 +45,28 @@ def deferred() -> Iterator[None]:
         return
     came: list[int] = []
     saved = {}
+
+    def record(signum: int, _frame) -> None:
+        came.append(signum)
+        request()  # seen by the command's checks even if its delivery below never comes
+
+    failed = False
     try:
         for sig in stop_signals():
             old = signal.getsignal(sig)
             if callable(old):
                 saved[sig] = old
-                signal.signal(sig, lambda signum, _frame: came.append(signum))
+                signal.signal(sig, record)
         yield
+    except BaseException:
+        failed = True  # the body's own error stands (a stop after it is recorded above)
+        raise
     finally:
-        for sig, old in saved.items():
+        # SIGINT (Ctrl-C, the likeliest) put back last: one landing while the others are put
+        # back is recorded, not raised halfway through the loop
+        for sig, old in reversed(saved.items()):
             signal.signal(sig, old)
-        if came:
+        if came and not failed:
             saved[came[0]](came[0], None)
 
 

@@ -348,3 +348,15 @@ def test_a_model_format_the_outputs_do_not_have_is_refused(tmp_path):
     for wrong in ("yolox", "ultralytics", "picodet", "rcnn"):
         with pytest.raises(DetectorError, match=f"--model-format {wrong} does not fit.*yolov5"):
             load_detector(path, wrong)
+
+
+def test_a_yolox_with_a_dynamic_input_is_recognised_and_can_be_named(tmp_path):
+    """A YOLOX export with a dynamic input: its test run is fed 320x320 (2100 cells), and the
+    layout check counts cells for that size, not 640 (auto failed on it, and the explicit
+    --model-format yolox it asked for was then refused)."""
+    cells = 40 * 40 + 20 * 20 + 10 * 10
+    path = _const_model(
+        tmp_path / "dyn.onnx", {"output": np.zeros((1, cells, 85), np.float32)}, [1, 3, "h", "w"]
+    )
+    assert load_detector(path).layout == "yolox"
+    assert load_detector(path, "yolox").layout == "yolox"

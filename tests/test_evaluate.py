@@ -316,3 +316,16 @@ def test_a_map_or_a_doubled_list_as_ground_truth_is_refused(tmp_path):
     one = {"id": "cup_1", "class": "cup", "aabb": [[0, 0, 0], [1, 1, 1]]}
     (tmp_path / "gt.json").write_text(json.dumps({"objects": [one, one]}))
     fails(["eval", out, "--gt", tmp_path / "gt.json"], 2, "appear more than once", "cup_1")
+
+
+def test_ground_truth_where_only_some_objects_have_an_id_loads(tmp_path):
+    """An object without an id is numbered by its place; that number meeting another object's
+    explicit id is no duplicate (the file was refused)."""
+    gt = {
+        "objects": [
+            {"id": 2, "class": "chair", "aabb": [[0, 0, 0], [1, 1, 1]]},
+            {"class": "table", "aabb": [[3, 0, 0], [4, 1, 1]]},
+        ]
+    }
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    assert [g.class_name for g in load_gt(tmp_path / "gt.json")] == ["chair", "table"]

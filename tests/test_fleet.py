@@ -465,3 +465,42 @@ def test_a_killed_pool_process_costs_no_bag(tmp_path):
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
     assert sorted(p.name for p in out.iterdir()) == [g.name for g in given]
+
+
+def _die() -> None:
+    import os
+    import signal
+
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def test_the_pool_survives_a_process_that_keeps_dying():
+    """A piece whose process dies every time (a segfault, the OOM killer) is lost after its
+    retries, a piece submitted to the broken pool is handed to a fresh one (submit raised
+    BrokenProcessPool), and a finished piece is never run twice."""
+    import time
+
+    from objtrack_cli.executors import RETRIES, PoolExecutor, TaskLostError
+
+    ex = PoolExecutor(1)
+    try:
+        dying = ex.submit(_die)
+        deadline = time.monotonic() + 30
+        while not getattr(ex.pool, "_broken", False) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        late = ex.submit(_square, 7)  # into the broken pool
+        results, lost = {}, []
+        while ex.pending:
+            try:
+                task, value = ex.wait_any()
+                results[task] = value
+            except TaskLostError as err:
+                lost.append(err.task)
+        assert lost == [dying] and ex.attempts[dying] == RETRIES + 1
+        assert results == {late: 49}
+    finally:
+        ex.close()

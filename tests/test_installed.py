@@ -423,6 +423,9 @@ def test_no_broad_except_hides_bugs():
     allowed |= {("io/outdir.py", "atomic_output"), ("pipeline.py", "produce")}
     # ray.init raises a bare Exception when its node cannot start (a full RAY_TMPDIR)
     allowed |= {("executors.py", "__init__")}
+    # clean up, then re-raise: the staged copy into a mount point, and deferred's note that
+    # the body failed (its own error stands)
+    allowed |= {("io/outdir.py", "_copied_into"), ("interrupts.py", "deferred")}
     assert sorted(set(found) - allowed) == []
 
 

@@ -314,8 +314,11 @@ def test_loops_pipes_and_long_names_are_one_line_errors(tmp_path, monkeypatch):
         if name != "metadata.yaml":
             shutil.copy(SAMPLE / "metadata.yaml", folder)
         os.mkfifo(os.path.join(folder, name))
+    shutil.copytree(SAMPLE, "with_socket_beside")  # what the bag's reader never opens
+    os.mkfifo(os.path.join("with_socket_beside", ".recorder.fifo"))
     long = "a" * 300
     cases = [
+        (("run", "with_socket_beside", "-o", "sock_out", "--no-plot"), 0, "objects"),
         (("run", "fifo_meta", "-o", "x"), 3, "named pipe"),
         (("info", "fifo_store"), 3, "named pipe"),
         (("run", SAMPLE, "-o", "loopa"), 6, "symbolic link loop"),
@@ -593,3 +596,34 @@ def test_results_move_into_an_empty_mount_point(tmp_path, monkeypatch):
     assert sorted(p.name for p in out.iterdir()) == [MARKER, "objects.json", "sub"]
     assert (out / "sub" / "x").read_text() == "x"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mnt"]
+
+
+def test_a_copy_into_a_mount_point_that_fails_leaves_it_empty(tmp_path, monkeypatch):
+    """The copy into an empty mount point runs first into a temporary inside it: a full disk
+    halfway leaves the mount point empty and every result kept aside whole (it left one whole
+    file, one half file and no marker in the output)."""
+    import objtrack_cli.io.outdir as outdir
+
+    out = tmp_path / "mnt"
+    out.mkdir()
+    monkeypatch.setattr(outdir, "_other_file_system", lambda a, b: True)
+    real, copies = shutil.copy2, []
+
+    def copy2(src, dst, **kw):
+        copies.append(dst)
+        if len(copies) == 2:
+            Path(dst).write_bytes(b"half")
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(src, dst, **kw)
+
+    monkeypatch.setattr(outdir.shutil, "copy2", copy2)
+    with (
+        pytest.raises(OutputError, match="they are in"),
+        atomic_output(out, force=False, marker={"command": "run"}) as work,
+    ):
+        for name in ("a.json", "b.json", "c.json"):
+            (work / name).write_text("x" * 100)
+    assert list(out.iterdir()) == []
+    kept = tmp_path / "mnt.kept-1"
+    assert sorted(p.name for p in kept.iterdir()) == [MARKER, "a.json", "b.json", "c.json"]
+    assert all((kept / n).read_text() == "x" * 100 for n in ("a.json", "b.json", "c.json"))

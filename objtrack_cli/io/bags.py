@@ -131,6 +131,11 @@ def normalize_msgtype(name: str) -> str:
     return name
 
 
+# What a ROS 2 bag folder's reader opens beside metadata.yaml (a recorder's socket or anything
+# else in the folder is not read, and not refused)
+BAG_FILE_SUFFIXES = (".mcap", ".db3", ".db3-wal", ".db3-shm", ".zstd")
+
+
 def sniff(path: Path) -> str:
     """Container kind from the bytes, not the suffix: ros1 | ros2-dir | mcap | db3."""
     check_input(path, "", BagError, folders=True)  # a pipe would block here, and bags seek
@@ -142,7 +147,8 @@ def sniff(path: Path) -> str:
             # them blocked the reader for ever (a db3's even past SIGTERM)
             with contextlib.suppress(OSError):
                 for entry in sorted(path.iterdir()):
-                    check_input(entry, "", BagError, folders=True)
+                    if entry.name == "metadata.yaml" or entry.suffix in BAG_FILE_SUFFIXES:
+                        check_input(entry, "", BagError, folders=True)
             return "ros2-dir"
         files = sorted(path.glob("*.mcap")) + sorted(path.glob("*.db3"))
         hint = f" (it holds {files[0].name}: pass that file)" if files else ""

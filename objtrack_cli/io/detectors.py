@@ -428,8 +428,9 @@ def _metadata_names(session, path: Path) -> list[str] | None:
         ) from err
 
 
-def _layouts_of(session, probe_outputs) -> list[str]:
-    """The layouts whose output shapes the model's test run has, most specific first."""
+def _layouts_of(session, probe_outputs, fed: list[int] | None = None) -> list[str]:
+    """The layouts whose output shapes the model's test run has, most specific first (`fed`:
+    the input shape the test run used, which sets a dynamic input's size)."""
     outs = [np.asarray(o) for o in probe_outputs]
     names = " ".join(o.name.lower() for o in session.get_outputs())
     inp = session.get_inputs()[0]
@@ -440,7 +441,7 @@ def _layouts_of(session, probe_outputs) -> list[str]:
         fit.append("picodet")
     if len(outs) == 1 and outs[0].ndim == 3:
         _, a, b = outs[0].shape
-        shape = inp.shape
+        shape = fed or inp.shape
         h = shape[-2] if isinstance(shape[-2], int) else 640
         w = shape[-1] if isinstance(shape[-1], int) else 640
         cells = sum(math.ceil(h / s) * math.ceil(w / s) for s in (8, 16, 32))
@@ -460,8 +461,8 @@ def _shapes(session, probe_outputs) -> str:
     )
 
 
-def _sniff_layout(session, probe_outputs) -> str:
-    fit = _layouts_of(session, probe_outputs)
+def _sniff_layout(session, probe_outputs, fed: list[int] | None = None) -> str:
+    fit = _layouts_of(session, probe_outputs, fed)
     if fit:
         return fit[0]
     raise DetectorError(
@@ -537,11 +538,11 @@ def load_detector(
             f"--model {path}: a test run failed ({str(err).splitlines()[0][:200]}); pick --model-format"
         ) from err
     if model_format == "auto":
-        model_format = _sniff_layout(session, probe)
-    elif model_format not in (fit := _layouts_of(session, probe)):
-        looks = (
-            f"; its outputs are {fit[0]}'s: pass --model-format {fit[0]} (or auto)" if fit else ""
-        )
+        model_format = _sniff_layout(session, probe, shape)
+    elif (fit := _layouts_of(session, probe, shape)) and model_format not in fit:
+        # outputs of a layout objtrack knows, and another one named: they would not decode
+        # (an export of a layout it does not recognise is taken at the user's word)
+        looks = f"; its outputs are {fit[0]}'s: pass --model-format {fit[0]} (or auto)"
         raise DetectorError(
             f"--model {path}: --model-format {model_format} does not fit the model's outputs "
             f"({_shapes(session, probe)}){looks}"

@@ -342,8 +342,20 @@ def atomic_output(
             check_replace(out, force, kind, owned, command)
             if together is not None:
                 together()
-            with interrupts.deferred():  # all the renames, or none: a stop acts after them
-                _replace(work, target, parent, name)
+            moving = work
+            if kind == "dir" and _empty_folder(target) and _other_file_system(work, target):
+                # an empty mount point: copied in first, beside the results to be (a stop or
+                # a full disk during the copy leaves the folder as it was), then renamed
+                moving = _copied_into(work, target, name)
+            try:
+                with interrupts.deferred():  # all the renames, or none: a stop acts after
+                    _replace(moving, target, parent, name)
+            except BaseException:
+                if moving is not work:
+                    shutil.rmtree(moving, ignore_errors=True)
+                raise
+            if moving is not work:
+                shutil.rmtree(work, ignore_errors=True)
         except (OutputError, OSError) as err:
             raise _kept_aside(work, out, parent, name, err) from err
     except BaseException as err:
@@ -393,11 +405,34 @@ def _while_writing(err: OSError, tmp: Path, target: Path) -> bool:
     return where is not None and (_inside(where, tmp) or _inside(where, target))
 
 
+def _other_file_system(a: Path, b: Path) -> bool:
+    try:
+        return os.stat(a).st_dev != os.stat(b).st_dev
+    except OSError:
+        return False
+
+
+def _copied_into(work: Path, target: Path, name: str) -> Path:
+    """A copy of the results in a temporary inside `target` (its own file system), removed
+    again if the copy fails or is stopped."""
+    staged = Path(tempfile.mkdtemp(prefix=_temp_prefix(name, "partial"), dir=target))
+    try:
+        for entry in work.iterdir():
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.copytree(entry, staged / entry.name, symlinks=True)
+            else:
+                shutil.copy2(entry, staged / entry.name, follow_symlinks=False)
+    except BaseException:
+        shutil.rmtree(staged, ignore_errors=True)
+        raise
+    return staged
+
+
 def _replace(work: Path, target: Path, parent: Path, name: str) -> None:
     """Put `work` where `target` is; the old target goes only after the new one is in place.
     An empty folder at `target` (one the user made for the results, maybe a mount point) is
     kept, with its owner and mode, and the results move into it, the marker last."""
-    if work.is_dir() and _empty_folder(target):
+    if work.is_dir() and (_empty_folder(target) or work.parent == target):
         entries = sorted(work.iterdir(), key=lambda e: e.name == MARKER)
         for entry in entries:
             try:
