@@ -428,8 +428,8 @@ class FrameSource:
             seen += 1
             try:
                 msg = bag.decode(raw.topic, raw.data)
-                _, _, w, h, _ = intrinsics_of(msg)
                 K, D, matrix_note = camera_matrix(msg, rectified)
+                w, h = int(msg.width), int(msg.height)
             except (DecodeError, ValueError) as err:  # ValueError: a K that is not 3x3
                 undecodable += 1
                 last = err

@@ -22,6 +22,7 @@ from objtrack_cli.errors import DecodeError, DetectorError
 from objtrack_cli.io.bags import BUNDLED_NOTE, Bag
 from objtrack_cli.io.inputs import check_input
 from objtrack_cli.io.labels import COCO80, name_of
+from objtrack_cli.io.streams import msg_stamp
 from objtrack_cli.numbers import INT64_MAX, INT64_MIN, finite_array, number, numbers
 from objtrack_cli.numbers import stamp as numbers_stamp
 
@@ -81,15 +82,9 @@ class RecordedDetections:
 
     def matched(self, stamps: np.ndarray, tolerance_ns: int) -> int:
         """How many of the frame `stamps` (sorted) have detections within `tolerance_ns`."""
-        mine = self._stamps
-        if not len(mine) or not len(stamps):
+        if not len(self._stamps) or not len(stamps):
             return 0
-        i = np.clip(np.searchsorted(mine, stamps), 1, len(mine) - 1) if len(mine) > 1 else None
-        if i is None:
-            gap = np.abs(stamps - mine[0])
-        else:
-            gap = np.minimum(np.abs(stamps - mine[i - 1]), np.abs(stamps - mine[i]))
-        return int(np.count_nonzero(gap <= tolerance_ns))
+        return int(np.count_nonzero(_nearest_gap(self._stamps, stamps) <= tolerance_ns))
 
     def span(self) -> tuple[int, int] | None:
         """The first and last stamp with detections, ns."""
@@ -112,11 +107,8 @@ class RecordedDetections:
         )
         left = np.setdiff1d(mine, mine[got.depth_index])
         if len(left) and len(frames):
-            near = np.sort(frames)
-            k = np.searchsorted(near, left)
-            below = np.abs(left - near[np.clip(k - 1, 0, len(near) - 1)])
-            above = np.abs(near[np.clip(k, 0, len(near) - 1)] - left)
-            lost = int(np.count_nonzero(np.minimum(below, above) <= tolerance_ns))
+            gap = _nearest_gap(np.sort(frames), left)
+            lost = int(np.count_nonzero(gap <= tolerance_ns))
             if lost:
                 self.problems["detection stamps left over (their frame took a nearer one)"] += lost
 
@@ -235,24 +227,28 @@ class _Packed:
         ]
 
 
+def _nearest_gap(sorted_stamps: np.ndarray, stamps: np.ndarray) -> np.ndarray:
+    """For each of `stamps`, its distance to the nearest of `sorted_stamps` (not empty)."""
+    k = np.searchsorted(sorted_stamps, stamps)
+    last = len(sorted_stamps) - 1
+    below = np.abs(stamps - sorted_stamps[np.clip(k - 1, 0, last)])
+    above = np.abs(sorted_stamps[np.clip(k, 0, last)] - stamps)
+    return np.minimum(below, above)
+
+
 def _stamp_of(msg, log_ns: int, problems: Counter) -> int:
     """A detections message's stamp: its header's; where that is unset, its first detection's
     own header (Detection2D has one in ROS 1 and ROS 2, and some nodes stamp only those with
     the image's time); else its receive time, which is the image's plus the
     detector's latency, and is counted."""
-    ns = _ns(msg.header.stamp)
+    ns = msg_stamp(msg, 0)
     if ns > 0:
         return ns
     for d in msg.detections[:1]:
-        h = getattr(d, "header", None)
-        if h is not None and (ns := _ns(h.stamp)) > 0:
+        if (ns := msg_stamp(d, 0)) > 0:
             return ns
     problems["messages without a stamp (their receive time used)"] += 1
     return log_ns
-
-
-def _ns(st) -> int:
-    return int(st.sec) * 1_000_000_000 + int(getattr(st, "nanosec", getattr(st, "nsec", 0)))
 
 
 def _message_detections(msg, names_by_id: dict, names: list[str], problems: Counter) -> list:
