@@ -186,59 +186,9 @@ def _pooled(fn: Callable, *args):
         _child["running"] = False
 
 
-class _HeldSignals:
-    """SIGINT and SIGTERM recorded, not handled, from now until `release()`; `act()` calls
-    the handler of the one that came, where the caller knows that it holds no lock.
-
-    The command's handler (cli/app.py) raises KeyboardInterrupt wherever the signal lands.
-    Landing inside concurrent.futures or multiprocessing code, between a lock's acquire and
-    the `with` that releases it (wait()'s _AcquireFutures, Condition.__enter__ in a Future's
-    done()), it leaves that lock held for ever: the pool's manager thread then blocks on it,
-    and the shutdown that joins that thread never returns. A process forked meanwhile (a
-    pool worker before its initializer) treats a signal as _child_stop does."""
-
-    def __init__(self) -> None:
-        import threading
-
-        self.pid = os.getpid()
-        self.came: int | None = None
-        self.saved: dict[int, Callable] = {}
-        if threading.current_thread() is not threading.main_thread():
-            return  # Python runs handlers on the main thread only: none lands in this one
-        ok = False
-        try:
-            for sig in interrupts.stop_signals():
-                old = signal.getsignal(sig)
-                if callable(old):  # SIG_DFL, SIG_IGN: no Python code runs, none can land
-                    self.saved[sig] = old
-                    signal.signal(sig, self._record)
-            ok = True
-        finally:
-            if not ok:  # the other signal's handler raised before it was held
-                self.release()
-
-    def _record(self, signum: int, frame) -> None:
-        if os.getpid() != self.pid:
-            _child_stop(signum, frame)
-        elif self.came is None:
-            self.came = signum
-
-    def act(self) -> None:
-        """Handle the signal that came (the command's handler raises KeyboardInterrupt)."""
-        came, self.came = self.came, None
-        if came is not None:
-            self.saved[came](came, None)
-
-    def release(self) -> None:
-        """The handlers put back (a signal that came is still acted on by act())."""
-
-        for sig, old in self.saved.items():
-            signal.signal(sig, old)
-
-
 class PoolExecutor(Executor):
     """`--jobs N` local processes (concurrent.futures). From its start to the end of close()
-    this process holds SIGINT and SIGTERM (_HeldSignals): wait_any() acts on them between
+    this process holds the stop signals (interrupts.Held): wait_any() acts on them between
     its polls, close() once the pool is gone."""
 
     def __init__(self, jobs: int) -> None:
@@ -247,7 +197,14 @@ class PoolExecutor(Executor):
         self.workers = jobs
         self.deadline: float | None = None  # set by cancel(): when the workers must be gone
         self.attempts: dict[Task, int] = {}  # pieces run again after a pool process died
-        self.held = _HeldSignals()
+        # The command's handler (cli/app.py) raises KeyboardInterrupt wherever the signal lands.
+        # Landing inside concurrent.futures or multiprocessing code, between a lock's acquire
+        # and the `with` that releases it (wait()'s _AcquireFutures, Condition.__enter__ in a
+        # Future's done()), it leaves that lock held for ever: the pool's manager thread then
+        # blocks on it, and the shutdown that joins that thread never returns. So signals are
+        # held, and acted on where no lock is held. A process forked meanwhile (a pool worker
+        # before its initializer) treats a signal as _child_stop does.
+        self.held = interrupts.Held(in_child=_child_stop)
         ok = False
         try:
             self.pool = self._new_pool()

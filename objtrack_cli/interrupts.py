@@ -9,7 +9,7 @@ the record too, and a command that finishes after one is still an interrupted co
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 EXIT_INTERRUPTED = 130  # the code of an interrupted command (README: exit codes)
 requested = False
@@ -30,44 +30,81 @@ def check() -> None:
 POLL_S = 0.1  # how soon a swallowed stop ends a wait on another thread
 
 
+class Held:
+    """Stop signals (stop_signals) recorded, not handled, from now until `release()`; `act()`
+    calls the handler of the first that came, where the caller says it is safe. `note`: a
+    recorded signal also counts as asked for (`request()`), so that the command's checks see
+    it even if `act()` never comes. `in_child`: what a process forked meanwhile (it inherits
+    the recorder) does with a signal instead."""
+
+    def __init__(self, note: bool = False, in_child: Callable | None = None) -> None:
+        import os
+        import signal
+        import threading
+
+        self.pid = os.getpid()
+        self.came: int | None = None
+        self.saved: dict[int, Callable] = {}
+        self.note, self.in_child = note, in_child
+        if threading.current_thread() is not threading.main_thread():
+            return  # Python runs handlers on the main thread only: none lands in this one
+        ok = False
+        try:
+            for sig in stop_signals():
+                old = signal.getsignal(sig)
+                if callable(old):  # SIG_DFL, SIG_IGN: no Python code runs, none can land
+                    self.saved[sig] = old
+                    signal.signal(sig, self._record)
+            ok = True
+        finally:
+            if not ok:  # another signal's handler raised before it was held
+                self.release()
+
+    def _record(self, signum: int, frame) -> None:
+        import os
+
+        if self.in_child is not None and os.getpid() != self.pid:
+            self.in_child(signum, frame)
+            return
+        if self.note:
+            request()
+        if self.came is None:
+            self.came = signum
+
+    def act(self) -> None:
+        """Handle the signal that came (the command's handler raises KeyboardInterrupt)."""
+        came, self.came = self.came, None
+        if came is not None:
+            self.saved[came](came, None)
+
+    def release(self) -> None:
+        """The handlers put back (a signal that came is still acted on by act()); SIGINT
+        (Ctrl-C, the likeliest) last: one landing while the others are put back is recorded,
+        not raised halfway through."""
+        import signal
+
+        for sig, old in reversed(self.saved.items()):
+            signal.signal(sig, old)
+
+
 @contextlib.contextmanager
 def deferred() -> Iterator[None]:
     """Stop signals that come inside are acted on at its end, not where they land: for a few
     renames that must all happen or none (results moving into an output folder one by one,
     the old output set aside and the new one put in its place). Interrupted halfway, they
     left half an output, or the old one half deleted, under a message that said nothing
-    partial was left."""
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield  # handlers run in the main thread only: none lands here
-        return
-    came: list[int] = []
-    saved = {}
-
-    def record(signum: int, _frame) -> None:
-        came.append(signum)
-        request()  # seen by the command's checks even if its delivery below never comes
-
+    partial was left. The body's own error stands: a stop during it is recorded."""
+    held = Held(note=True)
     failed = False
     try:
-        for sig in stop_signals():
-            old = signal.getsignal(sig)
-            if callable(old):
-                saved[sig] = old
-                signal.signal(sig, record)
         yield
     except BaseException:
-        failed = True  # the body's own error stands (a stop after it is recorded above)
+        failed = True
         raise
     finally:
-        # SIGINT (Ctrl-C, the likeliest) put back last: one landing while the others are put
-        # back is recorded, not raised halfway through the loop
-        for sig, old in reversed(saved.items()):
-            signal.signal(sig, old)
-        if came and not failed:
-            saved[came[0]](came[0], None)
+        held.release()
+        if not failed:
+            held.act()
 
 
 def stop_signals() -> tuple:
