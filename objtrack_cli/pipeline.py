@@ -577,6 +577,7 @@ def _run_bag(
                 frame=s.world_frame,
                 up=mapped.up.vector,
                 gt=ground_truth_boxes(bag_path),
+                colours=mcap.palette.assigned,  # as the 3D panel colours them
             )
         timing["plot_s"] += time.perf_counter() - t0
         names = (bag_name, out_name)

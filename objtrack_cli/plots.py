@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from objtrack_cli.colours import class_colours
 from objtrack_cli.core.geometry import horizontal_axes
 from objtrack_cli.core.types import MapObject
 
@@ -23,15 +24,6 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
-
-
-def class_colours(names) -> dict[str, tuple]:
-    """One colour per class of this map, from a qualitative palette (tab20, then tab20b):
-    distinct for up to 40 classes, assigned in name order so that a map is always drawn alike."""
-    from matplotlib import colormaps
-
-    palette = list(colormaps["tab20"].colors) + list(colormaps["tab20b"].colors)
-    return {n: palette[i % len(palette)][:3] for i, n in enumerate(sorted(set(names)))}
 
 
 def top_down(up) -> tuple[np.ndarray, np.ndarray, str, str]:
@@ -86,10 +78,12 @@ def draw_map(
     gt: list[dict] | None = None,
     frame: str | None = None,
     up=(0.0, 0.0, 1.0),
+    colours: dict[str, tuple[float, float, float]] | None = None,
 ) -> None:
     """A true top-down view in the world `frame` (looking down the world's `up`): the camera
-    path, the objects' footprints coloured by class and labelled, the ground truth's boxes
-    dashed when given; * marks an object the detector gave several classes."""
+    path, the objects' footprints coloured by class (`colours`: the run's MCAP colours, the
+    3D panel's; others in name order) and labelled, the ground truth's boxes dashed when
+    given; * marks an object the detector gave several classes."""
     from matplotlib.patches import Polygon, Rectangle
 
     e1, e2, n1, n2 = top_down(up)
@@ -116,7 +110,7 @@ def draw_map(
                 label="ground truth" if i == 0 else None,
             )
         )
-    colours = class_colours(o.class_name for o in objects)
+    colours = class_colours((o.class_name for o in objects), colours)
     for o in objects:
         foot = _footprint(o, e1, e2)
         colour = colours[o.class_name]
@@ -140,11 +134,19 @@ def draw_map(
 
 
 def save_map_png(
-    path: Path, trajectory, objects: list[MapObject], title: str, gt=None, frame=None, up=None
+    path: Path,
+    trajectory,
+    objects: list[MapObject],
+    title: str,
+    gt=None,
+    frame=None,
+    up=None,
+    colours: dict[str, tuple[float, float, float]] | None = None,
 ) -> None:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(9, 7), dpi=100)
-    draw_map(ax, trajectory, objects, gt, frame, up if up is not None else (0.0, 0.0, 1.0))
+    up = up if up is not None else (0.0, 0.0, 1.0)
+    draw_map(ax, trajectory, objects, gt, frame, up, colours)
     ax.set_title(title + "\n(* = detector gave more than one class)", fontsize=9)
     fig.tight_layout()
     # tight_layout leaves a placeholder layout engine behind, for which savefig first renders

@@ -561,7 +561,7 @@ def test_mcap_opens_beside_the_source_bag(tmp_path):
         from test_run import _protobuf_class
 
         ours = set()
-        for schema, _, m in reader.iter_messages(topics=["/tf"]):
+        for schema, _, m in reader.iter_messages(topics=["/objtrack/tf"]):
             for t in _protobuf_class(schema).FromString(m.data).transforms:
                 ours.add((t.parent_frame_id, t.child_frame_id))
     assert ours == {("odom", "objtrack/camera_color_optical_frame")}

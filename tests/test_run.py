@@ -70,7 +70,7 @@ def test_mcap_has_foxglove_channels(tmp_path):
         ]
         times = [m.log_time for _, _, m in reader.iter_messages(topics=["/objtrack/objects"])]
         about = {m.name: m.metadata for m in reader.iter_metadata()}["objtrack"]
-        tf_times = [m.log_time for _, _, m in reader.iter_messages(topics=["/tf"])]
+        tf_times = [m.log_time for _, _, m in reader.iter_messages(topics=["/objtrack/tf"])]
         (path,) = [
             (m.log_time, _protobuf_class(sc).FromString(m.data))
             for sc, _, m in reader.iter_messages(topics=["/objtrack/camera_path"])
@@ -113,6 +113,54 @@ def test_mcap_has_foxglove_channels(tmp_path):
             + [(1.5, [round(v, 3) for v in box]) for box in stored.values()]
         )
         assert drawn[stamp] == want
+
+
+def _mcap_messages(path, topic):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [
+            (m.log_time, _protobuf_class(sc).FromString(m.data))
+            for sc, _, m in make_reader(f).iter_messages(topics=[topic])
+        ]
+
+
+def test_mcap_explains_itself_in_foxglove(tmp_path):
+    """What a Foxglove user clicks or filters on: every decision row fits the channel's JSON
+    schema (its fields are offered in message paths), a cube carries what objects.json says of
+    the object, stored boxes are labelled with their ids, an object not reported yet is called
+    tentative, and map.png draws each class in its cube's colour."""
+    import cv2
+    import jsonschema
+
+    from objtrack_cli.io.writers import DECISION_SCHEMA
+
+    out = tmp_path / "m"
+    assert run_cli("run", SAMPLE, "-o", out, "-q").exit_code == 0
+    rows = [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
+    for row in rows:
+        jsonschema.validate(row, DECISION_SCHEMA)
+    objects = {o["id"]: o for o in json.loads((out / "objects.json").read_text())["objects"]}
+    _, last = _mcap_messages(out / "objtrack.mcap", "/objtrack/objects")[-1]
+    assert {e.id for e in last.entities} == {f"object-{i}" for i in objects}
+    colours = {}
+    for e in last.entities:
+        about = {kv.key: kv.value for kv in e.metadata}
+        o = objects[int(about["id"])]
+        assert about["class"] == o["class"] and int(about["observations"]) == o["observations"]
+        assert float(about["s_obj"]) == pytest.approx(o["s_obj"], abs=1e-3)
+        c = e.cubes[0].color
+        colours[o["class"]] = tuple(round(v * 255) for v in (c.r, c.g, c.b))
+    texts = [
+        t.text
+        for _, a in _mcap_messages(out / "objtrack.mcap", "/objtrack/annotations")
+        for t in a.texts
+    ]
+    compared = {c["id"] for r in rows for c in r["candidates"] if c["box"]}
+    assert {f"#{i}" for i in compared} <= set(texts)
+    assert any(t.endswith("(tentative)") for t in texts)  # the first sight of an object
+    pixels = {tuple(p) for p in cv2.imread(str(out / "map.png"))[:, :, ::-1].reshape(-1, 3)}
+    assert len(set(colours.values())) == len(colours) and all(c in pixels for c in colours.values())
 
 
 def _protobuf_class(schema):

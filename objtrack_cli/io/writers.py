@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from objtrack_cli.colours import Palette
 from objtrack_cli.core.poses import matrix_to_quat
 from objtrack_cli.core.types import Camera, Decision, Detection, MapObject
 from objtrack_cli.io.recorded import detection_to_json
@@ -26,17 +27,65 @@ DECISION_COLOURS = {
     "skipped": (0.6, 0.6, 0.6, 1.0),
 }
 STORED_COLOUR = (1.0, 1.0, 0.0, 0.9)
+
+_NUMBER = {"type": "number"}
+_OPT_NUMBER = {"type": ["number", "null"]}
+_BOX = {"type": ["array", "null"], "items": _NUMBER, "minItems": 4, "maxItems": 4}
+# A decision row as decisions.jsonl and /objtrack/decisions carry it (decision_rows below,
+# core/types.py Decision.to_dict): Foxglove offers these fields in its message paths (Plot,
+# Raw Messages, filters); tests/test_run.py checks every row against it.
+DECISION_SCHEMA = {
+    "type": "object",
+    "title": "objtrack.Decision",
+    "required": ["frame", "stamp_ns", "detection_index", "detection", "action", "candidates"],
+    "additionalProperties": False,
+    "properties": {
+        "frame": {"type": "integer", "description": "frame index in the run"},
+        "stamp_ns": {"type": "integer", "description": "the colour image's header.stamp"},
+        "detection_index": {"type": "integer", "description": "-1 for a merge of two objects"},
+        "detection": {
+            "type": ["object", "null"],
+            "additionalProperties": False,
+            "properties": {
+                "box": _BOX,
+                "class_id": {"type": "integer"},
+                "class": {"type": "string"},
+                "score": _NUMBER,
+                "distance": _OPT_NUMBER,
+            },
+        },
+        "action": {"enum": ["inserted", "replaced", "kept", "skipped", "merged"]},
+        "object_id": {"type": "integer"},
+        "reason": {"type": "string"},
+        "old_class": {"type": "string"},
+        "new_class": {"type": "string"},
+        "s_new": _NUMBER,
+        "s_stored": _NUMBER,
+        "s_poc": _NUMBER,
+        "s_depth": _NUMBER,
+        "iou": _NUMBER,
+        "distance_3d": _NUMBER,
+        "candidates": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "additionalProperties": False,
+                "properties": {
+                    "id": {"type": "integer"},
+                    "class": {"type": "string"},
+                    "iou": _NUMBER,
+                    "distance": _NUMBER,
+                    "s_stored": _NUMBER,
+                    "match": {"type": "boolean"},
+                    "box": _BOX,
+                    "iou_3d": _NUMBER,
+                    "containment": _NUMBER,
+                },
+            },
+        },
+    },
+}
 PATH_COLOUR = (0.85, 0.85, 0.85, 1.0)  # the camera path in the 3D panel
-
-
-def class_colour(name: str) -> tuple[float, float, float]:
-    """A stable colour per class name (same in the MCAP and in map.png)."""
-    h = 0
-    for ch in name:
-        h = (h * 131 + ord(ch)) % 1_000_003
-    import colorsys
-
-    return colorsys.hsv_to_rgb((h % 360) / 360.0, 0.75, 0.95)
 
 
 def write_json(path: Path, data) -> None:
@@ -156,6 +205,10 @@ class _WriteErrors(logging.Handler):
             self.first = found.group(1) if found else text
 
 
+def _by_count(item: tuple[str, int]) -> tuple[int, str]:
+    return -item[1], item[0]
+
+
 def _same_source(a: tuple, b: tuple) -> bool:
     """The same sample arrays (by identity: the kept tuple holds them, so an id is not reused)
     and equal bounds and up."""
@@ -225,22 +278,21 @@ class McapSink:
                 raise self._failed(err) from err
         self.scene = SceneUpdateChannel("/objtrack/objects", context=self.ctx)
         self.annotations = ImageAnnotationsChannel("/objtrack/annotations", context=self.ctx)
-        self.tf = FrameTransformsChannel("/tf", context=self.ctx)
+        # Not /tf: opened beside the source bag, one topic would carry two schemas (the bag's
+        # tf2_msgs/TFMessage and this FrameTransforms); Foxglove reads transforms from any topic.
+        self.tf = FrameTransformsChannel("/objtrack/tf", context=self.ctx)
         self.calib = CameraCalibrationChannel("/objtrack/camera_info", context=self.ctx)
-        schema = {
-            "type": "object",
-            "title": "objtrack.Decision",
-            "properties": {"frame": {"type": "integer"}, "action": {"type": "string"}},
-        }
         self.decisions = foxglove.Channel(
-            "/objtrack/decisions", schema=schema, message_encoding="json", context=self.ctx
+            "/objtrack/decisions", schema=DECISION_SCHEMA, message_encoding="json", context=self.ctx
         )
         self.images = (
             CompressedImageChannel("/objtrack/image", context=self.ctx) if with_images else None
         )
-        self.path = SceneUpdateChannel("/objtrack/camera_path", context=self.ctx)
+        self.camera_path = SceneUpdateChannel("/objtrack/camera_path", context=self.ctx)
+        self.palette = Palette()  # class colours, handed to map.png at the end
         self._known: set[int] = set()
         self._cubes: dict[int, tuple] = {}  # object id -> (what its cube came from, the cube)
+        self._about: dict[int, tuple] = {}  # object id -> (what its metadata came from, it)
 
     def _ts(self, ns: int):
         return self.m.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
@@ -264,8 +316,24 @@ class McapSink:
         objects: list[MapObject],
         jpeg: bytes | None,
     ) -> None:
-        m, ts = self.m, self._ts(stamp_ns)
-        T = camera.T_world_cam
+        """One frame: the camera pose and calibration, the image (with --with-images), the
+        detections drawn by decision, the decision rows, and the reported objects."""
+        ts = self._ts(stamp_ns)
+        self._log_camera(ts, stamp_ns, camera)
+        if self.images is not None and jpeg is not None:
+            self.images.log(
+                self.m.CompressedImage(timestamp=ts, frame_id=self.cam, data=jpeg, format="jpeg"),
+                log_time=stamp_ns,
+            )
+        self._log_annotations(ts, stamp_ns, detections, rows, {o.id for o in objects})
+        for r in rows:
+            self.decisions.log(r, log_time=stamp_ns)
+        self._scene(ts, stamp_ns, objects)
+        if self._errors.first is not None:  # stop at the first frame the disk refused
+            raise self._failed()
+
+    def _log_camera(self, ts, stamp_ns: int, camera: Camera) -> None:
+        m, T, K = self.m, camera.T_world_cam, camera.K
         q = matrix_to_quat(T[:3, :3])
         self.tf.log(
             m.FrameTransforms(
@@ -283,71 +351,63 @@ class McapSink:
             ),
             log_time=stamp_ns,
         )
-        K = camera.K
+        fx, fy, cx, cy = (float(v) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
         self.calib.log(
             m.CameraCalibration(
                 timestamp=ts,
                 frame_id=self.cam,
                 width=camera.width,
                 height=camera.height,
+                # No distortion: detections, boxes and --with-images are all in the pinhole
+                # (undistorted) image the map works in, whatever lens the bag's camera has.
                 distortion_model="plumb_bob",
                 D=[0.0] * 5,
                 K=[float(v) for v in K.reshape(-1)],
                 R=[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0],
-                P=[
-                    float(K[0, 0]),
-                    0,
-                    float(K[0, 2]),
-                    0,
-                    0,
-                    float(K[1, 1]),
-                    float(K[1, 2]),
-                    0,
-                    0,
-                    0,
-                    1.0,
-                    0,
-                ],
+                P=[fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1.0, 0],
             ),
             log_time=stamp_ns,
         )
-        if self.images is not None and jpeg is not None:
-            self.images.log(
-                m.CompressedImage(timestamp=ts, frame_id=self.cam, data=jpeg, format="jpeg"),
-                log_time=stamp_ns,
-            )
+
+    def _log_annotations(
+        self, ts, stamp_ns: int, detections: list[Detection], rows: list[dict], reported: set[int]
+    ) -> None:
+        """Each detection's box coloured by its decision and labelled with it, and, thinner in
+        yellow with their ids, the stored boxes the detections were compared with, as they
+        were re-projected then. An object not (yet) in the map is labelled tentative: the 3D
+        panel shows reported objects only."""
+        m = self.m
         points, texts = [], []
-        # The stored boxes each detection was compared with, as they were re-projected then.
         compared = {c["id"]: c["box"] for r in rows for c in r["candidates"] if c["box"]}
         for oid in sorted(compared):
-            points.append(self._box(compared[oid], STORED_COLOUR, ts, 1.5))
+            box = compared[oid]
+            points.append(self._box(box, STORED_COLOUR, ts, 1.5))
+            texts.append(self._text(ts, box[0], box[3] + 14, f"#{oid}", STORED_COLOUR, 11.0))
         for r in rows:
             if r["detection_index"] < 0:
                 continue
             det = detections[r["detection_index"]]
             rgba = DECISION_COLOURS.get(r["action"], (1, 1, 1, 1))
             points.append(self._box(det.box, rgba, ts, 3.0))
-            label = f"{det.class_name} {det.score:.2f} {r['action']}" + (
-                f" #{r['object_id']}" if r.get("object_id") else ""
-            )
-            texts.append(
-                m.TextAnnotation(
-                    timestamp=ts,
-                    position=m.Point2(x=float(det.box[0]), y=float(max(det.box[1] - 4, 10))),
-                    text=label,
-                    font_size=14.0,
-                    text_color=self._colour(rgba),
-                    background_color=self._colour((0, 0, 0, 0.6)),
-                )
-            )
+            label = f"{det.class_name} {det.score:.2f} {r['action']}"
+            oid = r.get("object_id")
+            if oid is not None:
+                label += f" #{oid}" + ("" if oid in reported else " (tentative)")
+            texts.append(self._text(ts, det.box[0], max(det.box[1] - 4, 10), label, rgba, 14.0))
         self.annotations.log(
             m.ImageAnnotations(timestamp=ts, points=points, texts=texts), log_time=stamp_ns
         )
-        for r in rows:
-            self.decisions.log(r, log_time=stamp_ns)
-        self._scene(ts, stamp_ns, objects)
-        if self._errors.first is not None:  # stop at the first frame the disk refused
-            raise self._failed()
+
+    def _text(self, ts, x: float, y: float, text: str, rgba, size: float):
+        m = self.m
+        return m.TextAnnotation(
+            timestamp=ts,
+            position=m.Point2(x=float(x), y=float(y)),
+            text=text,
+            font_size=size,
+            text_color=self._colour(rgba),
+            background_color=self._colour((0, 0, 0, 0.6)),
+        )
 
     def _box(self, box, rgba, ts, thickness):
         m = self.m
@@ -366,18 +426,23 @@ class McapSink:
         )
 
     def _scene(self, ts, stamp_ns: int, objects: list[MapObject]) -> None:
+        """Every reported object, each frame: Foxglove shows a topic's latest message after a
+        seek, so each one holds the whole map (a cube and a label per object, and what the
+        object is in its metadata, shown when one clicks the cube); deletions for objects no
+        longer reported."""
         m = self.m
         entities = []
         ids = set()
         for o in objects:
             ids.add(o.id)
-            r, g, b = class_colour(o.class_name)
+            r, g, b = self.palette.colour(o.class_name)
             pose, (sx, sy, sz), top = self._cube(o)
             entities.append(
                 m.SceneEntity(
                     timestamp=ts,
                     frame_id=self.world,
                     id=f"object-{o.id}",
+                    metadata=self._metadata(o),
                     cubes=[
                         m.CubePrimitive(
                             pose=pose,
@@ -392,7 +457,7 @@ class McapSink:
                             font_size=14.0,
                             scale_invariant=True,
                             color=m.Color(r=1, g=1, b=1, a=1),
-                            text=f"#{o.id} {o.class_name} ({o.s_obj:.2f})",
+                            text=f"#{o.id} {o.class_name} (S_obj {o.s_obj:.2f})",
                         )
                     ],
                 )
@@ -407,7 +472,33 @@ class McapSink:
         self._known = ids
         for i in gone:
             self._cubes.pop(i, None)
+            self._about.pop(i, None)
         self.scene.log(m.SceneUpdate(deletions=deletions, entities=entities), log_time=stamp_ns)
+
+    def _metadata(self, o: MapObject) -> list:
+        """What objects.json says of an object, as the key/value pairs of its entity; kept
+        until an observation changes it (the view count alone is left out: it changes in every
+        frame the object is in view)."""
+        source = (o.n_obs, o.class_name, o.s_obj, o.flips)
+        kept = self._about.get(o.id)
+        if kept is not None and kept[0] == source:
+            return kept[1]
+        history = ", ".join(f"{c} {n}" for c, n in sorted(o.class_counts.items(), key=_by_count))
+        pairs = {
+            "id": str(o.id),
+            "class": o.class_name,
+            "s_obj": f"{o.s_obj:.3f}",
+            "s_poc": f"{o.s_poc:.3f}",
+            "s_depth": f"{o.s_depth:.3f}",
+            "observations": str(o.n_obs),
+            "class_history": history,
+            "label_changes": str(o.flips),
+            "first_seen_ns": str(o.first_seen_ns),
+            "last_seen_ns": str(o.last_seen_ns),
+        }
+        got = [self.m.KeyValuePair(key=k, value=v) for k, v in pairs.items()]
+        self._about[o.id] = (source, got)
+        return got
 
     def _cube(self, o: MapObject):
         """(pose, size, label pose) of an object's cube: its upright box (turned by its yaw
@@ -467,7 +558,7 @@ class McapSink:
             color=self._colour(PATH_COLOUR),
         )
         entity = m.SceneEntity(timestamp=ts, frame_id=self.world, id="camera-path", lines=[line])
-        self.path.log(m.SceneUpdate(entities=[entity]), log_time=first_ns)
+        self.camera_path.log(m.SceneUpdate(entities=[entity]), log_time=first_ns)
 
     def _failed(self, err: BaseException | None = None):
         from objtrack_cli.errors import OutputError
