@@ -450,3 +450,42 @@ def test_topic_names_give_the_camera_namespace_and_whether_rectified(topic, name
     from objtrack_cli.io.streams import is_rectified, topic_namespace
 
     assert (topic_namespace(topic), is_rectified(topic)) == (namespace, rectified)
+
+
+def test_ros1_tf_of_the_tf_package_is_read_as_tf2(tmp_path):
+    """Recordings from before tf2 (the TUM RGB-D benchmark's own .bag files) carry /tf as
+    tf/tfMessage, tf2_msgs/TFMessage's twin: it is the bag's only pose source, and was
+    ignored ("no pose source")."""
+    from rosbags.typesys import get_types_from_msg
+
+    bag = tmp_path / "old_tf.bag"
+    with BagWriter(bag, "ros1") as w:
+        w.store.register(
+            get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf/msg/tfMessage")
+        )
+        w.add("/camera/rgb/image_color", "sensor_msgs/msg/Image")
+        w.add("/camera/depth/image", "sensor_msgs/msg/Image")
+        w.add("/camera/rgb/camera_info", "sensor_msgs/msg/CameraInfo")
+        w.add("/tf", "tf/msg/tfMessage")
+        for i in range(6):
+            s = T0 + i * DT
+            tf = w.T["tf/msg/tfMessage"](
+                transforms=[w.transform(s, "world", "cam", (0.1 * i, 0, 0), (0, 0, 0, 1))]
+            )
+            w.write("/tf", s, tf)
+            w.write(
+                "/camera/rgb/image_color",
+                s,
+                w.image(s, "cam", np.zeros((H, W, 3), np.uint8), "rgb8"),
+            )
+            w.write(
+                "/camera/depth/image",
+                s,
+                w.image(s, "cam", np.full((H, W), 2000, np.uint16), "16UC1"),
+            )
+            w.write("/camera/rgb/camera_info", s, camera_info(w, s, "cam"))
+    with Bag(bag) as b:
+        src = FrameSource(b)
+        assert src.streams.world_frame == "world" and len(src) == 6
+        poses = [f.T_world_cam[0, 3] for f in src]
+    assert poses == pytest.approx([0.1 * i for i in range(6)])

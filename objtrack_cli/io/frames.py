@@ -31,7 +31,7 @@ from objtrack_cli.io.images import compressed_size, decode_color, decode_depth, 
 from objtrack_cli.io.streams import (
     INFO_TYPE,
     POSE_TYPES,
-    TF_TYPE,
+    TF_TYPES,
     WORLD_FRAME_PREFERENCE,
     StreamChooser,
     StreamMap,
@@ -199,7 +199,7 @@ class FrameSource:
         for all of them (chunks interleave topics), so streams are chosen afterwards; pose
         messages are kept as bytes and only the chosen topic's are decoded."""
         bag = self.bag
-        tf_topics = set(bag.topics_of(TF_TYPE))
+        tf_topics = set(bag.topics_of(*TF_TYPES))
         pose_topics = set(bag.topics_of(*POSE_TYPES))
         images = {t for t, k in self.kinds.items() if k in ("color", "depth", "mono")}
         self.tf = TfTree()

@@ -23,7 +23,9 @@ POSE_TYPES = (
     "geometry_msgs/msg/PoseWithCovarianceStamped",
     "geometry_msgs/msg/TransformStamped",
 )
-TF_TYPE = "tf2_msgs/msg/TFMessage"
+# tf2's message, and tf's older twin (the same fields; ROS1 recordings before tf2, the TUM
+# RGB-D benchmark's own .bag files)
+TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 WORLD_FRAME_PREFERENCE = ("map", "odom", "world")
 CLASSIFY_TRIES = 20  # messages of an image topic tried before it is called unsupported
 
@@ -222,7 +224,7 @@ def _parents_text(tree: TfTree) -> str:
 
 def read_tf(bag: Bag) -> TfTree:
     tree = TfTree()
-    for raw in bag.messages(bag.topics_of(TF_TYPE)):
+    for raw in bag.messages(bag.topics_of(*TF_TYPES)):
         add_tf(tree, bag, raw)
     tree.break_cycles()
     return tree
