@@ -137,6 +137,7 @@ def load_toml(path: str | Path) -> dict[str, dict]:
 # MapParams.validate's). Tolerances are milliseconds that must fit int64 nanoseconds.
 _LIMITS: dict[str, dict] = {
     "sync_tolerance_ms": {"above": 0.0, "at_most": INT64_MAX / 1e6},
+    "depth_offset_ms": {"at_least": -3.6e6, "at_most": 3.6e6},  # within an hour
     "max_pose_gap_ms": {"above": 0.0, "at_most": INT64_MAX / 1e6},
     "pose_slack_ms": {"at_least": 0.0, "at_most": INT64_MAX / 1e6},
     "match_tolerance_ms": {"at_least": 0.0, "at_most": INT64_MAX / 1e6},

@@ -599,6 +599,7 @@ class _Mapped:
     actions: Counter
     detections: int
     frames: int
+    skipped: Counter = field(default_factory=Counter)  # reason -> detections
 
 
 def _map_frames(
@@ -617,6 +618,7 @@ def _map_frames(
     up, stream = settle_up(settings.params, frames)
     omap = ObjectMap(settings.params, dets.class_names, up=up.vector)
     actions: Counter = Counter()
+    skipped: Counter = Counter()  # why detections could not be used
     path = array("d")  # camera positions, x y z per frame (24 bytes a frame on long bags)
     first_ns = n_det = done = 0
     for frame, detections in stream:
@@ -650,6 +652,7 @@ def _map_frames(
         timing["map_s"] += t1 - t0
         timing["write_s"] += t2 - t1
         actions.update(d.action for d in decisions)
+        skipped.update(d.reason for d in decisions if d.action == "skipped")
         n_det += len(detections)
         path.extend(camera.T_world_cam[:3, 3].tolist())
         if not done:
@@ -660,7 +663,7 @@ def _map_frames(
     trajectory = np.frombuffer(path, dtype=np.float64).reshape(-1, 3).tolist()
     if trajectory:
         mcap.write_camera_path(first_ns, trajectory)
-    return _Mapped(omap, up, trajectory, actions, n_det, done)
+    return _Mapped(omap, up, trajectory, actions, n_det, done, skipped)
 
 
 def _run_record(
@@ -697,7 +700,9 @@ def _run_record(
         "detection_problems": dict(sorted(dets.problems.items())),
         # What the reader met (damaged chunks, a bare .db3 of a split bag) and what the
         # streams could not honour (a distortion model): said on the summary line too.
-        "warnings": reader_warnings(bag, source) + no_frames(done, source.drops),
+        "warnings": reader_warnings(bag, source)
+        + no_frames(done, source.drops)
+        + mostly_skipped(mapped.skipped, mapped.detections),
     }
     run = {
         "summary": summary,
@@ -756,6 +761,19 @@ def no_frames(done: int, drops: Counter) -> list[str]:
         return []
     why = ", ".join(f"{n} x {reason}" for reason, n in drops.most_common(2))
     return [f"no frame could be used ({why}; all reasons in run.json)"]
+
+
+def mostly_skipped(skipped: Counter, detections: int) -> list[str]:
+    """A run that could use almost none of its detections looks like an empty room; say why
+    (most often no depth in the boxes: a dead depth stream, or depth in another unit)."""
+    n = sum(skipped.values())
+    if detections < 10 or n < 0.5 * detections:
+        return []
+    why, most = skipped.most_common(1)[0]
+    hint = ""
+    if why.startswith("no valid depth"):
+        hint = " (no depth in the boxes: is the depth stream dead, or in another unit?)"
+    return [f"{n} of {detections} detections could not be used: {most} x {why}{hint}"]
 
 
 def summary_line(summary: dict, prefix: str = "", width: int = 80) -> str:

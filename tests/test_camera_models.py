@@ -50,6 +50,8 @@ def rgbd_bag(
     extra=None,
     dt=DT,
     no_depth=(),
+    depth_lag=0,
+    depth_pixels=(np.uint16, 2000, "16UC1"),  # dtype, value, encoding
 ) -> Path:
     """A tiny ROS 2 MCAP bag: colour, 16UC1 depth at 2 m, the colour CameraInfo beside the
     colour topic (and a depth one beside the depth topic when `depth_info` is given), /odom,
@@ -76,9 +78,11 @@ def rgbd_bag(
             cw, ch = (rgb_info or {}).get("image_size", (W, H))
             w.write(rgb, s, w.image(s, rgb_frame, np.full((ch, cw, 3), 90, np.uint8), "bgr8"))
             dsize = (depth_info or {}).get("image_size", (cw, ch))
-            img = np.full(dsize[::-1], 2000, np.uint16)
+            dtype, value, encoding = depth_pixels
+            img = np.full(dsize[::-1], value, dtype)
             if k not in no_depth:
-                w.write(depth, s, w.image(s, depth_frame, img, "16UC1"))
+                d = s + depth_lag  # a driver stamping depth late
+                w.write(depth, d, w.image(d, depth_frame, img, encoding))
             kw = {k: v for k, v in (rgb_info or {}).items() if k != "image_size"}
             w.write(ns(rgb) + "/camera_info", s, camera_info(w, s, rgb_frame, **kw))
             if depth_info is not None:
@@ -489,3 +493,154 @@ def test_ros1_tf_of_the_tf_package_is_read_as_tf2(tmp_path):
         assert src.streams.world_frame == "world" and len(src) == 6
         poses = [f.T_world_cam[0, 3] for f in src]
     assert poses == pytest.approx([0.1 * i for i in range(6)])
+
+
+def test_a_steady_depth_stamp_latency_is_reported_and_can_be_paired_on(tmp_path):
+    """Colour and depth taken together, depth stamped 20 ms late at 30 Hz: the nearest depth
+    stamp is the previous image's (13 ms before), the same on every frame, so nothing is
+    dropped and nothing looked wrong. The gap and the flag that pairs on it are said, and
+    --depth-offset-ms 20 pairs each colour image with its own depth."""
+    bag = rgbd_bag(tmp_path / "lag", n=14, depth_lag=20_000_000)
+    fs = source(bag)
+    gap = fs.report()["depth_gap_ms"]
+    assert gap["median"] == pytest.approx(-13.333, abs=1e-3) and gap["steady"]
+    assert any("--depth-offset-ms 20.0" in n for n in fs.streams.notes), fs.streams.notes
+    fixed = source(bag, depth_offset_ms=20.0)
+    assert list(fixed.plan.depth_stamps - fixed.plan.stamps) == [20_000_000] * 14
+    assert fixed.report()["depth_gap_ms"]["median"] == 20.0
+    assert not any("steady" in n for n in fixed.streams.notes)
+    # no lag: no note, and the pairs are the images taken together
+    plain = source(rgbd_bag(tmp_path / "plain", n=14))
+    assert not plain.report()["depth_gap_ms"]["steady"] and plain.streams.notes == []
+
+
+@pytest.mark.parametrize(
+    ("pixels", "says"),
+    [
+        ((np.float32, 2000.0, "32FC1"), "median of 2000 m: are they millimetres"),
+        ((np.uint16, 2, "16UC1"), "median of 2.0 mm: are they metres"),
+    ],
+)
+def test_depth_in_another_unit_is_said(tmp_path, pixels, says):
+    """Millimetres in a 32FC1 image (cv_bridge's toCvCopy to 32FC1 does not scale) read as
+    depth beyond any range, metres in a 16UC1 one as the camera's own glass: every detection
+    is skipped, and the map is empty with no word about why."""
+    fs = source(rgbd_bag(tmp_path / "unit", depth_pixels=pixels))
+    assert any(n.startswith("warning:") and says in n for n in fs.streams.notes), fs.streams.notes
+    assert not any("median" in n for n in source(rgbd_bag(tmp_path / "ok")).streams.notes)
+
+
+def test_depth_naming_no_frame_beside_another_cameras_info_is_warned(tmp_path):
+    """Depth images with an empty frame_id are taken as registered; a depth CameraInfo beside
+    them with another K says they come from another camera."""
+    other = np.array([[40.0, 0, 32], [0, 40.0, 24], [0, 0, 1]])
+    bag = rgbd_bag(tmp_path / "nf", depth_frame="", depth_info={"K": other})
+    notes = source(bag).streams.notes
+    assert any("name no frame" in n and "fx 40.0 against 50.0" in n for n in notes), notes
+    same = rgbd_bag(tmp_path / "same", depth_frame="", depth_info={})
+    assert not any("name no frame" in n for n in source(same).streams.notes)
+
+
+def test_a_run_that_can_use_none_of_its_detections_says_why(tmp_path):
+    """A dead depth stream (every pixel 0: emitter off, sensor unplugged) skips every
+    detection: the summary says so instead of reporting an empty room."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from objtrack_cli.cli import app
+
+    bag = rgbd_bag(tmp_path / "dead", n=12, depth_pixels=(np.uint16, 0, "16UC1"))
+    dets = tmp_path / "d.jsonl"
+    box = {"box": [10, 10, 40, 30], "class_id": 56, "class": "chair", "score": 0.9}
+    dets.write_text(
+        "".join(
+            json.dumps({"stamp_ns": T0 + k * DT, "detections": [box]}) + "\n" for k in range(12)
+        )
+    )
+    res = CliRunner().invoke(
+        app, ["run", str(bag), "--detections", str(dets), "-o", str(tmp_path / "o"), "--no-plot"]
+    )
+    assert res.exit_code == 0, res.output
+    assert "12 of 12 detections could not be used: 12 x no valid depth in box" in " ".join(
+        res.output.split()
+    )
+    run = json.loads((tmp_path / "o" / "run.json").read_text())
+    assert any("could not be used" in w for w in run["summary"]["warnings"])
+
+
+def test_detections_stamped_by_the_detectors_clock_are_said(tmp_path):
+    """A detector node that stamps its messages with now() (each 10 ms after its image) is
+    paired by nearest stamp, silently, with whatever frame is nearest: the steady lag is said."""
+    import json
+
+    from objtrack_cli.config import build_settings
+    from objtrack_cli.pipeline import opened
+
+    path = rgbd_bag(tmp_path / "lag", n=12)
+    box = {"box": [10, 10, 30, 30], "class_id": 56, "class": "chair", "score": 0.9}
+
+    def problems(lag_ns: int) -> dict:
+        dets = tmp_path / f"d{lag_ns}.jsonl"
+        lines = [{"stamp_ns": T0 + k * DT + lag_ns, "detections": [box]} for k in range(12)]
+        dets.write_text("".join(json.dumps(line) + "\n" for line in lines))
+        with opened(path, build_settings(detections=str(dets))) as (_, _, got):
+            return dict(got.recorded.problems)
+
+    late = problems(10_000_000)
+    assert [n for why, n in late.items() if "steady +10.0 ms from their images" in why] == [12]
+    assert problems(0) == {}
+
+
+def test_a_bag_of_two_runs_whose_clock_went_back_is_warned(tmp_path):
+    """Frames recorded after the run but stamped 2 s before its start (a simulator restarted
+    under the recorder, a clock reset): the stamps go back, and frames of the two runs would
+    take each other's poses. Said once, for the colour topic."""
+
+    def twice(w: BagWriter) -> None:
+        for k in range(12):
+            s = T0 - 2 * 10**9 + k * DT
+            later = T0 + 10 * 10**9 + k * DT  # logged after the first run, stamped as it
+            w.write(
+                "/camera/color/image_raw",
+                later,
+                w.image(s, "cam", np.full((H, W, 3), 90, np.uint8), "bgr8"),
+            )
+
+    notes = source(rgbd_bag(tmp_path / "two", n=12, extra=twice)).streams.notes
+    back = [n for n in notes if "header stamps go back" in n]
+    assert len(back) == 1 and "/camera/color/image_raw" in back[0] and "two runs" in back[0]
+    assert not any("go back" in n for n in source(rgbd_bag(tmp_path / "one")).streams.notes)
+
+
+def test_sim_time_from_zero_keeps_its_first_instant(tmp_path):
+    """A simulator's clock starts at 0 (header stamps 0, 33 ms, ...; the recorder logs wall
+    time): the frame, pose and detections stamped 0 are the first instant, not unset headers
+    given their wall-clock receive time (the first frame came last, and objects.json mixed the
+    two clocks)."""
+    from objtrack_cli.config import build_settings
+    from objtrack_cli.pipeline import opened
+
+    wall = 1_700_000_000 * 10**9
+    bag = tmp_path / "sim"
+    with BagWriter(bag, "ros2-mcap") as w:
+        for topic, kind in (
+            ("/camera/color/image_raw", "sensor_msgs/msg/Image"),
+            ("/camera/depth/image_raw", "sensor_msgs/msg/Image"),
+            ("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo"),
+            ("/odom", "nav_msgs/msg/Odometry"),
+            ("/detections", "vision_msgs/msg/Detection2DArray"),
+        ):
+            w.add(topic, kind)
+        for k in range(12):
+            s, log = k * DT, wall + k * DT
+            w.write("/odom", log, w.odometry(s, "odom", "cam", (0.01 * k, 0, 0), (0, 0, 0, 1)))
+            colour = np.full((H, W, 3), 90, np.uint8)
+            w.write("/camera/color/image_raw", log, w.image(s, "cam", colour, "bgr8"))
+            depth = np.full((H, W), 2000, np.uint16)
+            w.write("/camera/depth/image_raw", log, w.image(s, "cam", depth, "16UC1"))
+            w.write("/camera/color/camera_info", log, camera_info(w, s, "cam"))
+            w.write("/detections", log, w.detections(s, "cam", [(10, 10, 30, 30, "chair", 0.9)]))
+    with opened(bag, build_settings(detections_topic="/detections")) as (_, src, dets):
+        assert list(src.plan.stamps) == [k * DT for k in range(12)]
+        assert all(dets.fn(f, None) for f in src) and not dets.recorded.problems

@@ -175,6 +175,12 @@ def _print_usability(con, out: dict) -> None:
             f"[bold]Synchronisation[/] {ot['messages']['rgb']} colour, "
             f"{ot['messages']['depth']} depth -> {ot['frames']} frames"
         )
+        gap = ot.get("depth_gap_ms") or {}
+        if gap:
+            con.print(
+                f"  depth minus colour stamp: median {gap['median']:+.1f} ms "
+                f"(from {gap['min']:+.1f} to {gap['max']:+.1f})"
+            )
         for why, n in ot["dropped"].items():
             con.print(f"  dropped {n}: {esc(why)}")
         con.print(f"  detections recorded: {esc(', '.join(ot['detection_topics']) or 'none')}")

@@ -165,6 +165,15 @@ class StreamFlags(OptionGroup):
             help="Max colour/depth stamp difference (default: 30).",
         ),
     ] = None
+    depth_offset_ms: Annotated[
+        float | None,
+        _streams(
+            "--depth-offset-ms",
+            metavar="MS",
+            help="Depth is stamped this much later than colour taken at the same time (a "
+            "driver's latency; `info` shows the gap): paired on that (default: 0).",
+        ),
+    ] = None
     max_pose_gap_ms: Annotated[
         float | None,
         _streams(

@@ -47,6 +47,7 @@ from objtrack_cli.io.streams import (
     read_tf,
     topic_namespace,
     usable_k,
+    zero_is_sim_time,
 )
 
 # A depth camera may have another resolution than colour (and colour another than its
@@ -132,6 +133,7 @@ class Plan:
 
 NO_HEADER = -1  # pass 1's stamp of a message too short to hold a header
 NEGATIVE_STAMP = -2  # and of one stamped before 1970 (a negative sec)
+ZERO_STAMP = -3  # stamped 0, until the topic's other stamps say whether that is sim time
 
 
 def _int64(values) -> np.ndarray:
@@ -212,27 +214,35 @@ class FrameSource:
         # pass, and only the chosen topic is decoded: decoding every Odometry here cost 5 %
         # of pass 1 on a rendered bag); one buffer, not an object per message.
         self._pose: dict[str, _PoseBytes] = {t: _PoseBytes() for t in pose_topics}
+        zeros: dict[str, list[tuple[int, int]]] = {}  # topic -> (message, receive time)
         for raw in bag.messages(tf_topics | pose_topics | images):
             topic = raw.topic
             if topic in images:
                 stamp = bag.header_stamp(topic, raw.data)
+                if stamp == 0:
+                    zeros.setdefault(topic, []).append((len(self._stamps[topic]), raw.log_ns))
                 self._stamps[topic].append(
                     NO_HEADER
                     if stamp is None
                     else NEGATIVE_STAMP
                     if stamp < 0
-                    else (stamp or raw.log_ns)
+                    else (stamp or ZERO_STAMP)
                 )
             elif topic in tf_topics:
                 add_tf(self.tf, bag, raw, self._tf_notes)
             else:
                 self._pose[topic].add(raw)
         self._tf_notes.extend(self.tf.break_cycles())
+        for topic, where in zeros.items():  # an unset header: the receive time stands in
+            stamps = self._stamps[topic]
+            sim = zero_is_sim_time(np.frombuffer(stamps, dtype=np.int64))
+            for k, log_ns in where:
+                stamps[k] = 0 if sim else log_ns
 
     def _pose_samples(self, topic: str) -> tuple[list[int], list[tuple], list[tuple]]:
         """Stamps, translations and quaternions of one pose topic, in bag order."""
         bag, msgtype = self.bag, self.bag.topics[topic].msgtype
-        stamps, ts, qs = [], [], []
+        stamps, ts, qs, received = [], [], [], []
         for log_ns, data in self._pose[topic]:
             try:
                 msg = bag.decode(topic, data)
@@ -240,9 +250,12 @@ class FrameSource:
                 self.drops["undecodable pose message"] += 1
                 continue
             _, _, t, q = pose_of(msgtype, msg)
-            stamps.append(msg_stamp(msg, log_ns))
+            stamps.append(msg_stamp(msg, 0))
+            received.append(log_ns)
             ts.append(t)
             qs.append(q)
+        if 0 in stamps and not zero_is_sim_time(stamps):  # unset: the receive time
+            stamps = [s or r for s, r in zip(stamps, received, strict=True)]
         return stamps, ts, qs
 
     # ------------------------------------------------------------ pass 1
@@ -276,6 +289,11 @@ class FrameSource:
             raise StreamError(
                 f"{bag.path}: no {what} messages to pair" + (f" ({why})" if why else "")
             )
+        for topic, stamps, ok in ((s.rgb, rgb, rgb_ok), (s.depth, dep, dep_ok)):
+            note = _stamps_going_back(topic, stamps[ok])
+            if note:  # one is enough: colour and depth go back together
+                s.notes.append(note)
+                break
         self._intrinsics()
         self._probe_size(self._first[s.rgb])
         self._depth_setup(first_depth)
@@ -283,13 +301,17 @@ class FrameSource:
         # Every usable colour stamp, before depth and pose drops: what recorded detections
         # are paired with, so that a dropped frame's detections go to no neighbour.
         self.colour_stamps = np.unique(rgb[rgb_ok])
-        pairing = pair_nearest(rgb[rgb_ok], dep[dep_ok], tol)
+        offset = round(o.depth_offset_ms * 1e6)
+        pairing = pair_nearest(rgb[rgb_ok], dep[dep_ok] - offset, tol)
         if pairing.repeated:
             self.drops["repeated colour stamp"] += pairing.repeated
         if pairing.unmatched:
             self.drops[f"no depth within {o.sync_tolerance_ms:g} ms"] += pairing.unmatched
         ok_rgb = rgb_ok[pairing.rgb_index]
         ok_depth = dep_ok[pairing.depth_index]
+        self.depth_gap = depth_gap(rgb[ok_rgb], dep[ok_depth], self.colour_stamps)
+        if self.depth_gap.get("steady") and not offset:
+            s.notes.append(steady_gap_note(self.depth_gap))
         stamps = rgb[ok_rgb]
         T, code = self._poses(stamps)
         self._pose.clear()
@@ -543,14 +565,13 @@ class FrameSource:
         self.register = None
         self._reg: tuple | None = None
         msg = bag.decode(first_depth.topic, first_depth.data)
+        self._depth_unit_check(msg)
         depth_frame = msg.header.frame_id.lstrip("/")
+        if not depth_frame:
+            self._unnamed_depth_check(msg)
         if depth_frame and depth_frame != s.camera_frame:
             path = self.tf.path(s.camera_frame, depth_frame)
-            dinfo = [
-                t
-                for t in bag.topics_of(INFO_TYPE)
-                if topic_namespace(t.rsplit("/", 1)[0] + "/image") == topic_namespace(s.depth)
-            ]
+            dinfo = self._depth_info_topics()
             said = registered_by_name(s.depth)
             if said:
                 s.notes.append(
@@ -595,6 +616,60 @@ class FrameSource:
                     f"{s.camera_frame!r} and {why}: depth is assumed registered to colour, "
                     "objects may be placed off"
                 )
+
+    def _depth_info_topics(self) -> list[str]:
+        """CameraInfo topics beside the depth topic."""
+        mine = topic_namespace(self.streams.depth)
+        return [
+            t
+            for t in self.bag.topics_of(INFO_TYPE)
+            if topic_namespace(t.rsplit("/", 1)[0] + "/image") == mine
+        ]
+
+    def _depth_unit_check(self, msg) -> None:
+        """Depth in another unit than its encoding says reads as no depth at all (1500 m) or
+        as everything at the camera (0.002 m): an empty map and nothing else to show for it.
+        cv_bridge's toCvCopy(msg, "32FC1") of 16UC1 millimetres (no scaling) is the classic."""
+        s, topic = self.streams, self.streams.depth
+        try:
+            z = decode_depth(self.bag.topics[topic].msgtype, msg, self._pixel_limit(self.size))
+        except (DecodeError, ValueError):
+            return  # pass 2 counts it where it is read
+        valid = z[np.isfinite(z) & (z > 0)]
+        if valid.size < 100:
+            return
+        median = float(np.median(valid))
+        if median > 50.0:
+            s.notes.append(
+                f"warning: {topic}: depth readings have a median of {median:.0f} m: are they "
+                "millimetres? depth beyond max_depth is not used"
+            )
+        elif median < 0.05:
+            s.notes.append(
+                f"warning: {topic}: depth readings have a median of {median * 1000:.1f} mm: are "
+                "they metres in an integer image? depth below min_depth is not used"
+            )
+
+    def _unnamed_depth_check(self, msg) -> None:
+        """Depth images that name no frame are taken as the colour camera's; a CameraInfo beside
+        them that describes another camera says they are not (usb or OpenCV bridges, hand-written
+        republishers leave frame_id empty)."""
+        s = self.streams
+        infos = self._depth_info_topics()
+        if not infos or registered_by_name(s.depth):
+            return
+        got = self._depth_k(infos[0], msg)
+        if not isinstance(got, tuple):
+            return
+        Kd, _, size = got
+        if size == self.size and np.allclose(Kd, self.K, rtol=1e-3):
+            return
+        s.notes.append(
+            f"warning: depth images on {s.depth} name no frame, but {infos[0]} describes another "
+            f"camera than colour (fx {Kd[0, 0]:.1f} against {self.K[0, 0]:.1f}): depth is "
+            "assumed registered to colour and objects may be placed off; record the depth "
+            "frame_id (and its tf) to have it registered"
+        )
 
     def _depth_k(self, topic: str, first_depth) -> tuple | str | None:
         """(K, D, (width, height)) of the depth camera from the first usable message of its
@@ -809,7 +884,63 @@ class FrameSource:
                 "cy": self.K[1, 2],
             },
             "image_size": list(self.size) if self.size else None,
+            "depth_gap_ms": self.depth_gap,
         }
+
+
+def _stamps_going_back(topic: str, stamps: np.ndarray) -> str | None:
+    """A topic whose header stamps go back by more than a recorder's reordering (0.5 s) in bag
+    order holds two runs (a simulator restarted under the recorder, a clock reset, merged
+    bags): frames of both are put on one time line, and poses of one run may be used for the
+    other's images."""
+    if len(stamps) < 2:
+        return None
+    step = np.diff(stamps)
+    back = np.flatnonzero(step < -500_000_000)
+    if not len(back):
+        return None
+    k = int(back[0])
+    return (
+        f"warning: {topic}: header stamps go back {-step[k] / 1e9:.1f} s at message {k + 1}"
+        + (f" (and {len(back) - 1} more times)" if len(back) > 1 else "")
+        + ": two runs in one bag, or a clock reset? their frames and poses are mixed on one "
+        "time line; split the bag where the stamps go back"
+    )
+
+
+def depth_gap(colour: np.ndarray, depth: np.ndarray, all_colour: np.ndarray) -> dict:
+    """The paired depth stamps' signed distance from their colour stamps (ms: median, min,
+    max), the colour period, and whether the gap is steady (90 % of it within an eighth of the
+    period) and at least a quarter period: one camera taking both images at once and stamping
+    one of them late pairs each colour image with its neighbour's depth when the lag passes
+    half a period (the nearest stamp is then the neighbour's), and nothing else shows it."""
+    if not len(colour):
+        return {}
+    gap = (depth.astype(np.int64) - colour.astype(np.int64)) / 1e6
+    out = {
+        "median": round(float(np.median(gap)), 3),
+        "min": round(float(gap.min()), 3),
+        "max": round(float(gap.max()), 3),
+    }
+    if len(all_colour) > 2 and len(gap) > 10:
+        period = float(np.median(np.diff(all_colour))) / 1e6
+        out["colour_period"] = round(period, 3)
+        spread = float(np.percentile(gap, 95) - np.percentile(gap, 5))
+        out["steady"] = bool(
+            period > 0 and spread <= period / 8 and abs(float(np.median(gap))) >= period / 4
+        )
+    return out
+
+
+def steady_gap_note(gap: dict) -> str:
+    """What a steady colour/depth stamp gap may mean, and the flag for it."""
+    g, period = gap["median"], gap["colour_period"]
+    other = g + period if g < 0 else g - period
+    return (
+        f"depth is stamped a steady {g:+.1f} ms from colour: if the camera takes both "
+        f"images at once and stamps one later, the right depth may be one frame over (at "
+        f"{other:+.1f} ms): pass --depth-offset-ms {other:.1f} to pair on it"
+    )
 
 
 def region_of(msg) -> tuple[int, int, int, int, int, int] | None:

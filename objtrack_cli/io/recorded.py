@@ -22,7 +22,7 @@ from objtrack_cli.errors import DecodeError, DetectorError
 from objtrack_cli.io.bags import BUNDLED_NOTE, Bag
 from objtrack_cli.io.inputs import check_input
 from objtrack_cli.io.labels import COCO80, name_of
-from objtrack_cli.io.streams import msg_stamp
+from objtrack_cli.io.streams import msg_stamp, zero_is_sim_time
 from objtrack_cli.numbers import INT64_MAX, INT64_MIN, finite_array, number, numbers
 from objtrack_cli.numbers import stamp as numbers_stamp
 
@@ -105,6 +105,13 @@ class RecordedDetections:
         self._paired = dict(
             zip(frames[got.rgb_index].tolist(), mine[got.depth_index].tolist(), strict=True)
         )
+        lag = _steady_lag(mine[got.depth_index] - frames[got.rgb_index])
+        if lag is not None:
+            self.problems[
+                f"detections stamped a steady {lag:+.1f} ms from their images (the detector's "
+                "own clock? then each frame may get another image's boxes: stamp detections "
+                "with their image's header.stamp)"
+            ] += len(got.rgb_index)
         left = np.setdiff1d(mine, mine[got.depth_index])
         if len(left) and len(frames):
             gap = _nearest_gap(np.sort(frames), left)
@@ -130,6 +137,20 @@ class RecordedDetections:
                 if dt <= tolerance_ns and (best is None or dt < best[0]):
                     best = (dt, int(self._stamps[j]))
         return self._at(best[1]) if best else None
+
+
+def _steady_lag(gap_ns: np.ndarray) -> float | None:
+    """The lag (ms) of detections that are never stamped as their images are, but all about the
+    same amount after (or before) them: a detector node stamping its messages with now(), not
+    with the image's header.stamp. None when most stamps match their frame's, or they scatter."""
+    if len(gap_ns) < 10:
+        return None
+    gap = gap_ns / 1e6
+    if np.count_nonzero(np.abs(gap) < 0.5) > 0.1 * len(gap):
+        return None
+    median = float(np.median(gap))
+    same_side = np.count_nonzero(np.sign(gap) == np.sign(median)) >= 0.9 * len(gap)
+    return median if same_side and abs(median) >= 1.0 else None
 
 
 def detection_topics(bag: Bag) -> list[str]:
@@ -172,6 +193,7 @@ def from_topic(bag: Bag, topic: str, labels: list[str] | None = None) -> Recorde
     problems: Counter = Counter()
     packed = _Packed()  # the detections as flat arrays, made into objects when a frame asks
     stamps, starts, lengths = array("q"), array("q"), array("q")
+    unset: list[tuple[int, int]] = []  # messages stamped 0: (index, receive time)
     seen, failed = 0, None
     for raw in bag.messages([topic]):
         seen += 1
@@ -181,11 +203,19 @@ def from_topic(bag: Bag, topic: str, labels: list[str] | None = None) -> Recorde
             problems["undecodable detections message"] += 1
             failed = failed or err
             continue
-        stamps.append(_stamp_of(msg, raw.log_ns, problems))
+        stamp = _stamp_of(msg)
+        if stamp is None:
+            unset.append((len(stamps), raw.log_ns))
+        stamps.append(stamp or 0)
         starts.append(len(packed))
         lengths.append(packed.add(_message_detections(msg, names_by_id, names, problems)))
     if seen and problems["undecodable detections message"] == seen:
         raise DetectorError(_undecodable(bag, topic, seen, failed))
+    if unset and not zero_is_sim_time(np.frombuffer(stamps, dtype=np.int64)):
+        # unset headers: the receive time, which is the image's plus the detector's latency
+        for k, log_ns in unset:
+            stamps[k] = log_ns
+        problems["messages without a stamp (their receive time used)"] += len(unset)
     return RecordedDetections(stamps, starts, lengths, packed.get, f"topic {topic}", problems)
 
 
@@ -236,19 +266,17 @@ def _nearest_gap(sorted_stamps: np.ndarray, stamps: np.ndarray) -> np.ndarray:
     return np.minimum(below, above)
 
 
-def _stamp_of(msg, log_ns: int, problems: Counter) -> int:
-    """A detections message's stamp: its header's; where that is unset, its first detection's
+def _stamp_of(msg) -> int | None:
+    """A detections message's stamp: its header's; where that is 0, its first detection's
     own header (Detection2D has one in ROS 1 and ROS 2, and some nodes stamp only those with
-    the image's time); else its receive time, which is the image's plus the
-    detector's latency, and is counted."""
+    the image's time); else None (0 everywhere: sim time's first instant, or unset)."""
     ns = msg_stamp(msg, 0)
     if ns > 0:
         return ns
     for d in msg.detections[:1]:
         if (ns := msg_stamp(d, 0)) > 0:
             return ns
-    problems["messages without a stamp (their receive time used)"] += 1
-    return log_ns
+    return None
 
 
 def _message_detections(msg, names_by_id: dict, names: list[str], problems: Counter) -> list:

@@ -43,6 +43,9 @@ class StreamOptions:
     extrinsic: tuple[float, ...] | None = None  # body -> camera x y z qx qy qz qw
     intrinsics: tuple[float, float, float, float] | None = None  # fx fy cx cy
     sync_tolerance_ms: float = 30.0
+    # How much later depth is stamped than colour for images taken together (a driver's
+    # stamping latency): depth stamps are paired as if this much earlier. 0: as stamped.
+    depth_offset_ms: float = 0.0
     max_pose_gap_ms: float = 250.0
     pose_slack_ms: float = 25.0
 
@@ -112,6 +115,19 @@ def topic_namespace(topic: str) -> str:
 
 
 TRANSPORTS = ("compressed", "compressedDepth", "qoi", "theora", "zstd")
+
+
+# Header stamps below this (about 11.6 days after 1970) are a simulator's clock, which starts at
+# 0: there a stamp of 0 is the first instant, not an unset header.
+SIM_TIME_NS = 10**15
+
+
+def zero_is_sim_time(stamps) -> bool:
+    """Whether a topic's stamps of 0 are real: its other stamps are sim time too (Gazebo,
+    Isaac, Webots publish from t = 0), not wall-clock times beside an unset header."""
+    arr = np.asarray(stamps, dtype=np.int64)
+    nonzero = arr[arr > 0]
+    return bool(len(nonzero)) and float(np.median(nonzero)) < SIM_TIME_NS
 
 
 def msg_stamp(msg, fallback: int) -> int:
