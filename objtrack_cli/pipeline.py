@@ -702,6 +702,7 @@ def _run_record(
         # streams could not honour (a distortion model): said on the summary line too.
         "warnings": reader_warnings(bag, source)
         + no_frames(done, source.drops)
+        + mostly_dropped(done, source.drops)
         + mostly_skipped(mapped.skipped, mapped.detections),
     }
     run = {
@@ -761,6 +762,23 @@ def no_frames(done: int, drops: Counter) -> list[str]:
         return []
     why = ", ".join(f"{n} x {reason}" for reason, n in drops.most_common(2))
     return [f"no frame could be used ({why}; all reasons in run.json)"]
+
+
+def mostly_dropped(done: int, drops: Counter) -> list[str]:
+    """Most frames dropped (but not all: that is `no_frames`): the main reason, and the flag
+    that may help."""
+    n = sum(drops.values())
+    if not done or n < done:
+        return []
+    why, most = drops.most_common(1)[0]
+    hint = ""
+    if why.startswith("pose gap"):
+        hint = " (--max-pose-gap-ms, or --world-frame odom where map -> odom is slow)"
+    elif why.startswith("no pose at stamp"):
+        hint = " (the poses do not cover these frames: --pose-topic, --world-frame)"
+    elif why.startswith("no depth within"):
+        hint = " (--sync-tolerance-ms, --depth-offset-ms)"
+    return [f"{n} of {n + done} frames dropped, {most} x {why}{hint}"]
 
 
 def mostly_skipped(skipped: Counter, detections: int) -> list[str]:

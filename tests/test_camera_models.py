@@ -644,3 +644,14 @@ def test_sim_time_from_zero_keeps_its_first_instant(tmp_path):
     with opened(bag, build_settings(detections_topic="/detections")) as (_, src, dets):
         assert list(src.plan.stamps) == [k * DT for k in range(12)]
         assert all(dets.fn(f, None) for f in src) and not dets.recorded.problems
+
+
+def test_most_frames_dropped_is_a_warning_naming_the_flag(tmp_path):
+    """The reasons were only in info and run.json: a run of 3 frames out of 12 said nothing."""
+    from objtrack_cli.pipeline import mostly_dropped
+
+    fs = source(rgbd_bag(tmp_path / "gappy", n=12, no_depth=set(range(1, 10))))
+    (said,) = mostly_dropped(len(fs), fs.drops)
+    assert said.startswith("9 of 12 frames dropped, 9 x no depth within 30 ms")
+    assert "--sync-tolerance-ms" in said
+    assert mostly_dropped(len(fs) + 20, fs.drops) == []

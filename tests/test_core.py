@@ -550,3 +550,26 @@ def test_matrix_to_quat_round_trips(q):
     got = matrix_to_quat(R)
     assert got[3] >= 0 and np.linalg.norm(got) == pytest.approx(1)
     assert make_transform((0, 0, 0), got)[:3, :3] == pytest.approx(R, abs=1e-9)
+
+
+def test_a_slow_series_is_interpolated_over_its_own_rate_but_a_dropout_is_not():
+    """A localiser's map -> odom at 2 Hz: every frame between two of its samples is 0.5 s from
+    one of them, over the 250 ms gap limit, and 93 % of the frames were dropped. Its own rate is
+    no dropout; a gap of several of its periods is, and so is one in a fast series."""
+    from objtrack_cli.core.poses import PoseSeries
+
+    def series(stamps_s):
+        n = len(stamps_s)
+        return PoseSeries.from_samples(
+            [round(s * 1e9) for s in stamps_s], np.zeros((n, 3)), np.tile([0, 0, 0, 1.0], (n, 1))
+        )
+
+    gap, slack = 250_000_000, 25_000_000
+    query = np.array([round(s * 1e9) for s in (0.25, 1.2, 2.4)])
+    _, code = series([0.0, 0.5, 1.0, 1.5, 2.0, 2.5]).at(query, gap, slack)
+    assert list(code) == [0, 0, 0]
+    _, code = series([0.0, 0.5, 1.0, 3.0, 3.5]).at(np.array([2_000_000_000]), gap, slack)
+    assert list(code) == [2]  # 2 s without a sample: 4 of its periods
+    fast = [k * 0.02 for k in range(50)] + [2.0 + k * 0.02 for k in range(50)]
+    _, code = series(fast).at(np.array([1_500_000_000, 500_000_000]), gap, slack)
+    assert list(code) == [2, 0]

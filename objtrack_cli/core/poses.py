@@ -129,10 +129,15 @@ class PoseSeries:
         """Interpolated (N, 4, 4) transforms and a reason code per query (0 = ok).
 
         1: outside the series by more than `slack_ns` (no extrapolation), 2: the
-        bracketing samples are more than `max_gap_ns` apart.
+        bracketing samples are more than `max_gap_ns` apart, or, for a series published
+        slower than that (a localiser's map -> odom at 1-2 Hz), more than 3 of its own median
+        periods: its regular rate is no dropout (tf itself interpolates any gap), a gap of
+        several periods is.
         """
         query = np.asarray(query, dtype=np.int64)
         n = len(self.stamps)
+        if n > 2:
+            max_gap_ns = max(max_gap_ns, 3 * int(np.median(np.diff(self.stamps))))
         T = np.tile(np.eye(4), (len(query), 1, 1))
         code = np.zeros(len(query), dtype=np.int8)
         if n == 0:
