@@ -382,3 +382,34 @@ def test_a_ros2_folder_with_its_mcap_cut_short_says_how_to_read_it(tmp_path):
     data = (sample / "room_loop.mcap").read_bytes()
     (bag / "room_loop.mcap").write_bytes(data[: len(data) // 2])
     fails(["info", bag], 3, "pass that file", "room_loop.mcap")
+
+
+WAL_WRITER = """
+import os, sqlite3, sys
+db = sqlite3.connect(sys.argv[1])
+db.execute("pragma journal_mode=wal")
+db.execute("pragma wal_autocheckpoint=0")
+rows = db.execute("select topic_id, timestamp, data from messages").fetchall()
+db.executemany("insert into messages(topic_id, timestamp, data) values (?, ?, ?)",
+               [(t, s + 10**9, d) for t, s, d in rows])
+db.commit()
+os._exit(0)  # killed: never checkpointed, never closed
+"""
+
+
+def test_a_db3_whose_recording_did_not_close_says_what_the_folder_leaves_out(tmp_path):
+    """`ros2 bag record --storage-preset-profile resilient` writes sqlite3 in WAL mode; killed,
+    its last messages are only in NAME.db3-wal, which the folder's reader (rosbags opens the
+    file immutable) leaves out without a word. It is a warning, and with --strict exit 3; the
+    bare .db3 is read with them."""
+    bag = write_tum_bag(tmp_path / "res", "ros2-db3", limit=4)
+    (db,) = bag.glob("*.db3")
+    subprocess.run([sys.executable, "-c", WAL_WRITER, str(db)], check=True)
+    assert db.with_name(db.name + "-wal").stat().st_size > 0
+    res = CliRunner().invoke(app, ["info", str(bag), "--json"])
+    warned = [w for w in json.loads(res.stdout)["warnings"] if "-wal holds" in w]
+    assert len(warned) == 1 and str(db) in warned[0]
+    fails(["run", bag, "--strict", "-o", tmp_path / "o", "--preset", "paper"], 3, "-wal holds")
+    whole = json.loads(CliRunner().invoke(app, ["info", str(db), "--json"]).stdout)
+    part = json.loads(res.stdout)
+    assert whole["objtrack"]["messages"]["rgb"] == 2 * part["objtrack"]["messages"]["rgb"]

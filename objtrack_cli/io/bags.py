@@ -224,7 +224,8 @@ def _knows(store, msgtype: str) -> bool:
 class Bag:
     """Open any supported bag; iterate raw messages; decode on demand.
 
-    `strict`: an MCAP chunk whose CRC does not match stops the reading (exit 3) instead of
+    `strict`: an MCAP chunk whose CRC does not match (or a sqlite3 write-ahead log the folder's
+    reader leaves out) stops the reading (exit 3) instead of
     being dropped with a warning."""
 
     def __init__(self, path: str | Path, strict: bool = False) -> None:
@@ -380,6 +381,8 @@ class Bag:
         self._reader = reader
         if ros1:
             self._warn_bz2(reader)
+        else:
+            self._warn_wal()
         conns = list(reader.connections)
         self._store, self._stores, notes = self._typestores(conns, ros1)
         by_topic: dict[str, dict[str, int]] = {}
@@ -454,6 +457,26 @@ class Bag:
             else:
                 notes[conn.topic] = "no message definition"
         return store, stores, notes
+
+    def _warn_wal(self) -> None:
+        """rosbags opens a folder's .db3 files as immutable, which ignores their write-ahead
+        log: what `--storage-preset-profile resilient` (WAL) recorded after the last checkpoint
+        is left out when the recorder was killed. objtrack's own reader of a bare .db3 reads it."""
+        for wal in sorted(self.path.glob("*.db3-wal")):
+            try:
+                size = wal.stat().st_size
+            except OSError:
+                continue
+            if size:
+                db = wal.with_name(wal.name.removesuffix("-wal"))
+                text = (
+                    f"{wal.name} holds {size} bytes of the recording not yet in {db.name} (a "
+                    "recording that did not close): reading the folder, the rest is lost; pass "
+                    f"{db} to read it all"
+                )
+                if self.strict:
+                    raise BagError(f"{self.path}: {text} (without --strict the folder is read)")
+                self.warn(text)
 
     def _warn_bz2(self, reader) -> None:
         import bz2
