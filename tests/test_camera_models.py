@@ -52,6 +52,7 @@ def rgbd_bag(
     no_depth=(),
     depth_lag=0,
     depth_pixels=(np.uint16, 2000, "16UC1"),  # dtype, value, encoding
+    colour_info=True,
 ) -> Path:
     """A tiny ROS 2 MCAP bag: colour, 16UC1 depth at 2 m, the colour CameraInfo beside the
     colour topic (and a depth one beside the depth topic when `depth_info` is given), /odom,
@@ -60,7 +61,8 @@ def rgbd_bag(
     with BagWriter(path, "ros2-mcap") as w:
         w.add(rgb, "sensor_msgs/msg/Image")
         w.add(depth, "sensor_msgs/msg/Image")
-        w.add(ns(rgb) + "/camera_info", "sensor_msgs/msg/CameraInfo")
+        if colour_info:
+            w.add(ns(rgb) + "/camera_info", "sensor_msgs/msg/CameraInfo")
         if depth_info is not None:
             w.add(ns(depth) + "/camera_info", "sensor_msgs/msg/CameraInfo")
         w.add("/tf_static", "tf2_msgs/msg/TFMessage")
@@ -84,7 +86,8 @@ def rgbd_bag(
                 d = s + depth_lag  # a driver stamping depth late
                 w.write(depth, d, w.image(d, depth_frame, img, encoding))
             kw = {k: v for k, v in (rgb_info or {}).items() if k != "image_size"}
-            w.write(ns(rgb) + "/camera_info", s, camera_info(w, s, rgb_frame, **kw))
+            if colour_info:
+                w.write(ns(rgb) + "/camera_info", s, camera_info(w, s, rgb_frame, **kw))
             if depth_info is not None:
                 kw = {k: v for k, v in depth_info.items() if k != "image_size"}
                 w.write(ns(depth) + "/camera_info", s, camera_info(w, s, depth_frame, **kw))
@@ -655,3 +658,19 @@ def test_most_frames_dropped_is_a_warning_naming_the_flag(tmp_path):
     assert said.startswith("9 of 12 frames dropped, 9 x no depth within 30 ms")
     assert "--sync-tolerance-ms" in said
     assert mostly_dropped(len(fs) + 20, fs.drops) == []
+
+
+def test_the_depth_cameras_info_is_not_taken_for_the_colour_camera(tmp_path):
+    """No colour CameraInfo recorded, only the depth camera's (another K, another frame): it
+    was "the only CameraInfo topic" for the colour images, then found to "describe the colour
+    camera" (compared with itself), so neither K nor registration was right."""
+    other = np.array([[40.0, 0, 32], [0, 40.0, 24], [0, 0, 1]])
+    bag = rgbd_bag(
+        tmp_path / "noinfo", depth_frame="depth", depth_info={"K": other}, colour_info=False
+    )
+    with pytest.raises(StreamError, match="no CameraInfo of the colour camera.*'depth'"):
+        source(bag)
+    assert source(bag, intrinsics=(50.0, 50.0, 32.0, 24.0)).K[0, 0] == 50.0
+    # registered depth whose CameraInfo is in the colour frame: still the only one, and used
+    same = rgbd_bag(tmp_path / "reg", depth_info={}, colour_info=False)
+    assert source(same).K[0, 0] == 50.0

@@ -624,6 +624,7 @@ class FrameSource:
             t
             for t in self.bag.topics_of(INFO_TYPE)
             if topic_namespace(t.rsplit("/", 1)[0] + "/image") == mine
+            and t != self.streams.camera_info  # the colour camera's, compared with itself
         ]
 
     def _depth_unit_check(self, msg) -> None:

@@ -447,6 +447,16 @@ class StreamChooser:
             if same_ns:
                 info_topic, why["camera_info"] = same_ns[0], f"beside {rgb}"
             elif len(infos) == 1:
+                other = self._info_frame(infos[0])
+                if other and camera_frame and other != camera_frame:
+                    # the depth camera's (a topic list that forgot the colour one): its K
+                    # would place every object off, and registration would be skipped
+                    raise StreamError(
+                        f"{bag.path}: no CameraInfo of the colour camera: the only one, "
+                        f"{infos[0]}, is of frame {other!r}, not the colour images' "
+                        f"{camera_frame!r}; pass --intrinsics fx,fy,cx,cy (or "
+                        f"--camera-info-topic {infos[0]} if it does describe them)"
+                    )
                 info_topic, why["camera_info"] = infos[0], "the only CameraInfo topic"
             elif infos:
                 by_frame = [t for t in infos if self._info_frame(t) == camera_frame]
