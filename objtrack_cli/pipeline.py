@@ -93,9 +93,16 @@ def in_background(fn: Callable[..., T], *args) -> Future[T]:
         pool.shutdown(wait=False)
 
 
-def open_detections(bag: Bag, opts: DetectionOptions, model=None) -> DetectionSource:
+def open_detections(
+    bag: Bag,
+    opts: DetectionOptions,
+    model=None,
+    camera_frame: str = "",
+    other_cameras: set[str] | frozenset[str] = frozenset(),
+) -> DetectionSource:
     """Detections for the bag's frames: from `model` (loaded from opts when not given), a
-    JSONL file, or a recorded topic."""
+    JSONL file, or a recorded topic (its messages for `other_cameras`, the frames of the bag's
+    other image topics, left out: they are not for the colour images, `camera_frame`)."""
     labels = read_labels(opts.labels) if opts.labels else None
     if opts.model:
         det = model if model is not None else load_model(opts)
@@ -128,7 +135,7 @@ def open_detections(bag: Bag, opts: DetectionOptions, model=None) -> DetectionSo
                 if len(topics) == 1
                 else f"chosen among {', '.join(topics)} (pass --detections-topic to pick)"
             )
-        rec = from_topic(bag, topic, labels)
+        rec = from_topic(bag, topic, labels, camera_frame, other_cameras)
         rec.source += f" ({reason})"
     names = labels or list(COCO80)
     src = DetectionSource(
@@ -160,7 +167,13 @@ def opened(
             model.result()  # a model that failed to load stops the run before pass 1
         source = FrameSource(bag, settings.streams)
         detector = interrupts.result(model) if model is not None else None
-        dets = open_detections(bag, settings.detection, detector)
+        dets = open_detections(
+            bag,
+            settings.detection,
+            detector,
+            source.streams.camera_frame,
+            source.other_camera_frames(),
+        )
         try:
             _refuse_detections_of_another_bag(dets, source, settings.detection)
             _refuse_detections_of_another_size(dets, source)

@@ -674,3 +674,63 @@ def test_the_depth_cameras_info_is_not_taken_for_the_colour_camera(tmp_path):
     # registered depth whose CameraInfo is in the colour frame: still the only one, and used
     same = rgbd_bag(tmp_path / "reg", depth_info={}, colour_info=False)
     assert source(same).K[0, 0] == 50.0
+
+
+def _with_detections(tmp_path, name, frame, rear=False, garbled=False):
+    """rgbd_bag plus a Detection2DArray per frame in `frame` (and with `rear` a second
+    camera's image topic in frame 'rear'); `garbled`: the messages that hold a detection are
+    bytes no layout fits (Foxy's vision_msgs read as Humble's), the empty ones decode."""
+
+    def extra(w: BagWriter) -> None:
+        w.add("/detections", "vision_msgs/msg/Detection2DArray")
+        if rear:
+            w.add("/rear/image_raw", "sensor_msgs/msg/Image")
+        for k in range(12):
+            s = T0 + k * DT
+            if rear:
+                w.write(
+                    "/rear/image_raw", s, w.image(s, "rear", np.zeros((H, W, 3), np.uint8), "bgr8")
+                )
+            dets = [(10, 10, 30, 30, "chair", 0.9)] if k % 3 else []
+            if garbled and dets:
+                w.write_raw("/detections", s, b"\0\1\0\0" + bytes(range(7, 250)) * 3)
+            else:
+                w.write("/detections", s, w.detections(s, frame, dets))
+
+    return rgbd_bag(tmp_path / name, n=12, extra=extra)
+
+
+def test_recorded_detections_for_another_camera_of_the_bag_are_refused(tmp_path):
+    """A detector on the rear camera, stamped as the front images: the boxes were lifted into
+    the front camera's depth. A frame no image topic has is only said (detector nodes name
+    their own frames)."""
+    from objtrack_cli.config import build_settings
+    from objtrack_cli.errors import DetectorError
+    from objtrack_cli.pipeline import opened
+
+    settings = build_settings(detections_topic="/detections")
+    bag = _with_detections(tmp_path, "rear", "rear", rear=True)
+    with pytest.raises(DetectorError, match="another camera than the colour images'.*'rear'"):
+        with opened(bag, settings):
+            pass
+    bag = _with_detections(tmp_path, "own", "yolo_frame")
+    with opened(bag, settings) as (_, _, dets):
+        (why,) = dets.recorded.problems
+        assert "frame 'yolo_frame', not the colour images' 'cam'" in why
+    with opened(_with_detections(tmp_path, "same", "cam", rear=True), settings) as (_, _, dets):
+        assert not dets.recorded.problems
+
+
+def test_a_detections_topic_whose_every_detection_fails_to_decode_is_refused(tmp_path):
+    """Frames with nothing detected decode under any layout; when all the others fail, the
+    run made an empty map with exit 0 instead of saying why."""
+    from objtrack_cli.config import build_settings
+    from objtrack_cli.errors import DetectorError
+    from objtrack_cli.pipeline import opened
+
+    bag = _with_detections(tmp_path, "foxy", "cam", garbled=True)
+    with pytest.raises(
+        DetectorError, match="8 of its 12 messages do not decode.*hold no detection"
+    ):
+        with opened(bag, build_settings(detections_topic="/detections")):
+            pass

@@ -342,6 +342,20 @@ class Bag:
             sec, nsec = struct.unpack_from(endian + "iI", data, 4)
         return sec * 1_000_000_000 + nsec
 
+    def header_frame(self, topic: str, data: bytes | memoryview) -> str:
+        """header.frame_id straight from the serialised bytes (after the stamp: a length, then
+        the text; ROS 2's length counts a closing NUL), without decoding an image's pixels;
+        '' when the payload is too short or the length does not fit."""
+        ros1 = self.topics[topic].encoding == "ros1"
+        if len(data) < 16:
+            return ""
+        endian = "<" if ros1 or data[1] == 1 else ">"
+        (n,) = struct.unpack_from(endian + "I", data, 12)
+        if n > len(data) - 16 or n > 4096:
+            return ""
+        text = bytes(data[16 : 16 + n])
+        return text.rstrip(b"\0").decode("utf-8", "replace").lstrip("/")
+
     # ----------------------------------------------------------------- backends
     def _store_for(self, topic: str):
         return self._stores.get(topic, self._store)

@@ -567,6 +567,7 @@ class FrameSource:
         msg = bag.decode(first_depth.topic, first_depth.data)
         self._depth_unit_check(msg)
         depth_frame = msg.header.frame_id.lstrip("/")
+        self._depth_frame = depth_frame
         if not depth_frame:
             self._unnamed_depth_check(msg)
         if depth_frame and depth_frame != s.camera_frame:
@@ -616,6 +617,21 @@ class FrameSource:
                     f"{s.camera_frame!r} and {why}: depth is assumed registered to colour, "
                     "objects may be placed off"
                 )
+
+    def other_camera_frames(self) -> set[str]:
+        """The frames of the bag's image topics other than the chosen colour and depth ones
+        (a second camera): what recorded detections must not be for."""
+        s, out = self.streams, set()
+        for topic, raw in self._first.items():
+            if topic in (s.rgb, s.depth) or raw is None:
+                continue
+            try:
+                frame = self.bag.header_frame(topic, raw.data)
+            except DecodeError:
+                continue
+            if frame and frame not in (s.camera_frame, self._depth_frame):
+                out.add(frame)
+        return out
 
     def _depth_info_topics(self) -> list[str]:
         """CameraInfo topics beside the depth topic."""

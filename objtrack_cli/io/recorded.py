@@ -181,8 +181,17 @@ def _centre(bbox) -> tuple[float, float]:
     return float(c.x), float(c.y)
 
 
-def from_topic(bag: Bag, topic: str, labels: list[str] | None = None) -> RecordedDetections:
-    """Read a vision_msgs/Detection2DArray topic; class ids map through LabelInfo, --labels or COCO-80."""
+def from_topic(
+    bag: Bag,
+    topic: str,
+    labels: list[str] | None = None,
+    camera_frame: str = "",
+    other_cameras: set[str] | frozenset[str] = frozenset(),
+) -> RecordedDetections:
+    """Read a vision_msgs/Detection2DArray topic; class ids map through LabelInfo, --labels or
+    COCO-80. Messages in the frame of another camera of the bag (`other_cameras`: a robot's
+    rear camera, whose stamps match the front one's) are left out and counted; all of them:
+    refused. A frame no image topic has (a detector's own name) is not judged."""
     topic = bag.resolve(topic, DetectorError)
     if bag.topics[topic].msgtype != DETECTION_TYPE:
         raise DetectorError(
@@ -194,7 +203,9 @@ def from_topic(bag: Bag, topic: str, labels: list[str] | None = None) -> Recorde
     packed = _Packed()  # the detections as flat arrays, made into objects when a frame asks
     stamps, starts, lengths = array("q"), array("q"), array("q")
     unset: list[tuple[int, int]] = []  # messages stamped 0: (index, receive time)
-    seen, failed = 0, None
+    other: Counter = Counter()  # messages of another camera, by frame
+    named: Counter = Counter()  # messages in a frame no image topic has, by frame
+    seen, holding, failed = 0, 0, None
     for raw in bag.messages([topic]):
         seen += 1
         try:
@@ -203,14 +214,39 @@ def from_topic(bag: Bag, topic: str, labels: list[str] | None = None) -> Recorde
             problems["undecodable detections message"] += 1
             failed = failed or err
             continue
+        frame = _frame_of(msg)
+        if frame in other_cameras:
+            other[frame] += 1
+            continue
+        if frame and camera_frame and frame != camera_frame:
+            named[frame] += 1
         stamp = _stamp_of(msg)
         if stamp is None:
             unset.append((len(stamps), raw.log_ns))
         stamps.append(stamp or 0)
         starts.append(len(packed))
         lengths.append(packed.add(_message_detections(msg, names_by_id, names, problems)))
-    if seen and problems["undecodable detections message"] == seen:
-        raise DetectorError(_undecodable(bag, topic, seen, failed))
+        holding += bool(msg.detections)
+    undecodable = problems["undecodable detections message"]
+    # Messages with no detection decode under any layout (Foxy's vision_msgs as Humble's): a
+    # topic where every message that holds one fails is as undecodable as one where all do.
+    if seen and undecodable and (undecodable == seen or not holding):
+        raise DetectorError(_undecodable(bag, topic, seen, undecodable, failed))
+    if other:
+        frames = ", ".join(f"{f!r} ({n})" for f, n in other.most_common())
+        if not len(stamps):
+            raise DetectorError(
+                f"{topic}: its detections are for another camera than the "
+                f"colour images' ({camera_frame!r}): frame {frames}; pass the --rgb-topic they "
+                "were made on"
+            )
+        for f, n in other.items():
+            problems[f"detection messages of frame {f!r} (another camera) left out"] += n
+    for f, n in named.items():
+        problems[
+            f"detection messages in frame {f!r}, not the colour images' {camera_frame!r} "
+            "(taken as for them)"
+        ] += n
     if unset and not zero_is_sim_time(np.frombuffer(stamps, dtype=np.int64)):
         # unset headers: the receive time, which is the image's plus the detector's latency
         for k, log_ns in unset:
@@ -266,6 +302,19 @@ def _nearest_gap(sorted_stamps: np.ndarray, stamps: np.ndarray) -> np.ndarray:
     return np.minimum(below, above)
 
 
+def _frame_of(msg) -> str:
+    """The camera frame a detections message names: its header's, else its first
+    detection's ('' when neither says)."""
+    for h in (
+        getattr(msg, "header", None),
+        *(getattr(d, "header", None) for d in msg.detections[:1]),
+    ):
+        frame = str(getattr(h, "frame_id", "") or "").lstrip("/")
+        if frame:
+            return frame
+    return ""
+
+
 def _stamp_of(msg) -> int | None:
     """A detections message's stamp: its header's; where that is 0, its first detection's
     own header (Detection2D has one in ROS 1 and ROS 2, and some nodes stamp only those with
@@ -309,9 +358,14 @@ def _message_detections(msg, names_by_id: dict, names: list[str], problems: Coun
     return dets
 
 
-def _undecodable(bag: Bag, topic: str, n: int, err: DecodeError | None) -> str:
-    """Why no message of a detections topic decodes, and what to do instead."""
-    text = f"{topic}: none of its {n} messages decodes as {DETECTION_TYPE} ({err})"
+def _undecodable(bag: Bag, topic: str, n: int, bad: int, err: DecodeError | None) -> str:
+    """Why no message of a detections topic that holds a detection decodes, and what to do."""
+    text = (
+        f"{topic}: none of its {n} messages decodes as {DETECTION_TYPE} ({err})"
+        if bad == n
+        else f"{topic}: {bad} of its {n} messages do not decode as {DETECTION_TYPE} ({err}) "
+        "and the others hold no detection"
+    )
     if bag.topics[topic].note == BUNDLED_NOTE:
         text += (
             "; the bag stores no definition of it and objtrack's (vision_msgs of ROS 2 Humble "
