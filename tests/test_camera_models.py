@@ -734,3 +734,13 @@ def test_a_detections_topic_whose_every_detection_fails_to_decode_is_refused(tmp
     ):
         with opened(bag, build_settings(detections_topic="/detections")):
             pass
+
+
+def test_registered_depth_of_another_aspect_ratio_is_warned(tmp_path):
+    """Depth taken as registered (one frame for both streams) is resized to colour; 80x48
+    depth beside 64x48 colour is stretched, every depth pixel read at the wrong place."""
+    wide = rgbd_bag(tmp_path / "wide", depth_info={"image_size": (80, 48)})
+    notes = source(wide).streams.notes
+    assert any("depth images are 80x48, the colour images 64x48" in n for n in notes), notes
+    half = rgbd_bag(tmp_path / "half", depth_info={"image_size": (32, 24)})
+    assert not any("aspect" in n for n in source(half).streams.notes)

@@ -297,6 +297,7 @@ class FrameSource:
         self._intrinsics()
         self._probe_size(self._first[s.rgb])
         self._depth_setup(first_depth)
+        self._stretch_check()
 
         # Every usable colour stamp, before depth and pose drops: what recorded detections
         # are paired with, so that a dropped frame's detections go to no neighbour.
@@ -566,6 +567,7 @@ class FrameSource:
         self._reg: tuple | None = None
         msg = bag.decode(first_depth.topic, first_depth.data)
         self._depth_unit_check(msg)
+        self._first_depth_size = self._depth_size(msg)
         depth_frame = msg.header.frame_id.lstrip("/")
         self._depth_frame = depth_frame
         if not depth_frame:
@@ -642,6 +644,21 @@ class FrameSource:
             if topic_namespace(t.rsplit("/", 1)[0] + "/image") == mine
             and t != self.streams.camera_info  # the colour camera's, compared with itself
         ]
+
+    def _stretch_check(self) -> None:
+        """Depth taken as registered is resized to the colour images; of another aspect ratio it
+        is stretched, and every depth pixel read at the wrong place (a driver that names one
+        frame for every stream, a raw depth topic picked by hand)."""
+        w, h = self._first_depth_size
+        if self.register is not None or not (w and h) or self.size is None:
+            return
+        if not same_aspect((w, h), tuple(self.size)):
+            cw, ch = self.size
+            self.streams.notes.append(
+                f"warning: depth images are {w}x{h}, the colour images {cw}x{ch} (another aspect "
+                "ratio): taken as registered, depth is stretched to colour and objects may be "
+                "placed off; record the depth CameraInfo and its tf to have it registered"
+            )
 
     def _depth_unit_check(self, msg) -> None:
         """Depth in another unit than its encoding says reads as no depth at all (1500 m) or
