@@ -514,7 +514,8 @@ def test_a_steady_depth_stamp_latency_is_reported_and_can_be_paired_on(tmp_path)
     assert not any("steady" in n for n in fixed.streams.notes)
     # no lag: no note, and the pairs are the images taken together
     plain = source(rgbd_bag(tmp_path / "plain", n=14))
-    assert not plain.report()["depth_gap_ms"]["steady"] and plain.streams.notes == []
+    assert not plain.report()["depth_gap_ms"]["steady"]
+    assert not any("steady" in n for n in plain.streams.notes)
 
 
 @pytest.mark.parametrize(
@@ -744,3 +745,31 @@ def test_registered_depth_of_another_aspect_ratio_is_warned(tmp_path):
     assert any("depth images are 80x48, the colour images 64x48" in n for n in notes), notes
     half = rgbd_bag(tmp_path / "half", depth_info={"image_size": (32, 24)})
     assert not any("aspect" in n for n in source(half).streams.notes)
+
+
+def test_a_camera_stamped_with_its_body_frame_is_warned(tmp_path):
+    """Images in a URDF link's frame (x forward, z up) instead of its optical frame: read as
+    optical, the camera looks straight up in odom (z up by REP 103) all run long, and every
+    object is placed wrong. With the optical rotation in the mount, nothing is said."""
+    up = [n for n in source(rgbd_bag(tmp_path / "body")).streams.notes if "looks up" in n]
+    assert len(up) == 1 and "body frame" in up[0] and "'cam'" in up[0]
+    optical = rgbd_bag(
+        tmp_path / "optical", odom_child="base", mounts=[("base", "cam", (0, 0, 0), OPTICAL)]
+    )
+    assert not any("looks up" in n for n in source(optical).streams.notes)
+
+
+def test_images_on_another_clock_than_the_poses_say_both_spans(tmp_path):
+    """A camera stamping with its own hardware clock (RealSense without global time): no
+    image falls within the poses, and "no pose at stamp" alone did not say why."""
+
+    def odom_elsewhere(w: BagWriter) -> None:
+        w.add("/odom", "nav_msgs/msg/Odometry")
+        for k in range(8):
+            s = T0 + 10**12 + k * DT  # 1000 s later
+            w.write("/odom", s, w.odometry(s, "odom", "cam", (0.01 * k, 0, 0), (0, 0, 0, 1)))
+
+    fs = source(rgbd_bag(tmp_path / "clock", odom_child=None, extra=odom_elsewhere))
+    (said,) = [n for n in fs.streams.notes if "no image falls within the poses" in n]
+    assert f"the images are stamped {T0 / 1e9:.3f}-" in said
+    assert f"the poses {(T0 + 10**12) / 1e9:.3f}-" in said and len(fs) == 0

@@ -314,7 +314,16 @@ class FrameSource:
         if self.depth_gap.get("steady") and not offset:
             s.notes.append(steady_gap_note(self.depth_gap))
         stamps = rgb[ok_rgb]
+        self._pose_span: tuple[int, int] | None = None
         T, code = self._poses(stamps)
+        if len(code) and (code == 1).all() and self._pose_span is not None:
+            a, b = self._pose_span
+            s.notes.append(
+                f"warning: the images are stamped {stamps.min() / 1e9:.3f}-{stamps.max() / 1e9:.3f} s, "
+                f"the poses {a / 1e9:.3f}-{b / 1e9:.3f} s: no image falls within the poses (two "
+                "clocks? a camera's own hardware clock: record with the system clock, e.g. "
+                "RealSense's global time)"
+            )
         self._pose.clear()
         for c, why in (
             (1, "no pose at stamp (outside the pose stream, no extrapolation)"),
@@ -337,6 +346,9 @@ class FrameSource:
         )
         for (parent, child), series in sorted(self.tf.series_used().items()):
             s.notes.extend(_series_notes(series, f"tf {parent} -> {child}: ", repeated=False))
+        looks_up = _looking_up(s.world_frame, s.camera_frame, self.plan.poses)
+        if looks_up:
+            s.notes.append(looks_up)
         # Pass 1's stamps and tf samples are not needed again: the plan holds the poses.
         self._stamps = {}
         self.tf = TfTree()
@@ -347,6 +359,9 @@ class FrameSource:
         if s.pose == "tf":
             got = self.tf.lookup(s.world_frame, s.camera_frame, stamps, gap, slack)
             assert got is not None
+            spans = [(x.stamps[0], x.stamps[-1]) for x in self.tf.series_used().values() if len(x)]
+            if spans:
+                self._pose_span = (max(a for a, _ in spans), min(b for _, b in spans))
             return got
         st, ts, qs = self._pose_samples(s.pose)
         self._pose.clear()  # the samples are in the series now
@@ -357,6 +372,8 @@ class FrameSource:
                 "quaternions); pick another source with --pose-topic"
             )
         s.notes.extend(_series_notes(series))
+        if len(series):
+            self._pose_span = (series.stamps[0], series.stamps[-1])
         T_wb, code = series.at(stamps, gap, slack)
         if s.pose_frame:  # poses in odom, the world asked for is map: through tf
             got = self.tf.lookup(s.world_frame, s.pose_frame, stamps, gap, slack)
@@ -920,6 +937,24 @@ class FrameSource:
             "image_size": list(self.size) if self.size else None,
             "depth_gap_ms": self.depth_gap,
         }
+
+
+def _looking_up(world: str, camera: str, T: np.ndarray) -> str | None:
+    """A camera whose optical axis (its frame's z) points up in most frames, in a world that
+    is z-up by convention (REP 103/105's odom and map): the images are stamped with a body
+    frame (x forward, z up: a URDF link, the best-known Gazebo camera plugin mistake) instead
+    of its optical frame (z forward, x right, y down), and every object is placed wrong."""
+    if world not in ("odom", "map") or not len(T):
+        return None
+    up = float(np.median(T[:, 2, 2]))
+    if up < 0.7:
+        return None
+    return (
+        f"warning: the camera frame {camera!r} looks up (its z axis {np.degrees(np.arccos(min(up, 1.0))):.0f} "
+        f"degrees from {world}'s up, in most frames): is it a body frame (x forward, z up) "
+        "rather than the camera's optical frame (z forward, x right, y down)? images must be "
+        "stamped with the *_optical_frame; or pass --extrinsic"
+    )
 
 
 def _stamps_going_back(topic: str, stamps: np.ndarray) -> str | None:
