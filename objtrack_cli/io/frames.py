@@ -235,7 +235,7 @@ class FrameSource:
         self._tf_notes.extend(self.tf.break_cycles())
         for topic, where in zeros.items():  # an unset header: the receive time stands in
             stamps = self._stamps[topic]
-            sim = zero_is_sim_time(np.frombuffer(stamps, dtype=np.int64))
+            sim = zero_is_sim_time(np.frombuffer(stamps, dtype=np.int64), where[0][1])
             for k, log_ns in where:
                 stamps[k] = 0 if sim else log_ns
 
@@ -254,7 +254,8 @@ class FrameSource:
             received.append(log_ns)
             ts.append(t)
             qs.append(q)
-        if 0 in stamps and not zero_is_sim_time(stamps):  # unset: the receive time
+        unset = [r for st, r in zip(stamps, received, strict=True) if not st]
+        if unset and not zero_is_sim_time(stamps, unset[0]):  # unset: the receive time
             stamps = [s or r for s, r in zip(stamps, received, strict=True)]
         return stamps, ts, qs
 

@@ -247,7 +247,7 @@ def from_topic(
             f"detection messages in frame {f!r}, not the colour images' {camera_frame!r} "
             "(taken as for them)"
         ] += n
-    if unset and not zero_is_sim_time(np.frombuffer(stamps, dtype=np.int64)):
+    if unset and not zero_is_sim_time(np.frombuffer(stamps, dtype=np.int64), unset[0][1]):
         # unset headers: the receive time, which is the image's plus the detector's latency
         for k, log_ns in unset:
             stamps[k] = log_ns

@@ -117,17 +117,16 @@ def topic_namespace(topic: str) -> str:
 TRANSPORTS = ("compressed", "compressedDepth", "qoi", "theora", "zstd")
 
 
-# Header stamps below this (about 11.6 days after 1970) are a simulator's clock, which starts at
-# 0: there a stamp of 0 is the first instant, not an unset header.
-SIM_TIME_NS = 10**15
-
-
-def zero_is_sim_time(stamps) -> bool:
-    """Whether a topic's stamps of 0 are real: its other stamps are sim time too (Gazebo,
-    Isaac, Webots publish from t = 0), not wall-clock times beside an unset header."""
+def zero_is_sim_time(stamps, received_ns: int) -> bool:
+    """Whether a topic's stamps of 0 are real: its other stamps are on another clock than the
+    receive time of a message stamped 0 (a simulator's clock, which starts at 0, recorded
+    with wall-clock log times), so that receive time would put the message decades away.
+    On the receive time's clock, a 0 is an unset header and the receive time stands in."""
     arr = np.asarray(stamps, dtype=np.int64)
     nonzero = arr[arr > 0]
-    return bool(len(nonzero)) and float(np.median(nonzero)) < SIM_TIME_NS
+    if not len(nonzero):
+        return False
+    return abs(float(np.median(nonzero)) - received_ns) > 86_400e9  # more than a day apart
 
 
 def msg_stamp(msg, fallback: int) -> int:
