@@ -354,3 +354,30 @@ def test_map_png_from_the_child_process_or_drawn_here_when_it_is_gone(tmp_path):
     gone.save(tmp_path / "gone.png", traj, [], title="t", frame="world")
     here = (tmp_path / "here.png").read_bytes()
     assert (tmp_path / "child.png").read_bytes() == here == (tmp_path / "gone.png").read_bytes()
+
+
+def test_a_low_resolution_depth_camera_covers_the_colour_image():
+    """Kinect v2's depth into its HD colour magnifies 2.9x, Azure Kinect's 1.8-3.6x: forward
+    projection alone leaves a lattice of points (40 % of the pixels at 2.5x) and most boxes
+    without depth. Each point also covers its k x k footprint, the nearer surface winning."""
+    hd, wd = 192, 256
+    Kd = np.array([[210.0, 0, 127.5], [0, 210.0, 95.5], [0, 0, 1]])  # 525 / 2.5
+    T = _extrinsic()
+    yy, xx = np.mgrid[0:hd, 0:wd]
+    depth = (2.0 + 0.3 * np.sin(xx / 30)).astype(np.float32)
+    depth[60:110, 100:160] = 0.9  # a box in front of the wall
+    reg = DepthRegistration(Kd, KC, T, (hd, wd), (H, W))
+    assert reg.splat == 3
+    fast = reg(depth)
+    exact = register_depth(depth, Kd, KC, T, (H, W))
+    inner = (slice(40, 440), slice(40, 600))
+    assert np.isnan(exact[inner]).mean() > 0.5 and np.isfinite(fast[inner]).mean() > 0.99
+    # within the box's image and away from its edges: the box's depth, not the wall's
+    box = np.isfinite(exact) & (np.abs(exact - 0.9) < 0.05)
+    rows, cols = np.nonzero(box)
+    core = (slice(rows.min() + 4, rows.max() - 4), slice(cols.min() + 4, cols.max() - 4))
+    assert np.allclose(fast[core], 0.9, atol=0.05)
+    # readings the exact method gives are kept, but where a nearer footprint covers them
+    both = np.isfinite(exact)
+    assert (fast[both] <= exact[both] * (1 + 1e-5)).all()
+    assert (np.abs(exact - fast)[both] > 1e-5 * exact[both]).mean() < 0.02

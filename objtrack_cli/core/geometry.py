@@ -6,6 +6,7 @@ poses, boxes as (x1, y1, x2, y2) in pixels with x2/y2 exclusive edges.
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -488,6 +489,7 @@ def register_depth(
 
 
 _INF = np.float32(np.inf)
+SPLAT_FROM = 1.5  # magnification from which a depth point covers its footprint (k x k pixels)
 HOLE_TOLERANCE = 0.05  # a 1-pixel hole is filled only when its two neighbours agree this well
 
 
@@ -512,6 +514,10 @@ class DepthRegistration:
     pixels land further apart than one colour pixel and forward projection leaves 1-pixel
     holes; those are filled from their two neighbours (left/right, then up/down) where the
     two agree within HOLE_TOLERANCE. Larger holes (no reading, occlusion shadows) stay NaN.
+    From SPLAT_FROM x (Kinect v2's depth into its HD colour is 2.9x, Azure Kinect's 1.8-3.6x:
+    a lattice of points 2-3 pixels apart, 38 % of the pixels at 2.4x) each depth point also
+    covers the k x k colour pixels around it, k = ceil(magnification), nearest surface kept, as
+    its footprint does; then the 1-pixel fill.
     """
 
     def __init__(
@@ -531,6 +537,8 @@ class DepthRegistration:
         if fill_holes is None:
             fill_holes = self.Kc[0, 0] > self.Kd[0, 0] or self.Kc[1, 1] > self.Kd[1, 1]
         self.fill_holes = bool(fill_holes)
+        magnify = max(self.Kc[0, 0] / self.Kd[0, 0], self.Kc[1, 1] / self.Kd[1, 1])
+        self.splat = math.ceil(magnify) if magnify >= SPLAT_FROM else 1
         v, u = np.mgrid[0:hd, 0:wd].astype(np.float64)
         a = (u - self.Kd[0, 2]) / self.Kd[0, 0]
         b = (v - self.Kd[1, 2]) / self.Kd[1, 1]
@@ -593,6 +601,8 @@ class DepthRegistration:
         with np.errstate(invalid="ignore"):  # NaN (no reading) in compares and conversions
             self._indices(depth, zc, wz, t, idx, col)
             np.minimum.at(buf, idx, zc)
+            if self.splat > 1:
+                self._splat(buf, idx, zc)
         grid = buf.reshape(h + 2, w + 2)
         if self.fill_holes:
             _fill_holes_bordered(grid, empty, cand)  # leaves `empty` on what stays empty
@@ -600,6 +610,22 @@ class DepthRegistration:
             np.isinf(buf, out=empty)
         np.copyto(buf, np.float32(np.nan), where=empty)  # no depth: inf -> NaN
         return grid[1 : h + 1, 1 : w + 1]
+
+    def _splat(self, buf: np.ndarray, idx: np.ndarray, zc: np.ndarray) -> None:
+        """Each point that landed in the image also into the k x k pixels around it (clipped
+        to the image), nearest surface kept: the footprint of a depth pixel the colour camera
+        magnifies k times. Points in the border (outside, no reading) are left out first: an
+        offset would bring them in."""
+        h, w = self.shape
+        row, col = np.divmod(idx, w + 2)
+        ok = (row >= 1) & (row <= h) & (col >= 1) & (col <= w) & np.isfinite(zc)
+        row, col, z = row[ok], col[ok], zc[ok]
+        k = self.splat
+        for dy in range(-((k - 1) // 2), k // 2 + 1):
+            rows = np.clip(row + dy, 1, h) * (w + 2)
+            for dx in range(-((k - 1) // 2), k // 2 + 1):
+                if dy or dx:
+                    np.minimum.at(buf, rows + np.clip(col + dx, 1, w), z)
 
     def _indices(self, depth, zc, wz, t, idx, col) -> None:
         """Colour-frame depth `zc` and flat index `idx` into the bordered (h + 2) x (w + 2)
