@@ -773,3 +773,27 @@ def test_images_on_another_clock_than_the_poses_say_both_spans(tmp_path):
     (said,) = [n for n in fs.streams.notes if "no image falls within the poses" in n]
     assert f"the images are stamped {T0 / 1e9:.3f}-" in said
     assert f"the poses {(T0 + 10**12) / 1e9:.3f}-" in said and len(fs) == 0
+
+
+def test_depth_in_the_colour_frame_beside_another_cameras_info_is_warned(tmp_path):
+    """A driver stamping every stream with one frame: depth naming the colour frame is taken
+    as registered, but its own CameraInfo (another K) says it is another camera."""
+    other = np.array([[40.0, 0, 32], [0, 40.0, 24], [0, 0, 1]])
+    notes = source(rgbd_bag(tmp_path / "one", depth_info={"K": other})).streams.notes
+    assert any("name the colour frame 'cam'" in n and "fx 40.0" in n for n in notes), notes
+
+
+def test_depth_aligned_to_an_infrared_camera_is_not_taken_as_registered_to_colour(tmp_path):
+    """realsense2's aligned_depth_to_infra1 is registered to the left IR camera: only
+    depth_registered and aligned_depth_to_color say colour; this one goes through tf."""
+    other = np.array([[40.0, 0, 32], [0, 40.0, 24], [0, 0, 1]])
+    bag = rgbd_bag(
+        tmp_path / "ir",
+        depth="/camera/aligned_depth_to_infra1/image_raw",
+        depth_frame="ir",
+        depth_info={"K": other},
+        mounts=[("cam", "ir", (0.05, 0, 0), (0, 0, 0, 1))],
+    )
+    notes = source(bag).streams.notes
+    assert any("registered into the colour camera (cam) through tf" in n for n in notes), notes
+    assert not any("by its name" in n for n in notes)

@@ -588,8 +588,8 @@ class FrameSource:
         self._first_depth_size = self._depth_size(msg)
         depth_frame = msg.header.frame_id.lstrip("/")
         self._depth_frame = depth_frame
-        if not depth_frame:
-            self._unnamed_depth_check(msg)
+        if not depth_frame or depth_frame == s.camera_frame:
+            self._unnamed_depth_check(msg, depth_frame)
         if depth_frame and depth_frame != s.camera_frame:
             path = self.tf.path(s.camera_frame, depth_frame)
             dinfo = self._depth_info_topics()
@@ -702,10 +702,11 @@ class FrameSource:
                 "they metres in an integer image? depth below min_depth is not used"
             )
 
-    def _unnamed_depth_check(self, msg) -> None:
-        """Depth images that name no frame are taken as the colour camera's; a CameraInfo beside
-        them that describes another camera says they are not (usb or OpenCV bridges, hand-written
-        republishers leave frame_id empty)."""
+    def _unnamed_depth_check(self, msg, depth_frame: str) -> None:
+        """Depth images that name no frame, or the colour camera's, are taken as registered; a
+        CameraInfo beside them that describes another camera says they are not (usb or OpenCV
+        bridges, hand-written republishers leave frame_id empty; some drivers stamp every
+        stream with one frame)."""
         s = self.streams
         infos = self._depth_info_topics()
         if not infos or registered_by_name(s.depth):
@@ -716,8 +717,9 @@ class FrameSource:
         Kd, _, size = got
         if size == self.size and np.allclose(Kd, self.K, rtol=1e-3):
             return
+        named = f"name the colour frame {depth_frame!r}" if depth_frame else "name no frame"
         s.notes.append(
-            f"warning: depth images on {s.depth} name no frame, but {infos[0]} describes another "
+            f"warning: depth images on {s.depth} {named}, but {infos[0]} describes another "
             f"camera than colour (fx {Kd[0, 0]:.1f} against {self.K[0, 0]:.1f}): depth is "
             "assumed registered to colour and objects may be placed off; record the depth "
             "frame_id (and its tf) to have it registered"
@@ -1031,7 +1033,8 @@ def registered_by_name(topic: str) -> str:
     freenect's `depth_registered`, realsense2's `aligned_depth_to_color`), or ''. Some
     drivers label such images with the depth camera's frame; the name is the contract."""
     for part in topic.strip("/").split("/"):
-        if part == "depth_registered" or part.startswith("aligned_depth_to_"):
+        # aligned_depth_to_infra1 is registered to an infrared camera, not to colour
+        if part in ("depth_registered", "aligned_depth_to_color", "aligned_depth_to_colour"):
             return part
     return ""
 
