@@ -797,3 +797,61 @@ def test_depth_aligned_to_an_infrared_camera_is_not_taken_as_registered_to_colou
     notes = source(bag).streams.notes
     assert any("registered into the colour camera (cam) through tf" in n for n in notes), notes
     assert not any("by its name" in n for n in notes)
+
+
+def test_a_detections_topic_published_twice_is_used_once(tmp_path):
+    """A detector node launched twice (or a relay recorded beside its source): every message
+    twice, byte for byte, and every frame got every box twice (a duplicate object)."""
+    from objtrack_cli.config import build_settings
+    from objtrack_cli.pipeline import opened
+
+    def twice(w: BagWriter) -> None:
+        w.add("/detections", "vision_msgs/msg/Detection2DArray")
+        for k in range(12):
+            s = T0 + k * DT
+            msg = w.detections(s, "cam", [(10, 10, 30, 30, "chair", 0.9)])
+            w.write("/detections", s + 1_000_000, msg)
+            w.write("/detections", s + 4_000_000, msg)
+
+    bag = rgbd_bag(tmp_path / "twice", n=12, extra=twice)
+    with opened(bag, build_settings(detections_topic="/detections")) as (_, src, dets):
+        assert [len(dets.fn(f, None)) for f in src] == [1] * 12
+        assert dets.recorded.problems == {
+            "detection messages repeated exactly (two publishers?): used once": 12
+        }
+
+
+def test_one_transform_from_two_publishers_that_disagree_is_warned(tmp_path):
+    """Wheel odometry and an EKF both broadcasting odom -> cam, 0.3 m apart: the series
+    zig-zags between two tracks (60 m/s steps) and every pose between them is wrong."""
+
+    def second(w: BagWriter) -> None:
+        w.add("/tf", "tf2_msgs/msg/TFMessage")
+        for k in range(12):
+            s = T0 + k * DT + 5_000_000
+            w.write(
+                "/tf",
+                s,
+                w.tf([w.transform(s, "odom", "ekf", (0.3 + 0.01 * k, 0, 0), (0, 0, 0, 1))]),
+            )
+            w.write(
+                "/tf",
+                s + 1,
+                w.tf([w.transform(s, "odom", "cam", (0.3 + 0.01 * k, 0, 0), (0, 0, 0, 1))]),
+            )
+
+    def first(w: BagWriter) -> None:
+        w.add("/tf", "tf2_msgs/msg/TFMessage")
+        for k in range(12):
+            s = T0 + k * DT
+            w.write("/tf", s, w.tf([w.transform(s, "odom", "cam", (0.01 * k, 0, 0), (0, 0, 0, 1))]))
+
+    def both(w: BagWriter) -> None:
+        first(w)
+        second(w)
+
+    notes = source(rgbd_bag(tmp_path / "two", odom_child=None, extra=both)).streams.notes
+    jumps = [n for n in notes if "jumps faster than 10 m/s" in n]
+    assert len(jumps) == 1 and "tf odom -> cam" in jumps[0], notes
+    one = source(rgbd_bag(tmp_path / "one", odom_child=None, extra=first)).streams.notes
+    assert not any("jumps" in n for n in one)

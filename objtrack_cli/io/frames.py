@@ -153,7 +153,30 @@ def _series_notes(series: PoseSeries, source: str = "", repeated: bool = True) -
         notes.append(
             f"{source}{series.renormalised} pose quaternions were not unit length: normalised"
         )
+    jumps = _jumps(series)
+    if jumps:
+        notes.append(f"warning: {source or 'poses: '}{jumps}")
     return notes
+
+
+def _jumps(series: PoseSeries, speed: float = 10.0, least: int = 3) -> str:
+    """Steps faster than any robot moves (10 m/s, over at least 5 cm), `least` times or more:
+    one edge from two publishers that disagree (wheel odometry and an EKF both broadcasting
+    odom -> base_link), which zig-zags every pose between two tracks; '' when none."""
+    if len(series) < 2:
+        return ""
+    dt = np.diff(series.stamps) / 1e9
+    step = np.linalg.norm(np.diff(series.t, axis=0), axis=1)
+    fast = (step > 0.05) & (step > speed * dt)
+    n = int(fast.sum())
+    if n < least:
+        return ""
+    k = int(np.argmax(np.where(fast, step, 0.0)))
+    return (
+        f"{n} jumps faster than {speed:g} m/s (the largest {step[k]:.2f} m in "
+        f"{dt[k] * 1e3:.0f} ms): two publishers of one transform, or a reset? poses between "
+        "the jumps are interpolated across them"
+    )
 
 
 class _PoseBytes:

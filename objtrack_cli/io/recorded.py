@@ -204,10 +204,20 @@ def from_topic(
     stamps, starts, lengths = array("q"), array("q"), array("q")
     unset: list[tuple[int, int]] = []  # messages stamped 0: (index, receive time)
     other: Counter = Counter()  # messages of another camera, by frame
+    recent: dict[bytes, None] = {}  # the last messages' bytes, oldest first
     named: Counter = Counter()  # messages in a frame no image topic has, by frame
     seen, holding, failed = 0, 0, None
     for raw in bag.messages([topic]):
         seen += 1
+        # The same bytes again among the last messages: a second publisher (a node launched
+        # twice, a relay recorded beside its source) would double every detection.
+        data = bytes(raw.data)
+        if data in recent:
+            problems["detection messages repeated exactly (two publishers?): used once"] += 1
+            continue
+        recent[data] = None
+        if len(recent) > 64:  # a window, not the whole topic in memory
+            del recent[next(iter(recent))]
         try:
             msg = bag.decode(topic, raw.data)
         except DecodeError as err:
