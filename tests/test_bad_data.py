@@ -413,3 +413,32 @@ def test_a_db3_whose_recording_did_not_close_says_what_the_folder_leaves_out(tmp
     whole = json.loads(CliRunner().invoke(app, ["info", str(db), "--json"]).stdout)
     part = json.loads(res.stdout)
     assert whole["objtrack"]["messages"]["rgb"] == 2 * part["objtrack"]["messages"]["rgb"]
+
+
+def test_an_mcap_whose_schemas_are_empty_is_read_with_objtracks_definitions(tmp_path):
+    """The MCAP spec allows an empty schema (a writer that knew only the type's name); parsed,
+    it was an empty type that clashed with the standard ones, and every topic was unreadable.
+    It is no definition: objtrack's own are used, as for a db3 bag recorded without them."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    src = ROOT / "sample_data" / "room_loop" / "room_loop.mcap"
+    out = tmp_path / "empty_schemas.mcap"
+    with src.open("rb") as f, out.open("wb") as g:
+        reader, writer = make_reader(f), Writer(g)
+        writer.start(profile="ros2", library="test")
+        schemas, channels = {}, {}
+        for schema, channel, msg in reader.iter_messages():
+            if schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, b"")
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, schemas[schema.id]
+                )
+            writer.add_message(channels[channel.id], msg.log_time, msg.data, msg.publish_time)
+        writer.finish()
+    res = CliRunner().invoke(app, ["run", str(out), "-o", str(tmp_path / "o"), "-q", "--no-plot"])
+    assert res.exit_code == 0, res.output
+    mine = json.loads((tmp_path / "o" / "objects.json").read_text())["objects"]
+    res = CliRunner().invoke(app, ["run", str(src), "-o", str(tmp_path / "s"), "-q", "--no-plot"])
+    assert mine == json.loads((tmp_path / "s" / "objects.json").read_text())["objects"]

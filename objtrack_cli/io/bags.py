@@ -439,7 +439,12 @@ class Bag:
         from rosbags.interfaces import MessageDefinitionFormat
         from rosbags.typesys import Stores, get_typestore
 
-        defined = [c for c in conns if c.msgdef.format != MessageDefinitionFormat.NONE]
+        # an empty definition (a writer that knew only the type's name) is none at all
+        defined = [
+            c
+            for c in conns
+            if c.msgdef.format != MessageDefinitionFormat.NONE and str(c.msgdef.data).strip()
+        ]
         store = get_typestore(Stores.EMPTY) if defined else default_typestore(ros1)
         stores: dict[str, object] = {}
         notes: dict[str, str] = {}
@@ -542,6 +547,16 @@ class Bag:
                 store, ok, note = known
                 if ok:
                     self._stores[ch.topic] = store
+            elif enc in ("cdr", "ros1") and schema is not None and not bytes(schema.data).strip():
+                # An empty schema (the spec allows one: a writer that knew only the type's
+                # name) is no definition: objtrack's own, where it has the type. Parsed, it
+                # was an empty type that clashed with the defaults (every topic unreadable).
+                store = default_typestore(enc == "ros1")
+                ok = _knows(store, msgtype)
+                note = BUNDLED_NOTE if ok else "no message definition"
+                if ok:
+                    self._stores[ch.topic] = store
+                seen[(ch.schema_id, enc)] = (store if ok else None, ok, note)
             elif enc in ("cdr", "ros1") and schema is not None:
                 try:
                     text = schema.data.decode()
