@@ -855,3 +855,34 @@ def test_one_transform_from_two_publishers_that_disagree_is_warned(tmp_path):
     assert len(jumps) == 1 and "tf odom -> cam" in jumps[0], notes
     one = source(rgbd_bag(tmp_path / "one", odom_child=None, extra=first)).streams.notes
     assert not any("jumps" in n for n in one)
+
+
+def test_a_16_bit_grey_png_is_depth_whatever_its_format_string_says(tmp_path):
+    """A hand-written publisher's CompressedImage with format 'png' (no encoding named): auto
+    found no depth, and --depth-topic was refused as 'a colour image topic (png)'. The PNG
+    header says 16-bit grey: depth."""
+    import cv2
+
+    bag = tmp_path / "png"
+    with BagWriter(bag, "ros2-mcap") as w:
+        w.add("/camera/color/image_raw", "sensor_msgs/msg/Image")
+        w.add("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo")
+        w.add("/camera/depth/image_raw/compressed", "sensor_msgs/msg/CompressedImage")
+        w.add("/odom", "nav_msgs/msg/Odometry")
+        png = cv2.imencode(".png", np.full((H, W), 2000, np.uint16))[1]
+        for k in range(6):
+            s = T0 + k * DT
+            w.write("/odom", s, w.odometry(s, "odom", "cam", (0.01 * k, 0, 0), (0, 0, 0, 1)))
+            w.write(
+                "/camera/color/image_raw",
+                s,
+                w.image(s, "cam", np.zeros((H, W, 3), np.uint8), "bgr8"),
+            )
+            w.write("/camera/color/camera_info", s, camera_info(w, s, "cam"))
+            msg = w.T["sensor_msgs/msg/CompressedImage"](
+                header=w.header(s, "cam"), format="png", data=png
+            )
+            w.write("/camera/depth/image_raw/compressed", s, msg)
+    fs = source(bag)
+    assert fs.streams.depth == "/camera/depth/image_raw/compressed" and len(fs) == 6
+    assert np.allclose(next(iter(fs)).depth, 2.0)

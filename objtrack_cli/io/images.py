@@ -56,6 +56,13 @@ def _imdecode(data: bytes) -> np.ndarray | None:
         return None
 
 
+def _grey16_png(data) -> bool:
+    """A PNG whose header (IHDR) says 16-bit greyscale: depth in millimetres, whatever a
+    hand-written publisher put in the format string."""
+    head = bytes(memoryview(data)[:26])
+    return head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR" and head[24:26] == b"\x10\x00"
+
+
 def image_kind(msgtype: str, msg) -> str:
     """What one message of an image topic holds: color | depth | mono | unsupported:<why>."""
     if msgtype.endswith("/CompressedImage"):
@@ -67,6 +74,8 @@ def image_kind(msgtype: str, msg) -> str:
             return "depth"
         if fmt.startswith("mono8") or fmt.startswith("8uc1"):
             return "mono"
+        if _grey16_png(msg.data):  # the format names no encoding ("png", ""): the bytes say
+            return "depth"
         return "color"
     enc = msg.encoding.lower()
     if enc in COLOR_ENCODINGS or enc in BAYER:
