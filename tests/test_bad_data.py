@@ -442,3 +442,35 @@ def test_an_mcap_whose_schemas_are_empty_is_read_with_objtracks_definitions(tmp_
     mine = json.loads((tmp_path / "o" / "objects.json").read_text())["objects"]
     res = CliRunner().invoke(app, ["run", str(src), "-o", str(tmp_path / "s"), "-q", "--no-plot"])
     assert mine == json.loads((tmp_path / "s" / "objects.json").read_text())["objects"]
+
+
+def test_a_foxglove_schema_mcap_is_named_as_such(tmp_path):
+    """An MCAP of Foxglove schemas (objtrack's own output given back to it, or a Foxglove SDK
+    recording): no flag can make its images readable, so none is suggested."""
+    out = tmp_path / "o"
+    assert (
+        CliRunner()
+        .invoke(
+            app, ["run", str(ROOT / "sample_data" / "room_loop"), "-o", str(out), "-q", "--no-plot"]
+        )
+        .exit_code
+        == 0
+    )
+    fails(
+        ["run", out / "objtrack.mcap", "-o", tmp_path / "again"],
+        4,
+        "protobuf",
+        "Foxglove schemas",
+        "ROS messages (cdr, ros1) only",
+    )
+
+
+def test_a_folder_missing_the_file_its_metadata_names_says_what_it_holds(tmp_path):
+    """A renamed (or deleted) storage file: the hint was "if it was cut short, pass that
+    file", though nothing was cut."""
+    bag = tmp_path / "renamed"
+    shutil.copytree(ROOT / "sample_data" / "room_loop", bag)
+    (bag / "room_loop.mcap").rename(bag / "other.mcap")
+    res = CliRunner().invoke(app, ["run", str(bag), "-o", str(tmp_path / "o")])
+    assert res.exit_code == 3 and "the folder holds other.mcap" in res.output, res.output
+    assert "cut short" not in res.output

@@ -54,7 +54,7 @@ def test_missing_streams_name_the_fix(tmp_path):
     fails(
         ["run", FIXTURES / "evo" / "tf_example.bag", "-o", tmp_path / "o"],
         4,
-        "no colour image topic",
+        "the bag has no Image or CompressedImage topic",
         out=tmp_path / "o",
     )
     fails(["info", FIXTURES / "spot_ctu" / "qoi_compressed.bag"], 4, "qoi")

@@ -388,7 +388,7 @@ class Bag:
                     f"{self.path.name}` and run again"
                 ) from err
             why = str(err).rstrip(".")
-            raise BagError(f"{self.path}: cannot open bag: {why}{self._salvage()}") from err
+            raise BagError(f"{self.path}: cannot open bag: {why}{self._salvage(why)}") from err
         for w in caught:
             self.warn(str(w.message))
         self._closers.append(reader.close)
@@ -423,10 +423,17 @@ class Bag:
         total = sum(c.msgcount for c in conns)
         self.start_ns, self.end_ns = (reader.start_time, reader.end_time) if total else (0, 0)
 
-    def _salvage(self) -> str:
+    def _salvage(self, why: str) -> str:
         """A hint for a ROS 2 folder whose one MCAP file will not open through its metadata
-        (cut short: recorder killed, disk full): objtrack reads a bare MCAP up to the damage."""
-        files = sorted(self.path.glob("*.mcap")) if self.kind != "ros1" else []
+        (cut short: recorder killed, disk full): objtrack reads a bare MCAP up to the damage.
+        Where metadata.yaml names files the folder does not hold (a part deleted, a file
+        renamed), what it does hold instead."""
+        if self.kind == "ros1":
+            return ""
+        if "missing" in why.lower():
+            held = sorted(p.name for p in self.path.iterdir() if p.suffix in (".mcap", ".db3"))
+            return f" (the folder holds {', '.join(held) or 'no .mcap or .db3 file'})"
+        files = sorted(self.path.glob("*.mcap"))
         if len(files) != 1:
             return ""
         return f"; if {files[0].name} was cut short, pass that file to read what it holds"

@@ -364,6 +364,20 @@ class StreamChooser:
             if topic not in self.first and failed is not None:
                 self.kinds[topic] = f"unsupported:{failed}"
 
+    def _no_images(self) -> str:
+        """Why a bag has no image topic objtrack reads: none recorded, or images in an encoding
+        it does not decode (a Foxglove-schema MCAP: foxglove.RawImage in JSON or protobuf)."""
+        other = sorted(
+            {i.encoding for i in self.bag.topics.values() if i.encoding not in ("cdr", "ros1")}
+        )
+        looks = [t for t, i in self.bag.topics.items() if "image" in i.msgtype.lower()]
+        if looks and other:
+            return (
+                f"its image topics ({', '.join(sorted(looks)[:3])}) are in {', '.join(other)} "
+                "encoding (Foxglove schemas?): objtrack reads ROS messages (cdr, ros1) only"
+            )
+        return "the bag has no Image or CompressedImage topic (objtrack needs colour and depth)"
+
     def _pick(
         self, what: str, flag: str, given: str | None, kind: str, prefer: tuple[str, ...]
     ) -> tuple[str, str]:
@@ -394,6 +408,8 @@ class StreamChooser:
                 if k.startswith("unsupported")
             ]
             extra = f"; unsupported image topics: {', '.join(unsupported)}" if unsupported else ""
+            if not self.kinds:  # no image topic at all: no flag can help
+                raise StreamError(f"{self.bag.path}: {self._no_images()}")
             raise StreamError(
                 f"{self.bag.path}: no {what} image topic found{extra}; pass {flag} if one exists"
             )
