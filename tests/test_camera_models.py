@@ -669,7 +669,7 @@ def test_the_depth_cameras_info_is_not_taken_for_the_colour_camera(tmp_path):
     bag = rgbd_bag(
         tmp_path / "noinfo", depth_frame="depth", depth_info={"K": other}, colour_info=False
     )
-    with pytest.raises(StreamError, match="no CameraInfo of the colour camera.*'depth'"):
+    with pytest.raises(StreamError, match=r"no CameraInfo of the colour camera.*'depth'"):
         source(bag)
     assert source(bag, intrinsics=(50.0, 50.0, 32.0, 24.0)).K[0, 0] == 50.0
     # registered depth whose CameraInfo is in the colour frame: still the only one, and used
@@ -694,7 +694,7 @@ def _with_detections(tmp_path, name, frame, rear=False, garbled=False):
                 )
             dets = [(10, 10, 30, 30, "chair", 0.9)] if k % 3 else []
             if garbled and dets:
-                w.write_raw("/detections", s, b"\0\1\0\0" + bytes(range(7, 250)) * 3)
+                w.write_raw("/detections", s, b"\0\1\0\0" + bytes([k]) + bytes(range(7, 250)) * 3)
             else:
                 w.write("/detections", s, w.detections(s, frame, dets))
 
@@ -711,9 +711,11 @@ def test_recorded_detections_for_another_camera_of_the_bag_are_refused(tmp_path)
 
     settings = build_settings(detections_topic="/detections")
     bag = _with_detections(tmp_path, "rear", "rear", rear=True)
-    with pytest.raises(DetectorError, match="another camera than the colour images'.*'rear'"):
-        with opened(bag, settings):
-            pass
+    with (
+        pytest.raises(DetectorError, match=r"another camera than the colour images'.*'rear'"),
+        opened(bag, settings),
+    ):
+        pass
     bag = _with_detections(tmp_path, "own", "yolo_frame")
     with opened(bag, settings) as (_, _, dets):
         (why,) = dets.recorded.problems
@@ -730,11 +732,13 @@ def test_a_detections_topic_whose_every_detection_fails_to_decode_is_refused(tmp
     from objtrack_cli.pipeline import opened
 
     bag = _with_detections(tmp_path, "foxy", "cam", garbled=True)
-    with pytest.raises(
-        DetectorError, match="8 of its 12 messages do not decode.*hold no detection"
+    with (
+        pytest.raises(
+            DetectorError, match=r"8 of its 12 messages do not decode.*hold no detection"
+        ),
+        opened(bag, build_settings(detections_topic="/detections")),
     ):
-        with opened(bag, build_settings(detections_topic="/detections")):
-            pass
+        pass
 
 
 def test_registered_depth_of_another_aspect_ratio_is_warned(tmp_path):
@@ -886,3 +890,11 @@ def test_a_16_bit_grey_png_is_depth_whatever_its_format_string_says(tmp_path):
     fs = source(bag)
     assert fs.streams.depth == "/camera/depth/image_raw/compressed" and len(fs) == 6
     assert np.allclose(next(iter(fs)).depth, 2.0)
+
+
+def test_a_missing_mount_in_a_bag_without_tf_static_says_it_may_be_a_later_part(tmp_path):
+    """`rosbag record --split` parts after the first hold no /tf_static (latched once, in the
+    first): "pass --extrinsic" alone sent the user the wrong way."""
+    bag = rgbd_bag(tmp_path / "part", odom_child="base")
+    with pytest.raises(StreamError, match="no /tf_static: a later part of a split recording"):
+        source(bag)

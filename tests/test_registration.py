@@ -363,7 +363,7 @@ def test_a_low_resolution_depth_camera_covers_the_colour_image():
     hd, wd = 192, 256
     Kd = np.array([[210.0, 0, 127.5], [0, 210.0, 95.5], [0, 0, 1]])  # 525 / 2.5
     T = _extrinsic()
-    yy, xx = np.mgrid[0:hd, 0:wd]
+    _, xx = np.mgrid[0:hd, 0:wd]
     depth = (2.0 + 0.3 * np.sin(xx / 30)).astype(np.float32)
     depth[60:110, 100:160] = 0.9  # a box in front of the wall
     reg = DepthRegistration(Kd, KC, T, (hd, wd), (H, W))

@@ -268,9 +268,20 @@ class Bag:
         """A missing stream or topic in a bag that lost data is the damage's fault: an
         unreadable bag (exit 3) saying so, not a flag to pass (exit 4 or 5)."""
         lost = self.lost_data()
-        if not lost:
-            return err
-        return BagError(f"{err} -- the bag is damaged: {lost[0]}")
+        if lost:
+            return BagError(f"{err} -- the bag is damaged: {lost[0]}")
+        # one file of a split bag: what it lacks (/tf_static, latched once, is in the first
+        # part) may be in the others
+        part = [w for w in self.warnings if "is one of" in w]
+        if part:
+            return type(err)(f"{err} -- {part[0]}")
+        static = self.topics.get("/tf_static")
+        if "no tf chain" in str(err) and (static is None or not static.count):
+            return type(err)(
+                f"{err} (the bag has no /tf_static: a later part of a split recording? pass "
+                "the whole bag)"
+            )
+        return err
 
     # ----------------------------------------------------------------- context
     def __enter__(self) -> Bag:

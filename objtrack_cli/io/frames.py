@@ -213,10 +213,10 @@ class FrameSource:
             self._first = chooser.first
             self._scan()
             self.streams = chooser.choose(self.tf)
+            self.streams.notes.extend(n for n in self._tf_notes if n not in self.streams.notes)
+            self._plan()
         except StreamError as err:
             raise bag.unless_damaged(err) from err
-        self.streams.notes.extend(n for n in self._tf_notes if n not in self.streams.notes)
-        self._plan()
 
     def _scan(self) -> None:
         """Pass 1, in one read of the bag: tf, the messages of every pose topic, and the header

@@ -60,7 +60,9 @@ def _grey16_png(data) -> bool:
     """A PNG whose header (IHDR) says 16-bit greyscale: depth in millimetres, whatever a
     hand-written publisher put in the format string."""
     head = bytes(memoryview(data)[:26])
-    return head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR" and head[24:26] == b"\x10\x00"
+    return (
+        head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR" and head[24:26] == b"\x10\x00"
+    )
 
 
 def image_kind(msgtype: str, msg) -> str:
