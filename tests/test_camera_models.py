@@ -898,3 +898,32 @@ def test_a_missing_mount_in_a_bag_without_tf_static_says_it_may_be_a_later_part(
     bag = rgbd_bag(tmp_path / "part", odom_child="base")
     with pytest.raises(StreamError, match="no /tf_static: a later part of a split recording"):
         source(bag)
+
+
+def test_an_infrared_mono16_stream_is_not_taken_for_depth(tmp_path):
+    """mono16 reads as millimetres; on a topic named as an infrared camera's it holds
+    intensities: "the only depth image topic" made a map of nonsense (every box skipped)."""
+    bag = rgbd_bag(
+        tmp_path / "ir", depth="/camera/ir/image_raw", depth_pixels=(np.uint16, 300, "mono16")
+    )
+    with pytest.raises(StreamError, match="no depth image topic found"):
+        source(bag)
+    assert source(bag, depth_topic="/camera/ir/image_raw").streams.depth == "/camera/ir/image_raw"
+
+
+def test_recorded_boxes_in_normalised_coordinates_are_said(tmp_path):
+    """Some detector wrappers publish boxes in 0..1 of the image: each is under a pixel, every
+    detection is skipped for no depth, and nothing named the cause."""
+    from objtrack_cli.config import build_settings
+    from objtrack_cli.pipeline import opened
+
+    def normalised(w: BagWriter) -> None:
+        w.add("/detections", "vision_msgs/msg/Detection2DArray")
+        for k in range(12):
+            s = T0 + k * DT
+            w.write("/detections", s, w.detections(s, "cam", [(0.1, 0.2, 0.4, 0.6, "chair", 0.9)]))
+
+    bag = rgbd_bag(tmp_path / "norm", n=12, extra=normalised)
+    with opened(bag, build_settings(detections_topic="/detections")) as (_, _, dets):
+        (why,) = dets.recorded.problems
+        assert "normalised coordinates?" in why and dets.recorded.problems[why] == 12

@@ -252,6 +252,12 @@ def from_topic(
             )
         for f, n in other.items():
             problems[f"detection messages of frame {f!r} (another camera) left out"] += n
+    boxes = np.frombuffer(packed.boxes, dtype=np.float64)
+    if len(boxes) >= 40 and np.all(np.abs(boxes) <= 1.5):
+        problems[
+            "detections whose boxes all lie within [0, 1.5] (normalised coordinates? objtrack "
+            "reads boxes in pixels)"
+        ] += len(boxes) // 4
     for f, n in named.items():
         problems[
             f"detection messages in frame {f!r}, not the colour images' {camera_frame!r} "

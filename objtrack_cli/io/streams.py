@@ -6,6 +6,7 @@ types, before any frame is read; every choice has a flag and a reason that `info
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -232,6 +233,14 @@ def several_parents(tree: TfTree) -> dict[str, list[str]]:
     return {c: sorted(ps) for c, ps in sorted(parents.items()) if len(ps) > 1}
 
 
+def _infrared(topic: str, msg) -> bool:
+    """A mono16 image on a topic named as an infrared camera's (`ir`, `infra1`, ...):
+    intensities, which read as millimetres would make a depth image of nonsense."""
+    words = re.split(r"[^a-z0-9]+", topic.lower())
+    named = any(w == "ir" or w.startswith("infra") for w in words)
+    return named and str(getattr(msg, "encoding", "")).lower() == "mono16"
+
+
 def _parents_text(tree: TfTree) -> str:
     two = several_parents(tree)
     return "; ".join(f"tf gives {c!r} {len(ps)} parents ({', '.join(ps)})" for c, ps in two.items())
@@ -360,6 +369,8 @@ class StreamChooser:
                     continue
                 self.first[topic] = raw
                 self.kinds[topic] = image_kind(info.msgtype, msg)
+                if self.kinds[topic] == "depth" and _infrared(topic, msg):
+                    self.kinds[topic] = "mono"  # intensities, not millimetres
                 break
             if topic not in self.first and failed is not None:
                 self.kinds[topic] = f"unsupported:{failed}"
