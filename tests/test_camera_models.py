@@ -927,3 +927,15 @@ def test_recorded_boxes_in_normalised_coordinates_are_said(tmp_path):
     with opened(bag, build_settings(detections_topic="/detections")) as (_, _, dets):
         (why,) = dets.recorded.problems
         assert "normalised coordinates?" in why and dets.recorded.problems[why] == 12
+
+
+def test_odometry_of_a_frame_tf_does_not_know_names_the_mount_it_does(tmp_path):
+    """Odometry of base_footprint, the camera mounted on base_link, the joint between them not
+    recorded: the fix is --base-frame base_link, not an extrinsic typed by hand."""
+    bag = rgbd_bag(
+        tmp_path / "foot",
+        odom_child="base_footprint",
+        mounts=[("base_link", "cam", (0, 0, 1), OPTICAL)],
+    )
+    with pytest.raises(StreamError, match="pass --base-frame base_link"):
+        source(bag)

@@ -423,9 +423,16 @@ class FrameSource:
             return np.eye(4), np.zeros(len(stamps), np.int8)
         got = self.tf.lookup(s.body_frame, s.camera_frame, stamps, gap, slack)
         if got is None:
+            above = self.tf.parents(s.camera_frame)
+            hint = (
+                f"; tf mounts the camera on {above[-1]!r}: if the poses are of it, pass "
+                f"--base-frame {above[-1]}"
+                if above
+                else ""
+            )
             raise StreamError(
                 f"no tf chain from pose frame {s.body_frame!r} to camera frame {s.camera_frame!r}; "
-                "pass --extrinsic x,y,z,qx,qy,qz,qw (body -> camera)"
+                f"pass --extrinsic x,y,z,qx,qy,qz,qw (body -> camera){hint}"
             )
         s.notes.append(f"camera extrinsic {s.body_frame} -> {s.camera_frame} from tf")
         return got
