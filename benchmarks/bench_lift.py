@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from objtrack_cli.config import build_settings
-from objtrack_cli.core.objmap import ObjectMap, lift_detections
+from objtrack_cli.core.lift import lift_detections
+from objtrack_cli.core.objmap import ObjectMap
 from objtrack_cli.core.params import preset
 from objtrack_cli.pipeline import frames_with_detections, opened, settle_up
 

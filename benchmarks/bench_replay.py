@@ -159,7 +159,7 @@ def position_error(bag: Path, tmp: Path) -> tuple[int, float, int, int]:
     reference put in its place: how many, the largest position difference in metres, and how
     many objects each map has."""
     from objtrack_cli.config import build_settings
-    from objtrack_cli.core import geometry
+    from objtrack_cli.core import registration as geometry
     from objtrack_cli.io import frames
     from objtrack_cli.pipeline import OutputOptions, run_bag
 

@@ -20,7 +20,8 @@ import numpy as np
 
 from objtrack_cli.config import RunSettings
 from objtrack_cli.core.evaluate import evaluate, self_duplicates
-from objtrack_cli.core.objmap import ObjectMap, lift_detections, lift_key
+from objtrack_cli.core.lift import lift_detections, lift_key
+from objtrack_cli.core.objmap import ObjectMap
 from objtrack_cli.core.params import MapParams
 from objtrack_cli.core.types import Camera, Observation
 from objtrack_cli.errors import ConfigError
@@ -89,7 +90,7 @@ class CachedFrame:
     index: int
     stamp_ns: int
     camera: Camera
-    observations: dict[tuple, list[Observation | None]]  # by core.objmap.lift_key
+    observations: dict[tuple, list[Observation | None]]  # by core.lift.lift_key
     reasons: dict[tuple, dict[int, str]]
     depth: np.ndarray | None = None  # float16 thumbnail, for the detection rate's visibility
 

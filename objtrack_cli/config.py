@@ -10,7 +10,7 @@ from pathlib import Path
 
 from objtrack_cli.core.params import MapParams, preset
 from objtrack_cli.errors import ConfigError
-from objtrack_cli.io.frames import StreamOptions
+from objtrack_cli.io.streams import StreamOptions
 from objtrack_cli.numbers import INT64_MAX, BadNumber, number, numbers
 
 if sys.version_info >= (3, 11):

@@ -25,7 +25,8 @@ import numpy as np
 
 from objtrack_cli import __version__, interrupts
 from objtrack_cli.config import DetectionOptions, RunSettings
-from objtrack_cli.core.objmap import ObjectMap, lift_detections
+from objtrack_cli.core.lift import lift_detections
+from objtrack_cli.core.objmap import ObjectMap
 from objtrack_cli.core.params import MapParams, parse_up
 from objtrack_cli.core.types import Detection
 from objtrack_cli.core.up import Up, estimate_up, surface_normals

@@ -12,8 +12,9 @@ from conftest import FIXTURES, TUM_K, bag_path, need, tum_frames, write_tum_bag
 from objtrack_cli.core.poses import make_transform
 from objtrack_cli.errors import BagError, StreamError
 from objtrack_cli.io.bags import Bag
-from objtrack_cli.io.frames import FrameSource, StreamOptions
+from objtrack_cli.io.frames import FrameSource
 from objtrack_cli.io.images import decode_color, decode_depth, image_kind
+from objtrack_cli.io.streams import StreamOptions
 
 
 @pytest.mark.parametrize("fmt", ["ros2-mcap", "ros2-db3", "ros1"])
@@ -105,7 +106,7 @@ def test_spot_colour_and_qoi_is_named():
 
 @pytest.mark.parametrize("name", ["tf_example.bag", "tf_example"])
 def test_evo_tf_resolves_odom_to_base_link(name):
-    from objtrack_cli.io.frames import read_tf
+    from objtrack_cli.io.streams import read_tf
 
     with Bag(need(FIXTURES / "evo" / name)) as b:
         tree = read_tf(b)
@@ -117,7 +118,7 @@ def test_evo_tf_resolves_odom_to_base_link(name):
 
 
 def test_nav2_mcap_yields_odometry():
-    from objtrack_cli.io.frames import pose_of
+    from objtrack_cli.io.streams import pose_of
 
     with Bag(need(FIXTURES / "evo" / "nav2_turtlebot.mcap")) as b:
         assert b.topics["/odom"].count == 2639

@@ -13,7 +13,8 @@ from objtrack_cli.core.types import Detection
 from objtrack_cli.errors import StreamError
 from objtrack_cli.io.bags import Bag
 from objtrack_cli.io.bagwriter import BagWriter
-from objtrack_cli.io.frames import FrameSource, StreamOptions
+from objtrack_cli.io.frames import FrameSource
+from objtrack_cli.io.streams import StreamOptions
 
 W, H = 64, 48
 K = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])

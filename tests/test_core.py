@@ -67,7 +67,6 @@ def test_iou_symmetric_and_bounded(a, b):
     assert geo.iou_2d(a, b) == pytest.approx(geo.iou_2d(b, a))
     assert 0.0 <= geo.iou_2d(a, b) <= 1.0
     assert geo.iou_2d(a, a) == pytest.approx(1.0)
-    assert geo.iou_2d_many(np.array([a]), b)[0] == pytest.approx(geo.iou_2d(a, b))
 
 
 @settings(max_examples=100, deadline=None)

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from conftest import ROOT, tum_frames, write_tum_bag
 
-from objtrack_cli.core.geometry import DepthRegistration, _fill_one_pixel_holes, register_depth
-from objtrack_cli.core.objmap import lift_detections
+from objtrack_cli.core.lift import lift_detections
 from objtrack_cli.core.params import preset
 from objtrack_cli.core.poses import make_transform
+from objtrack_cli.core.registration import DepthRegistration, _fill_one_pixel_holes, register_depth
 from objtrack_cli.core.sync import SyncError, pair_nearest
 from objtrack_cli.core.types import Detection
 from objtrack_cli.io.bags import Bag

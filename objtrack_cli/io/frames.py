@@ -20,8 +20,8 @@ from itertools import pairwise, takewhile
 
 import numpy as np
 
-from objtrack_cli.core.geometry import DepthRegistration, register_depth
-from objtrack_cli.core.poses import PoseSeries, TfTree, invert, make_transform
+from objtrack_cli.core.poses import PoseSeries, TfTree, make_transform
+from objtrack_cli.core.registration import DepthRegistration
 from objtrack_cli.core.sync import pair_nearest
 from objtrack_cli.core.types import Camera, Detection
 from objtrack_cli.errors import DecodeError, StreamError
@@ -34,17 +34,14 @@ from objtrack_cli.io.streams import (
     TF_TYPES,
     WORLD_FRAME_PREFERENCE,
     StreamChooser,
-    StreamMap,
     StreamOptions,
     add_tf,
     camera_matrix,
     distortion_model,
-    intrinsics_of,
     is_rectified,
     k_problem,
     msg_stamp,
     pose_of,
-    read_tf,
     topic_namespace,
     usable_k,
     zero_is_sim_time,
@@ -1095,18 +1092,3 @@ def distortion_of_any(D: np.ndarray) -> bool:
     """Whether distortion coefficients distort at all (finite, not all zero)."""
     D = np.asarray(D, dtype=float).reshape(-1)
     return bool(D.size) and bool(np.any(D[np.isfinite(D)]))
-
-
-__all__ = [
-    "INFO_TYPE",
-    "Frame",
-    "FrameSource",
-    "Plan",
-    "StreamMap",
-    "StreamOptions",
-    "intrinsics_of",
-    "invert",
-    "pose_of",
-    "read_tf",
-    "register_depth",
-]

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from objtrack_cli.core.geometry import register_depth
 from objtrack_cli.core.poses import invert, matrix_to_quat
+from objtrack_cli.core.registration import register_depth
 from objtrack_cli.io.bags import Bag
 from objtrack_cli.io.bagwriter import BagWriter
-from objtrack_cli.io.frames import INFO_TYPE, intrinsics_of
 from objtrack_cli.io.images import decode_depth
+from objtrack_cli.io.streams import INFO_TYPE, intrinsics_of
 
 DEPTH_FRAME = "camera_depth_optical_frame"
 
