@@ -153,8 +153,8 @@ def test_realsense_depth_topic_names_find_their_camera_info_and_are_registered(t
         odom_child="camera_link",
     )
     fs = source(bag)
-    assert fs.register is not None
-    Kd, T = fs.register
+    assert fs.depth_extrinsic is not None
+    Kd, T = fs.depth_extrinsic
     assert np.allclose(Kd, KD) and np.allclose(np.abs(T[:3, 3]).max(), 0.015)
 
 
@@ -174,7 +174,7 @@ def test_depth_the_driver_registered_is_not_registered_again(tmp_path, why):
         odom_child="camera_link",
     )
     fs = source(bag)
-    assert fs.register is None
+    assert fs.depth_extrinsic is None
     said = "by its name (depth_registered)" if why == "name" else "describes the colour camera"
     assert any(said in n for n in fs.streams.notes), fs.streams.notes
 
@@ -218,7 +218,7 @@ def test_a_depth_camera_info_of_another_resolution_is_scaled_to_the_depth_images
     full = np.array([[100.0, 0, 64], [0, 100.0, 48], [0, 0, 1]])
     bag = _two_cameras(tmp_path / "binned", 0.0, {"K": full, "size": (128, 96)})
     fs = source(bag)
-    assert np.allclose(fs.register[0], [[50, 0, 31.75], [0, 50, 23.75], [0, 0, 1]])
+    assert np.allclose(fs.depth_extrinsic[0], [[50, 0, 31.75], [0, 50, 23.75], [0, 0, 1]])
     assert any("depth intrinsics scaled by 0.5" in n for n in fs.streams.notes)
     assert np.isfinite(next(iter(fs)).depth).all()
 
@@ -226,7 +226,7 @@ def test_a_depth_camera_info_of_another_resolution_is_scaled_to_the_depth_images
 def test_the_depth_cameras_own_distortion_is_a_warning(tmp_path):
     bag = _two_cameras(tmp_path / "dd", 0.02, {"K": KD, "D": [-0.35, 0.12, 0, 0, 0]})
     fs = source(bag)
-    assert fs.register is not None
+    assert fs.depth_extrinsic is not None
     assert any("warning:" in n and "lens distortion" in n for n in fs.streams.notes)
 
 
@@ -436,7 +436,7 @@ def test_a_depth_camera_info_of_another_aspect_ratio_is_a_warning_not_a_stop(tmp
     give the depth camera's K; the run goes on with depth taken as registered, saying why."""
     bag = _two_cameras(tmp_path / "aspect", 0.02, {"K": KD, "image_size": (64, 36)})
     fs = source(bag)
-    assert fs.register is None and len(fs) == 6
+    assert fs.depth_extrinsic is None and len(fs) == 6
     assert any(
         n.startswith("warning:") and "64x36 (another aspect ratio)" in n for n in fs.streams.notes
     ), fs.streams.notes

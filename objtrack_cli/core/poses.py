@@ -93,6 +93,11 @@ def valid_samples(t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return ok, norm
 
 
+# Why a pose could not be sampled at a stamp (0: it could)
+NO_POSE = 1  # outside the series by more than the slack: no extrapolation
+POSE_GAP = 2  # the samples around it are too far apart
+
+
 @dataclass
 class PoseSeries:
     """Time-stamped transforms parent <- child. Bad samples (NaN, zero quaternions) are dropped."""
@@ -141,7 +146,7 @@ class PoseSeries:
         T = np.tile(np.eye(4), (len(query), 1, 1))
         code = np.zeros(len(query), dtype=np.int8)
         if n == 0:
-            code[:] = 1
+            code[:] = NO_POSE
             return T, code
         i = np.searchsorted(self.stamps, query, side="right")
         lo = np.clip(i - 1, 0, n - 1)
@@ -150,11 +155,11 @@ class PoseSeries:
         after = i == n
         edge = before | after
         near = np.where(before, self.stamps[0] - query, query - self.stamps[-1])
-        code[edge & (near > slack_ns)] = 1
+        code[edge & (near > slack_ns)] = NO_POSE
         span = (self.stamps[hi] - self.stamps[lo]).astype(np.float64)
         # A sample within slack of the query is good enough whatever the gap to the next one.
         nearest = np.minimum(np.abs(query - self.stamps[lo]), np.abs(self.stamps[hi] - query))
-        code[~edge & (span > max_gap_ns) & (nearest > slack_ns)] = 2
+        code[~edge & (span > max_gap_ns) & (nearest > slack_ns)] = POSE_GAP
         with np.errstate(invalid="ignore", divide="ignore"):
             u = np.where(span > 0, (query - self.stamps[lo]) / span, 0.0)
         u = np.where(edge, 0.0, np.clip(u, 0, 1))

@@ -108,7 +108,10 @@ class Observation:
 
 @dataclass
 class MapObject:
-    """One maintained object. `position`/`size`/`label` change as the policy decides."""
+    """One maintained object: its label and scores (as the label policy decides), its
+    position and metric size, the fused 3D box of its depth points (`geometry`) and a bounded
+    sample of them (`sample_parts`: arrays the map appends and drops, never changes in place,
+    which the MCAP writer relies on), and its observation and view counts."""
 
     id: int
     class_id: int
@@ -218,7 +221,8 @@ class MapObject:
 
 @dataclass
 class Decision:
-    """What the map did with one detection. Exactly one per detection, skipped ones included."""
+    """What the map did with one detection: exactly one per detection, skipped ones included,
+    plus one per merge of two converged objects (action "merged", detection_index -1)."""
 
     frame_index: int
     stamp_ns: int

@@ -20,7 +20,7 @@ from itertools import pairwise, takewhile
 
 import numpy as np
 
-from objtrack_cli.core.poses import PoseSeries, TfTree, make_transform
+from objtrack_cli.core.poses import NO_POSE, POSE_GAP, PoseSeries, TfTree, make_transform
 from objtrack_cli.core.registration import DepthRegistration
 from objtrack_cli.core.sync import pair_nearest
 from objtrack_cli.core.types import Camera, Detection
@@ -337,7 +337,7 @@ class FrameSource:
         stamps = rgb[ok_rgb]
         self._pose_span: tuple[int, int] | None = None
         T, code = self._poses(stamps)
-        if len(code) and (code == 1).all() and self._pose_span is not None:
+        if len(code) and (code == NO_POSE).all() and self._pose_span is not None:
             a, b = self._pose_span
             s.notes.append(
                 f"warning: the images are stamped {stamps.min() / 1e9:.3f}-{stamps.max() / 1e9:.3f} s, "
@@ -347,8 +347,8 @@ class FrameSource:
             )
         self._pose.clear()
         for c, why in (
-            (1, "no pose at stamp (outside the pose stream, no extrapolation)"),
-            (2, f"pose gap over {o.max_pose_gap_ms:g} ms"),
+            (NO_POSE, "no pose at stamp (outside the pose stream, no extrapolation)"),
+            (POSE_GAP, f"pose gap over {o.max_pose_gap_ms:g} ms"),
         ):
             if (code == c).any():
                 self.drops[why] += int((code == c).sum())
@@ -608,8 +608,10 @@ class FrameSource:
     def _depth_setup(self, first_depth) -> None:
         """Note whether depth is registered to colour; keep what registration needs."""
         s, bag = self.streams, self.bag
-        self.register = None
-        self._reg: tuple | None = None
+        # what registering depth needs: the depth camera's K and colour <- depth (None: the
+        # depth is registered already), and the registration built from it, by image sizes
+        self.depth_extrinsic: tuple[np.ndarray, np.ndarray] | None = None
+        self._registration_cache: tuple | None = None
         msg = bag.decode(first_depth.topic, first_depth.data)
         self._depth_unit_check(msg)
         self._first_depth_size = self._depth_size(msg)
@@ -642,7 +644,7 @@ class FrameSource:
                 T = self.tf.lookup(
                     s.camera_frame, depth_frame, np.zeros(1, np.int64), 2**62, 2**62
                 )[0][0]
-                self.register = (Kd, T)
+                self.depth_extrinsic = (Kd, T)
                 s.notes.append(
                     f"depth ({depth_frame}) registered into the colour camera ({s.camera_frame}) through tf"
                 )
@@ -695,7 +697,7 @@ class FrameSource:
         is stretched, and every depth pixel read at the wrong place (a driver that names one
         frame for every stream, a raw depth topic picked by hand)."""
         w, h = self._first_depth_size
-        if self.register is not None or not (w and h) or self.size is None:
+        if self.depth_extrinsic is not None or not (w and h) or self.size is None:
             return
         if not same_aspect((w, h), tuple(self.size)):
             cw, ch = self.size
@@ -926,7 +928,7 @@ class FrameSource:
 
         def load():
             d = decode_depth(depth_type, dmsg, limit)
-            if self.register is not None:  # registration projects into the pinhole image
+            if self.depth_extrinsic is not None:  # registration projects into the pinhole image
                 return self._registration(d.shape, (h, w))(d)
             if d.shape != (h, w):
                 import cv2
@@ -941,15 +943,15 @@ class FrameSource:
     @property
     def registration(self) -> DepthRegistration | None:
         """The registration of the last depth image decoded (None: depth is registered)."""
-        return self._reg[1] if self._reg else None
+        return self._registration_cache[1] if self._registration_cache else None
 
     def _registration(self, depth_shape, shape) -> DepthRegistration:
         """The registration for these image sizes and the current K, built once."""
         key = (tuple(depth_shape), tuple(shape), self.K.tobytes())
-        if self._reg is None or self._reg[0] != key:
-            Kd, T = self.register
-            self._reg = (key, DepthRegistration(Kd, self.K, T, depth_shape, shape))
-        return self._reg[1]
+        if self._registration_cache is None or self._registration_cache[0] != key:
+            Kd, T = self.depth_extrinsic
+            self._registration_cache = (key, DepthRegistration(Kd, self.K, T, depth_shape, shape))
+        return self._registration_cache[1]
 
     # ------------------------------------------------------------ reporting
     def report(self) -> dict:
