@@ -716,7 +716,7 @@ def _run_record(
         # streams could not honour (a distortion model): said on the summary line too.
         "warnings": reader_warnings(bag, source)
         + no_frames(done, source.drops)
-        + mostly_dropped(done, source.drops)
+        + mostly_dropped(done, source.drops, source.counts.get("depth"), source.depth_slower)
         + mostly_skipped(mapped.skipped, mapped.detections),
     }
     run = {
@@ -778,14 +778,23 @@ def no_frames(done: int, drops: Counter) -> list[str]:
     return [f"no frame could be used ({why}; all reasons in run.json)"]
 
 
-def mostly_dropped(done: int, drops: Counter) -> list[str]:
-    """Most frames dropped (but not all: that is `no_frames`): the main reason, and the flag
-    that may help."""
+def mostly_dropped(
+    done: int, drops: Counter, depth_images: int | None = None, depth_slower: bool = False
+) -> list[str]:
+    """More than half the frames dropped (but not all: that is `no_frames`): the main reason,
+    and the flag that may help. Colour at twice the depth's rate leaves half the colour images
+    without depth by design (every depth image used): said as such, with no flag."""
     n = sum(drops.values())
-    if not done or n < done:
+    if not done or n <= done:
         return []
     why, most = drops.most_common(1)[0]
     hint = ""
+    if why.startswith("no depth within") and depth_slower and depth_images is not None:
+        return [
+            f"{n} of {n + done} frames have no depth: {depth_images} depth images for "
+            f"{n + done} colour images (depth at a lower rate: the colour images between depth "
+            "images are left out)"
+        ]
     if why.startswith("pose gap"):
         hint = " (--max-pose-gap-ms, or --world-frame odom where map -> odom is slow)"
     elif why.startswith("no pose at stamp"):

@@ -500,18 +500,22 @@ def test_ros1_tf_of_the_tf_package_is_read_as_tf2(tmp_path):
 
 
 def test_a_steady_depth_stamp_latency_is_reported_and_can_be_paired_on(tmp_path):
-    """Colour and depth taken together, depth stamped 20 ms late at 30 Hz: the nearest depth
-    stamp is the previous image's (13 ms before), the same on every frame, so nothing is
+    """Colour and depth taken together, depth stamped 18 ms late at 30 Hz: the nearest depth
+    stamp is the previous image's (15 ms before), the same on every frame, so nothing is
     dropped and nothing looked wrong. The gap and the flag that pairs on it are said, and
-    --depth-offset-ms 20 pairs each colour image with its own depth."""
-    bag = rgbd_bag(tmp_path / "lag", n=14, depth_lag=20_000_000)
+    --depth-offset-ms 18 pairs each colour image with its own depth."""
+    bag = rgbd_bag(tmp_path / "lag", n=14, depth_lag=18_000_000)
     fs = source(bag)
     gap = fs.report()["depth_gap_ms"]
-    assert gap["median"] == pytest.approx(-13.333, abs=1e-3) and gap["steady"]
-    assert any("--depth-offset-ms 20.0" in n for n in fs.streams.notes), fs.streams.notes
-    fixed = source(bag, depth_offset_ms=20.0)
-    assert list(fixed.plan.depth_stamps - fixed.plan.stamps) == [20_000_000] * 14
-    assert fixed.report()["depth_gap_ms"]["median"] == 20.0
+    assert gap["median"] == pytest.approx(-15.333, abs=1e-3) and gap["steady"]
+    assert any("--depth-offset-ms 18.0" in n for n in fs.streams.notes), fs.streams.notes
+    fixed = source(bag, depth_offset_ms=18.0)
+    assert list(fixed.plan.depth_stamps - fixed.plan.stamps) == [18_000_000] * 14
+    assert fixed.report()["depth_gap_ms"]["median"] == 18.0
+    # a lag well within half a period: paired right as stamped, nothing to suggest
+    assert not source(rgbd_bag(tmp_path / "lag10", n=14, depth_lag=10_000_000)).report()[
+        "depth_gap_ms"
+    ]["steady"]
     assert not any("steady" in n for n in fixed.streams.notes)
     # no lag: no note, and the pairs are the images taken together
     plain = source(rgbd_bag(tmp_path / "plain", n=14))
@@ -749,15 +753,21 @@ def test_registered_depth_of_another_aspect_ratio_is_warned(tmp_path):
     notes = source(wide).streams.notes
     assert any("depth images are 80x48, the colour images 64x48" in n for n in notes), notes
     half = rgbd_bag(tmp_path / "half", depth_info={"image_size": (32, 24)})
-    assert not any("aspect" in n for n in source(half).streams.notes)
+    notes = source(half).streams.notes
+    assert not any("aspect" in n or "another camera" in n for n in notes), notes
 
 
 def test_a_camera_stamped_with_its_body_frame_is_warned(tmp_path):
     """Images in a URDF link's frame (x forward, z up) instead of its optical frame: read as
     optical, the camera looks straight up in odom (z up by REP 103) all run long, and every
     object is placed wrong. With the optical rotation in the mount, nothing is said."""
-    up = [n for n in source(rgbd_bag(tmp_path / "body")).streams.notes if "looks up" in n]
+    body = rgbd_bag(
+        tmp_path / "body", odom_child="base", mounts=[("base", "cam", (0, 0, 1), (0, 0, 0, 1))]
+    )
+    up = [n for n in source(body).streams.notes if "looks up" in n]
     assert len(up) == 1 and "body frame" in up[0] and "'cam'" in up[0]
+    # a visual odometry's world is its first camera (identity at the first frame): not z-up
+    assert not any("looks up" in n for n in source(rgbd_bag(tmp_path / "vo")).streams.notes)
     optical = rgbd_bag(
         tmp_path / "optical", odom_child="base", mounts=[("base", "cam", (0, 0, 0), OPTICAL)]
     )
@@ -940,3 +950,14 @@ def test_odometry_of_a_frame_tf_does_not_know_names_the_mount_it_does(tmp_path):
     )
     with pytest.raises(StreamError, match="pass --base-frame base_link"):
         source(bag)
+
+
+def test_depth_at_half_the_colour_rate_is_said_without_a_flag(tmp_path):
+    """Colour at 30 Hz, depth at 15 Hz (a RealSense saving bandwidth): half the colour images
+    have no depth by design; no flag helps, and none is suggested."""
+    from objtrack_cli.pipeline import mostly_dropped
+
+    fs = source(rgbd_bag(tmp_path / "half", n=12, no_depth=set(range(1, 12, 2))))
+    assert fs.depth_slower
+    (said,) = mostly_dropped(len(fs) - 1, fs.drops, fs.counts["depth"], fs.depth_slower)
+    assert "depth images for" in said and "--" not in said

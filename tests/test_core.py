@@ -551,24 +551,25 @@ def test_matrix_to_quat_round_trips(q):
     assert make_transform((0, 0, 0), got)[:3, :3] == pytest.approx(R, abs=1e-9)
 
 
-def test_a_slow_series_is_interpolated_over_its_own_rate_but_a_dropout_is_not():
-    """A localiser's map -> odom at 2 Hz: every frame between two of its samples is 0.5 s from
-    one of them, over the 250 ms gap limit, and 93 % of the frames were dropped. Its own rate is
-    no dropout; a gap of several of its periods is, and so is one in a fast series."""
-    from objtrack_cli.core.poses import PoseSeries
+def test_a_slow_correction_is_interpolated_over_its_own_rate_but_the_motion_is_not():
+    """A localiser's map -> odom at 2 Hz above odom -> cam at 50 Hz: every frame between two
+    map -> odom samples is up to 0.5 s from one, over the 250 ms gap limit, and 93 % of a SLAM
+    bag's frames were dropped. The slow edge is a correction: it is interpolated over its own
+    rate (and a dropout of several of its periods is not); the fast edge, which carries the
+    motion, keeps the limit, and so does a camera whose only pose source is slow."""
+    from objtrack_cli.core.poses import POSE_GAP, TfTree
 
-    def series(stamps_s):
-        n = len(stamps_s)
-        return PoseSeries.from_samples(
-            [round(s * 1e9) for s in stamps_s], np.zeros((n, 3)), np.tile([0, 0, 0, 1.0], (n, 1))
-        )
-
+    tree = TfTree()
+    for k in range(100):
+        tree.add("odom", "cam", round(k * 0.02e9), (0.01 * k, 0, 0), (0, 0, 0, 1), False)
+    for s in (0.0, 0.5, 1.0, 1.5, 2.0):
+        tree.add("map", "odom", round(s * 1e9), (0, 0, 0), (0, 0, 0, 1), False)
     gap, slack = 250_000_000, 25_000_000
-    query = np.array([round(s * 1e9) for s in (0.25, 1.2, 2.4)])
-    _, code = series([0.0, 0.5, 1.0, 1.5, 2.0, 2.5]).at(query, gap, slack)
-    assert list(code) == [0, 0, 0]
-    _, code = series([0.0, 0.5, 1.0, 3.0, 3.5]).at(np.array([2_000_000_000]), gap, slack)
-    assert list(code) == [2]  # 2 s without a sample: 4 of its periods
-    fast = [k * 0.02 for k in range(50)] + [2.0 + k * 0.02 for k in range(50)]
-    _, code = series(fast).at(np.array([1_500_000_000, 500_000_000]), gap, slack)
-    assert list(code) == [2, 0]
+    query = np.array([round(s * 1e9) for s in (0.25, 1.2, 1.9)])
+    _, code = tree.lookup("map", "cam", query, gap, slack)
+    assert list(code) == [0, 0, 0] and ("map", "odom") in tree.relaxed
+    alone = TfTree()
+    for s in (0.0, 0.5, 1.0, 1.5, 2.0):
+        alone.add("odom", "cam", round(s * 1e9), (s, 0, 0), (0, 0, 0, 1), False)
+    _, code = alone.lookup("odom", "cam", query, gap, slack)
+    assert list(code) == [POSE_GAP] * 3 and not alone.relaxed

@@ -177,9 +177,11 @@ def _print_usability(con, out: dict) -> None:
         )
         gap = ot.get("depth_gap_ms") or {}
         if gap:
+            applied = gap.get("paired_with_offset")
             con.print(
                 f"  depth minus colour stamp: median {gap['median']:+.1f} ms "
                 f"(from {gap['min']:+.1f} to {gap['max']:+.1f})"
+                + (f", paired with --depth-offset-ms {applied:g}" if applied else "")
             )
         for why, n in ot["dropped"].items():
             con.print(f"  dropped {n}: {esc(why)}")

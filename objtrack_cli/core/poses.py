@@ -128,21 +128,20 @@ class PoseSeries:
     def __len__(self) -> int:
         return len(self.stamps)
 
+    def period_ns(self) -> int:
+        """The median time between samples (0 with fewer than 3)."""
+        return int(np.median(np.diff(self.stamps))) if len(self.stamps) > 2 else 0
+
     def at(
         self, query: np.ndarray, max_gap_ns: int, slack_ns: int
     ) -> tuple[np.ndarray, np.ndarray]:
         """Interpolated (N, 4, 4) transforms and a reason code per query (0 = ok).
 
         1: outside the series by more than `slack_ns` (no extrapolation), 2: the
-        bracketing samples are more than `max_gap_ns` apart, or, for a series published
-        slower than that (a localiser's map -> odom at 1-2 Hz), more than 3 of its own median
-        periods: its regular rate is no dropout (tf itself interpolates any gap), a gap of
-        several periods is.
+        bracketing samples are more than `max_gap_ns` apart.
         """
         query = np.asarray(query, dtype=np.int64)
         n = len(self.stamps)
-        if n > 2:
-            max_gap_ns = max(max_gap_ns, 3 * int(np.median(np.diff(self.stamps))))
         T = np.tile(np.eye(4), (len(query), 1, 1))
         code = np.zeros(len(query), dtype=np.int8)
         if n == 0:
@@ -193,6 +192,8 @@ class TfTree:
     static: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)
     _series: dict[tuple[str, str], PoseSeries] = field(default_factory=dict)
     _order: dict[tuple[str, str], int] = field(default_factory=dict)  # edge -> first seen
+    # slow correction edges a lookup interpolated over their own rate, and the gap they got
+    relaxed: dict[tuple[str, str], int] = field(default_factory=dict)
 
     def add(self, parent: str, child: str, stamp_ns: int, t, q, is_static: bool) -> None:
         parent, child = parent.lstrip("/"), child.lstrip("/")
@@ -303,18 +304,31 @@ class TfTree:
     def lookup(
         self, target: str, source: str, stamps: np.ndarray, max_gap_ns: int, slack_ns: int
     ) -> tuple[np.ndarray, np.ndarray] | None:
-        """target <- source at each stamp, with per-stamp reason codes; None if unconnected."""
+        """target <- source at each stamp, with per-stamp reason codes; None if unconnected.
+
+        A moving edge published much slower than the fastest one of the chain (a localiser's
+        map -> odom at 1-2 Hz above odom -> base_link at 50 Hz) is a correction that changes
+        slowly: it is interpolated over up to 3 of its own periods, as tf interpolates any gap,
+        and the gap limit holds for the fast edges, which carry the motion (`relaxed`: such
+        edges and the gap they got)."""
         path = self.path(target, source)
         if path is None:
             return None
         stamps = np.asarray(stamps, dtype=np.int64)
         T = np.tile(np.eye(4), (len(stamps), 1, 1))
         code = np.zeros(len(stamps), dtype=np.int8)
+        moving = [e for e, _ in path if not (e in self.static and e not in self.dynamic)]
+        periods = {e: self.series(e).period_ns() for e in moving}
+        fastest = min((p for p in periods.values() if p), default=0)
         for edge, fwd in path:
             if edge in self.static and edge not in self.dynamic:
                 E = np.broadcast_to(self.static[edge], T.shape)
             else:
-                E, c = self.series(edge).at(stamps, max_gap_ns, slack_ns)
+                gap, period = max_gap_ns, periods[edge]
+                if fastest and period >= 4 * fastest and 3 * period > max_gap_ns:
+                    gap = 3 * period
+                    self.relaxed[edge] = gap
+                E, c = self.series(edge).at(stamps, gap, slack_ns)
                 code = np.maximum(code, c)
             T = T @ (E if fwd else invert(E))
         return T, code

@@ -332,6 +332,15 @@ class FrameSource:
         ok_rgb = rgb_ok[pairing.rgb_index]
         ok_depth = dep_ok[pairing.depth_index]
         self.depth_gap = depth_gap(rgb[ok_rgb], dep[ok_depth], self.colour_stamps)
+        if offset and self.depth_gap:
+            self.depth_gap["paired_with_offset"] = o.depth_offset_ms
+        # depth recorded at a lower rate than colour (every depth image paired): the colour
+        # images between depth images have none, by design
+        periods = [
+            np.median(np.diff(np.unique(x))) if len(x) > 2 else 0
+            for x in (rgb[rgb_ok], dep[dep_ok])
+        ]
+        self.depth_slower = bool(periods[0] and periods[1] >= 1.5 * periods[0])
         if self.depth_gap.get("steady") and not offset:
             s.notes.append(steady_gap_note(self.depth_gap))
         stamps = rgb[ok_rgb]
@@ -367,6 +376,13 @@ class FrameSource:
         )
         for (parent, child), series in sorted(self.tf.series_used().items()):
             s.notes.extend(_series_notes(series, f"tf {parent} -> {child}: ", repeated=False))
+        for (parent, child), gap in sorted(self.tf.relaxed.items()):
+            period = self.tf.series((parent, child)).period_ns()
+            s.notes.append(
+                f"tf {parent} -> {child} is published every {period / 1e6:.0f} ms, slower than "
+                f"the rest of the chain: interpolated over gaps of up to {gap / 1e6:.0f} ms (a "
+                "slowly changing correction)"
+            )
         looks_up = _looking_up(s.world_frame, s.camera_frame, self.plan.poses)
         if looks_up:
             s.notes.append(looks_up)
@@ -744,7 +760,7 @@ class FrameSource:
         if not isinstance(got, tuple):
             return
         Kd, _, size = got
-        if size == self.size and np.allclose(Kd, self.K, rtol=1e-3):
+        if _same_camera(Kd, size, self.K, self.size):
             return
         named = f"name the colour frame {depth_frame!r}" if depth_frame else "name no frame"
         s.notes.append(
@@ -971,13 +987,33 @@ class FrameSource:
         }
 
 
+def _same_camera(Kd: np.ndarray, dsize, K: np.ndarray, size) -> bool:
+    """Whether a camera matrix for images of `dsize` is `K`'s for `size`, scaled (registered
+    depth at a lower resolution: QVGA registered mode, a decimated republish): the same focal
+    lengths and principal point, pixel centres kept, within a pixel."""
+    if size is None or not (dsize and dsize[0] and dsize[1]) or not same_aspect(dsize, size):
+        return False
+    sx, sy = size[0] / dsize[0], size[1] / dsize[1]
+    scaled = np.array(
+        [
+            [Kd[0, 0] * sx, 0.0, (Kd[0, 2] + 0.5) * sx - 0.5],
+            [0.0, Kd[1, 1] * sy, (Kd[1, 2] + 0.5) * sy - 0.5],
+        ]
+    )
+    return bool(np.all(np.abs(scaled - K[:2]) <= 1.0))
+
+
 def _looking_up(world: str, camera: str, T: np.ndarray) -> str | None:
     """A camera whose optical axis (its frame's z) points up in most frames, in a world that
     is z-up by convention (REP 103/105's odom and map): the images are stamped with a body
     frame (x forward, z up: a URDF link, the best-known Gazebo camera plugin mistake) instead
-    of its optical frame (z forward, x right, y down), and every object is placed wrong."""
+    of its optical frame (z forward, x right, y down), and every object is placed wrong. Not
+    said where the world is the first camera's frame (a visual odometry's), which is not z-up."""
     if world not in ("odom", "map") or not len(T):
         return None
+    first = T[0]
+    if np.linalg.norm(first[:3, 3]) < 0.01 and np.allclose(first[:3, :3], np.eye(3), atol=0.02):
+        return None  # the world is the first camera (visual odometry): camera axes, no z-up
     up = float(np.median(T[:, 2, 2]))
     if up < 0.7:
         return None
@@ -1012,9 +1048,10 @@ def _stamps_going_back(topic: str, stamps: np.ndarray) -> str | None:
 def depth_gap(colour: np.ndarray, depth: np.ndarray, all_colour: np.ndarray) -> dict:
     """The paired depth stamps' signed distance from their colour stamps (ms: median, min,
     max), the colour period, and whether the gap is steady (90 % of it within an eighth of the
-    period) and at least a quarter period: one camera taking both images at once and stamping
-    one of them late pairs each colour image with its neighbour's depth when the lag passes
-    half a period (the nearest stamp is then the neighbour's), and nothing else shows it."""
+    period) and near half the period (at least 0.4 of it): one camera taking both images at
+    once and stamping one of them late pairs each colour image with its neighbour's depth when
+    the lag passes half a period (the nearest stamp is then the neighbour's, nearly as near as
+    the right one), and nothing else shows it."""
     if not len(colour):
         return {}
     gap = (depth.astype(np.int64) - colour.astype(np.int64)) / 1e6
@@ -1028,19 +1065,21 @@ def depth_gap(colour: np.ndarray, depth: np.ndarray, all_colour: np.ndarray) -> 
         out["colour_period"] = round(period, 3)
         spread = float(np.percentile(gap, 95) - np.percentile(gap, 5))
         out["steady"] = bool(
-            period > 0 and spread <= period / 8 and abs(float(np.median(gap))) >= period / 4
+            period > 0 and spread <= period / 8 and abs(float(np.median(gap))) >= 0.4 * period
         )
     return out
 
 
 def steady_gap_note(gap: dict) -> str:
-    """What a steady colour/depth stamp gap may mean, and the flag for it."""
+    """What a steady colour/depth stamp gap near half a period may mean, both ways, and the
+    flag for the other: the stamps alone cannot tell which is right."""
     g, period = gap["median"], gap["colour_period"]
     other = g + period if g < 0 else g - period
     return (
-        f"depth is stamped a steady {g:+.1f} ms from colour: if the camera takes both "
-        f"images at once and stamps one later, the right depth may be one frame over (at "
-        f"{other:+.1f} ms): pass --depth-offset-ms {other:.1f} to pair on it"
+        f"depth is stamped a steady {g:+.1f} ms from colour, near half a frame period: paired "
+        f"as stamped, right if that is when depth was taken; if the camera takes both images "
+        f"at once and stamps one late, the right depth is one frame over ({other:+.1f} ms): "
+        f"then pass --depth-offset-ms {other:.1f}"
     )
 
 

@@ -209,15 +209,18 @@ def from_topic(
     seen, holding, failed = 0, 0, None
     for raw in bag.messages([topic]):
         seen += 1
-        # The same bytes again among the last messages: a second publisher (a node launched
-        # twice, a relay recorded beside its source) would double every detection.
-        data = bytes(raw.data)
-        if data in recent:
+        # The same bytes again among the last messages, stamp included: a second publisher
+        # (a node launched twice, a relay recorded beside its source) would double every
+        # detection. Unstamped messages repeat whenever the scene does: not compared.
+        stamped = (bag.header_stamp(topic, raw.data) or 0) > 0
+        data = bytes(raw.data) if stamped else b""
+        if stamped and data in recent:
             problems["detection messages repeated exactly (two publishers?): used once"] += 1
             continue
-        recent[data] = None
-        if len(recent) > 64:  # a window, not the whole topic in memory
-            del recent[next(iter(recent))]
+        if stamped:
+            recent[data] = None
+            if len(recent) > 64:  # a window, not the whole topic in memory
+                del recent[next(iter(recent))]
         try:
             msg = bag.decode(topic, raw.data)
         except DecodeError as err:
