@@ -961,3 +961,22 @@ def test_depth_at_half_the_colour_rate_is_said_without_a_flag(tmp_path):
     assert fs.depth_slower
     (said,) = mostly_dropped(len(fs) - 1, fs.drops, fs.counts["depth"], fs.depth_slower)
     assert "depth images for" in said and "--" not in said
+
+
+def test_unstamped_detections_of_a_static_scene_are_not_taken_for_duplicates(tmp_path):
+    """A detector that leaves the header unset publishes the same bytes whenever its output
+    repeats (a parked robot): those are frames, not a second publisher."""
+    from objtrack_cli.config import build_settings
+    from objtrack_cli.pipeline import opened
+
+    def unstamped(w: BagWriter) -> None:
+        w.add("/detections", "vision_msgs/msg/Detection2DArray")
+        for k in range(12):
+            msg = w.detections(0, "", [(10, 10, 30, 30, "chair", 0.9)])
+            msg.detections[0].header = w.header(0, "")
+            w.write("/detections", T0 + k * DT, msg)
+
+    bag = rgbd_bag(tmp_path / "static", n=12, extra=unstamped)
+    with opened(bag, build_settings(detections_topic="/detections")) as (_, src, dets):
+        assert [len(dets.fn(f, None) or []) for f in src] == [1] * 12
+        assert not any("repeated" in why for why in dets.recorded.problems)
