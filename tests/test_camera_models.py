@@ -708,8 +708,8 @@ def _with_detections(tmp_path, name, frame, rear=False, garbled=False):
 
 def test_recorded_detections_for_another_camera_of_the_bag_are_refused(tmp_path):
     """A detector on the rear camera, stamped as the front images: the boxes were lifted into
-    the front camera's depth. A frame no image topic has is only said (detector nodes name
-    their own frames)."""
+    the front camera's depth. A frame no image topic has is only noted in the detections'
+    description (detector nodes name their own frames)."""
     from objtrack_cli.config import build_settings
     from objtrack_cli.errors import DetectorError
     from objtrack_cli.pipeline import opened
@@ -723,8 +723,8 @@ def test_recorded_detections_for_another_camera_of_the_bag_are_refused(tmp_path)
         pass
     bag = _with_detections(tmp_path, "own", "yolo_frame")
     with opened(bag, settings) as (_, _, dets):
-        (why,) = dets.recorded.problems
-        assert "frame 'yolo_frame', not the colour images' 'cam'" in why
+        assert not dets.recorded.problems  # nothing wrong: said in run.json, not warned
+        assert "its frame 'yolo_frame', taken as the colour camera's" in dets.describe
     with opened(_with_detections(tmp_path, "same", "cam", rear=True), settings) as (_, _, dets):
         assert not dets.recorded.problems
 

@@ -165,7 +165,10 @@ def _print_usability(con, out: dict) -> None:
             con.print(f"  {key:12s} {esc(s[key])}  [dim]({why})[/]")
         con.print(f"  world frame  {esc(s['world_frame'])}, camera frame {esc(s['camera_frame'])}")
         for note in s["notes"]:
-            con.print(f"  [dim]note: {esc(note)}[/]")
+            if note.startswith("warning: "):
+                con.print(f"  [yellow]warning:[/] {esc(note.removeprefix('warning: '))}")
+            else:
+                con.print(f"  [dim]note: {esc(note)}[/]")
         unsupported = {t: k for t, k in ot["image_topics"].items() if k.startswith("unsupported")}
         for t, k in unsupported.items():
             con.print(

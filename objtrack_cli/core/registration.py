@@ -42,7 +42,7 @@ def register_depth(
 
 
 _INF = np.float32(np.inf)
-SPLAT_FROM = 1.5  # magnification from which a depth point covers its footprint (k x k pixels)
+SPLAT_FROM = 2.0  # magnification from which a depth point covers its footprint (k x k pixels)
 HOLE_TOLERANCE = 0.05  # a 1-pixel hole is filled only when its two neighbours agree this well
 
 
@@ -67,10 +67,10 @@ class DepthRegistration:
     pixels land further apart than one colour pixel and forward projection leaves 1-pixel
     holes; those are filled from their two neighbours (left/right, then up/down) where the
     two agree within HOLE_TOLERANCE. Larger holes (no reading, occlusion shadows) stay NaN.
-    From SPLAT_FROM x (Kinect v2's depth into its HD colour is 2.9x, Azure Kinect's 1.8-3.6x:
+    From SPLAT_FROM x (Kinect v2's depth into its HD colour is 2.9x, Azure Kinect's up to 3.6x:
     a lattice of points 2-3 pixels apart, 38 % of the pixels at 2.4x) each depth point also
-    covers the k x k colour pixels around it, k = ceil(magnification), nearest surface kept, as
-    its footprint does; then the 1-pixel fill.
+    covers the k x k colour pixels around it, k = ceil(magnification) made odd (centred),
+    nearest surface kept, as its footprint does; then the 1-pixel fill.
     """
 
     def __init__(
@@ -91,7 +91,9 @@ class DepthRegistration:
             fill_holes = self.Kc[0, 0] > self.Kd[0, 0] or self.Kc[1, 1] > self.Kd[1, 1]
         self.fill_holes = bool(fill_holes)
         magnify = max(self.Kc[0, 0] / self.Kd[0, 0], self.Kc[1, 1] / self.Kd[1, 1])
-        self.splat = math.ceil(magnify) if magnify >= SPLAT_FROM else 1
+        # odd: a footprint centred on the point (an even one shifts every surface by half a
+        # pixel); below SPLAT_FROM the 1-pixel fill covers the lattice (99 % at 1.6x)
+        self.splat = math.ceil(magnify) | 1 if magnify >= SPLAT_FROM else 1
         v, u = np.mgrid[0:hd, 0:wd].astype(np.float64)
         a = (u - self.Kd[0, 2]) / self.Kd[0, 0]
         b = (v - self.Kd[1, 2]) / self.Kd[1, 1]

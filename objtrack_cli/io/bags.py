@@ -509,7 +509,7 @@ class Bag:
                 text = (
                     f"{wal.name} holds {size} bytes of the recording not yet in {db.name} (a "
                     "recording that did not close): reading the folder, the rest is lost; pass "
-                    f"{db} to read it all"
+                    f"{db} to read that file with it"
                 )
                 if self.strict:
                     raise BagError(f"{self.path}: {text} (without --strict the folder is read)")

@@ -261,17 +261,16 @@ def from_topic(
             "detections whose boxes all lie within [0, 1.5] (normalised coordinates? objtrack "
             "reads boxes in pixels)"
         ] += len(boxes) // 4
-    for f, n in named.items():
-        problems[
-            f"detection messages in frame {f!r}, not the colour images' {camera_frame!r} "
-            "(taken as for them)"
-        ] += n
     if unset and not zero_is_sim_time(np.frombuffer(stamps, dtype=np.int64), unset[0][1]):
         # unset headers: the receive time, which is the image's plus the detector's latency
         for k, log_ns in unset:
             stamps[k] = log_ns
         problems["messages without a stamp (their receive time used)"] += len(unset)
-    return RecordedDetections(stamps, starts, lengths, packed.get, f"topic {topic}", problems)
+    source = f"topic {topic}"
+    if named:  # a detector naming its own frame: not wrong, but worth a word in run.json
+        frames = ", ".join(repr(f) for f in sorted(named))
+        source += f" (its frame {frames}, taken as the colour camera's)"
+    return RecordedDetections(stamps, starts, lengths, packed.get, source, problems)
 
 
 class _Packed:
