@@ -400,6 +400,10 @@ class RayExecutor(Executor):
                 # they are the command's own work, so they run as the command does.
                 os.environ.setdefault("RAY_worker_niceness", "0")
             _refuse_unreachable(address)
+            # ray.init puts its own SIGTERM handler in place of objtrack's (it exits 1 with
+            # a stack dump): the command's is put back, so a scheduler's SIGTERM is exit 130
+            # with the temporaries removed, as without Ray
+            term = signal.getsignal(signal.SIGTERM)
             try:
                 ray.init(address=address, **kw)
             except (ConnectionError, ValueError, RuntimeError) as err:
@@ -413,6 +417,9 @@ class RayExecutor(Executor):
                     f"cannot {where}: {first} (Ray keeps its files in RAY_TMPDIR, default "
                     "/tmp/ray: is that folder writable and not full?)"
                 ) from None
+            finally:
+                if term is not None and signal.getsignal(signal.SIGTERM) is not term:
+                    signal.signal(signal.SIGTERM, term)
             self.owned = True
         ok = False
         try:

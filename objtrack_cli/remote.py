@@ -85,6 +85,8 @@ def bag_stem(given: str) -> str:
         name = url_name(given)
         return name.rsplit(".", 1)[0] if name.endswith(BAG_SUFFIXES) else name
     p = Path(given)
+    if p.name in ("", ".", ".."):  # `.`, `./`, `..`: the folder they name
+        p = p.resolve()
     return p.name if p.is_dir() else p.stem
 
 

@@ -182,9 +182,12 @@ def test_more_gpus_or_cpus_than_a_node_has_is_exit_2(cluster, bags, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def test_ctrl_c_cancels_the_tasks_and_leaves_no_partial_folder(cluster, tmp_path):
-    """The installed command joins the module's cluster (--ray-address); SIGINT while the
-    workers write: exit 130, queued bags never start, running ones remove their temporaries."""
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_cancels_the_tasks_and_leaves_no_partial_folder(cluster, tmp_path, sig):
+    """The installed command joins the module's cluster (--ray-address); SIGINT (or a
+    scheduler's SIGTERM, which ray.init had taken over: exit 1 with Ray's stack dump) while
+    the workers write: exit 130, queued bags never start, running ones remove their
+    temporaries."""
     given = []
     for i in range(4):
         given.append(tmp_path / f"bag{i}")
@@ -202,7 +205,7 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_no_partial_folder(cluster, tmp_path
     while not (out.exists() and list(out.glob(".*.partial-*"))):
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.01)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
     if not out.exists():  # no bag finished: the -o the command made went with it

@@ -10,7 +10,7 @@ import threading
 import time
 
 import pytest
-from conftest import ROOT, YOLOX, need, objtrack_command, write_tum_bag
+from conftest import ROOT, YOLOX, need, objtrack, objtrack_command, write_tum_bag
 from typer.testing import CliRunner
 
 from objtrack_cli.cli import app
@@ -507,3 +507,15 @@ def test_a_batch_whose_every_bag_fails_leaves_no_empty_output_folder(tmp_path):
     (tmp_path / "mine").mkdir()
     res = run_cli("run", tmp_path / "x.mcap", tmp_path / "y.mcap", "-o", tmp_path / "mine")
     assert res.exit_code == 3 and (tmp_path / "mine").is_dir()
+
+
+def test_a_bag_given_as_dot_takes_its_folders_name_in_a_batch(tmp_path):
+    """`run . OTHER -o OUT` from inside a bag folder: `.` had the empty name, so its results
+    went into OUT itself and the other bag's folder inside them."""
+    import shutil
+
+    here = tmp_path / "mybag"
+    shutil.copytree(SAMPLE, here)
+    res = objtrack("run", ".", SAMPLE, "-o", tmp_path / "out", "-q", "--no-plot", cwd=here)
+    assert res.returncode == 0, res.stderr
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["mybag", "room_loop"]
