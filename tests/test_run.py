@@ -519,3 +519,17 @@ def test_a_bag_given_as_dot_takes_its_folders_name_in_a_batch(tmp_path):
     res = objtrack("run", ".", SAMPLE, "-o", tmp_path / "out", "-q", "--no-plot", cwd=here)
     assert res.returncode == 0, res.stderr
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["mybag", "room_loop"]
+
+
+def test_strict_names_the_bags_whose_drops_make_exit_10(tmp_path):
+    """--strict with dropped frames: every JSON line said exit_code 0 and the tally "0
+    failed", so a script keeping per-bag codes found no bag that caused the 10."""
+    res = objtrack(
+        "run", SAMPLE, SAMPLE, "-o", tmp_path / "o", "--strict", "--json", "--no-plot",
+        "--sync-tolerance-ms", "3", cwd=tmp_path,
+    )  # fmt: skip
+    assert res.returncode == 10, res.stderr
+    lines = [json.loads(line) for line in res.stdout.splitlines()]
+    assert [(r["ok"], r["exit_code"]) for r in lines] == [(True, 10), (True, 10)]
+    assert all(r["frames_dropped"] > 0 for r in lines)
+    assert "--strict:" in res.stderr and "frames dropped in 2 of 2 bags (exit 10)" in res.stderr

@@ -38,6 +38,8 @@ def run_batch(
     n = len(work)
 
     def report(i: int, result: dict) -> None:
+        if strict and result["ok"] and result.get("frames_dropped"):
+            result["exit_code"] = EXIT_DROPPED  # done, outputs written, but --strict fails it
         results.append(result)
         if json_out:
             typer.echo(json.dumps(result, sort_keys=True))
@@ -69,6 +71,15 @@ def run_batch(
                     bar.advance(result["ok"])
     if n > 1 and not quiet:
         typer.echo(tally(results), err=True)
+    dropped = [r for r in results if r["ok"] and r["exit_code"] == EXIT_DROPPED]
+    if dropped and not any(not r["ok"] for r in results):  # why the command exits 10
+        which = "" if n == 1 else f" in {len(dropped)} of {n} bags"
+        frames = sum(r["frames_dropped"] for r in dropped)
+        typer.echo(
+            f"objtrack: --strict: {frames} frames dropped{which} (exit {EXIT_DROPPED}); the "
+            "reasons are in each output's run.json",
+            err=True,
+        )
     code = worst(results, strict)
     if code:
         raise typer.Exit(code)
@@ -100,6 +111,9 @@ def tally(results: list[dict]) -> str:
     ok = [r for r in results if r["ok"]]
     failed = [r for r in results if not r["ok"]]
     line = f"{len(results)} bags: {len(ok)} done, {len(failed)} failed"
+    dropped = [r for r in ok if r["exit_code"] == EXIT_DROPPED]
+    if dropped:
+        line += f", {len(dropped)} with dropped frames (--strict: exit {EXIT_DROPPED})"
     if failed:
         line += " (" + ", ".join(f"{r['bag']}: exit {r['exit_code']}" for r in failed) + ")"
     return line
