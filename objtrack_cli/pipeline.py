@@ -716,7 +716,13 @@ def _run_record(
         # streams could not honour (a distortion model): said on the summary line too.
         "warnings": reader_warnings(bag, source)
         + no_frames(done, source.drops)
-        + mostly_dropped(done, source.drops, source.counts.get("depth"), source.depth_slower)
+        + mostly_dropped(
+            done,
+            source.drops,
+            source.counts.get("depth"),
+            source.depth_slower,
+            source.counts.get("rgb"),
+        )
         + mostly_skipped(mapped.skipped, mapped.detections),
     }
     run = {
@@ -779,15 +785,23 @@ def no_frames(done: int, drops: Counter) -> list[str]:
 
 
 def mostly_dropped(
-    done: int, drops: Counter, depth_images: int | None = None, depth_slower: bool = False
+    done: int,
+    drops: Counter,
+    depth_images: int | None = None,
+    depth_slower: bool = False,
+    colour_images: int | None = None,
 ) -> list[str]:
     """More than half the frames dropped (but not all: that is `no_frames`): the main reason,
     and the flag that may help. Colour at twice the depth's rate leaves half the colour images
-    without depth by design (every depth image used): said as such, with no flag."""
-    n = sum(drops.values())
-    if not done or n <= done:
+    without depth by design (every depth image used): said as such, with no flag. Frames are
+    colour images (`colour_images`); drops of pose or depth messages are no frames."""
+    frame_drops = Counter(
+        {w: k for w, k in drops.items() if "pose message" not in w and "depth message" not in w}
+    )
+    n = sum(frame_drops.values()) if colour_images is None else max(colour_images - done, 0)
+    if not done or n <= done or not frame_drops:
         return []
-    why, most = drops.most_common(1)[0]
+    why, most = frame_drops.most_common(1)[0]
     hint = ""
     if why.startswith("no depth within") and depth_slower and depth_images is not None:
         return [

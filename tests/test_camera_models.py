@@ -4,6 +4,7 @@ own distortion, pose topics without a child frame, and a moving camera mount."""
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -579,8 +580,10 @@ def test_a_run_that_can_use_none_of_its_detections_says_why(tmp_path):
 
 
 def test_detections_stamped_by_the_detectors_clock_are_said(tmp_path):
-    """A detector node that stamps its messages with now() (each 10 ms after its image) is
-    paired by nearest stamp, silently, with whatever frame is nearest: the steady lag is said."""
+    """A detector node that stamps its messages with now(), each 25 ms after its image at
+    30 Hz: the nearest stamp is the next image's (8 ms away), so every frame got the boxes of
+    the one before, silently. The lag is said from the image before (a detection cannot come
+    first)."""
     import json
 
     from objtrack_cli.config import build_settings
@@ -596,9 +599,14 @@ def test_detections_stamped_by_the_detectors_clock_are_said(tmp_path):
         with opened(path, build_settings(detections=str(dets))) as (_, _, got):
             return dict(got.recorded.problems)
 
-    late = problems(10_000_000)
-    assert [n for why, n in late.items() if "steady +10.0 ms from their images" in why] == [12]
+    late = problems(25_000_000)  # over half a frame period: each paired with the next image
+    said = [(why, n) for why, n in late.items() if "steady 25.0 ms after the latest image" in why]
+    assert len(said) == 1 and said[0][1] >= 11, late
     assert problems(0) == {}
+    assert "paired with the next image" in said[0][0]
+    # 10 ms (or 43, 77...): paired with the image before, said to be right only for 10 ms
+    (small,) = problems(10_000_000)
+    assert "steady 10.0 ms after" in small and "its own only if that is its lag" in small
 
 
 def test_a_bag_of_two_runs_whose_clock_went_back_is_warned(tmp_path):
@@ -980,3 +988,33 @@ def test_unstamped_detections_of_a_static_scene_are_not_taken_for_duplicates(tmp
     with opened(bag, build_settings(detections_topic="/detections")) as (_, src, dets):
         assert [len(dets.fn(f, None) or []) for f in src] == [1] * 12
         assert not any("repeated" in why for why in dets.recorded.problems)
+
+
+def test_dropped_pose_messages_are_not_counted_as_frames(tmp_path):
+    """40 junk /odom messages beside 12 frames, all used: "40 of 52 frames dropped" counted
+    pose messages as frames."""
+    from objtrack_cli.pipeline import mostly_dropped
+
+    drops = Counter({"undecodable pose message": 40})
+    assert mostly_dropped(12, drops, 12, False, 12) == []
+    drops["no depth within 30 ms"] = 20
+    (said,) = mostly_dropped(12, drops, 12, False, 32)
+    assert said.startswith("20 of 32 frames dropped, 20 x no depth within 30 ms")
+
+
+def test_a_fast_vehicle_is_no_zig_zag():
+    """A drone at 15 m/s, poses at 50 Hz: every step is 0.3 m in 20 ms, but none is taken back."""
+    from objtrack_cli.core.poses import PoseSeries
+    from objtrack_cli.io.frames import _jumps
+
+    n = 50
+    fast = PoseSeries.from_samples(
+        [k * 20_000_000 for k in range(n)], [(0.3 * k, 0, 0) for k in range(n)], [(0, 0, 0, 1)] * n
+    )
+    assert _jumps(fast) == ""
+    zig = PoseSeries.from_samples(
+        [k * 10_000_000 for k in range(n)],
+        [(0.3 * (k % 2), 0, 0) for k in range(n)],
+        [(0, 0, 0, 1)] * n,
+    )
+    assert "jumps faster than 10 m/s" in _jumps(zig)

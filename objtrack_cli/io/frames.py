@@ -157,14 +157,22 @@ def _series_notes(series: PoseSeries, source: str = "", repeated: bool = True) -
 
 
 def _jumps(series: PoseSeries, speed: float = 10.0, least: int = 3) -> str:
-    """Steps faster than any robot moves (10 m/s, over at least 5 cm), `least` times or more:
-    one edge from two publishers that disagree (wheel odometry and an EKF both broadcasting
-    odom -> base_link), which zig-zags every pose between two tracks; '' when none."""
+    """Steps faster than a ground robot moves (10 m/s, over at least 5 cm) that the next step
+    takes back, `least` times or more: one edge from two publishers that disagree (wheel
+    odometry and an EKF both broadcasting odom -> base_link) zig-zags every pose between two
+    tracks (a fast vehicle goes on: not said); '' when none."""
     if len(series) < 2:
         return ""
     dt = np.diff(series.stamps) / 1e9
-    step = np.linalg.norm(np.diff(series.t, axis=0), axis=1)
+    d = np.diff(series.t, axis=0)
+    step = np.linalg.norm(d, axis=1)
     fast = (step > 0.05) & (step > speed * dt)
+    # ... that the next step takes back (a zig-zag between two tracks), not a fast vehicle
+    back = np.zeros(len(step), dtype=bool)
+    if len(step) > 1:
+        dot = np.einsum("ij,ij->i", d[:-1], d[1:])
+        back[:-1] = dot < -0.5 * step[:-1] * step[1:]
+    fast &= back
     n = int(fast.sum())
     if n < least:
         return ""

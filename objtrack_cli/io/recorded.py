@@ -105,12 +105,20 @@ class RecordedDetections:
         self._paired = dict(
             zip(frames[got.rgb_index].tolist(), mine[got.depth_index].tolist(), strict=True)
         )
-        lag = _steady_lag(mine[got.depth_index] - frames[got.rgb_index])
+        lag = _steady_lag(mine[got.depth_index], np.sort(frames))
         if lag is not None:
+            late, period = lag
+            paired = (
+                "each is paired with the next image"
+                if late >= period / 2
+                else f"each is paired with the image {late:.1f} ms before it, its own only if "
+                "that is its lag"
+            )
             self.problems[
-                f"detections stamped a steady {lag:+.1f} ms from their images (the detector's "
-                "own clock? then each frame may get another image's boxes: stamp detections "
-                "with their image's header.stamp)"
+                f"detections stamped a steady {late:.1f} ms after the latest image before them "
+                f"(or that plus whole frame periods of {period:.1f} ms), never as an image: the "
+                f"detector's own clock? {paired}; stamp detections with their image's "
+                "header.stamp"
             ] += len(got.rgb_index)
         left = np.setdiff1d(mine, mine[got.depth_index])
         if len(left) and len(frames):
@@ -139,18 +147,23 @@ class RecordedDetections:
         return self._at(best[1]) if best else None
 
 
-def _steady_lag(gap_ns: np.ndarray) -> float | None:
-    """The lag (ms) of detections that are never stamped as their images are, but all about the
-    same amount after (or before) them: a detector node stamping its messages with now(), not
-    with the image's header.stamp. None when most stamps match their frame's, or they scatter."""
-    if len(gap_ns) < 10:
+def _steady_lag(stamps: np.ndarray, frames: np.ndarray) -> tuple[float, float] | None:
+    """(lag, period) in ms of detections that are never stamped as any image is, but all about
+    the same time after the latest image before them: a detector node stamping its messages
+    with now(), not with the image's header.stamp. A detection cannot come before its image,
+    so the lag is taken from the image before; it is known only up to whole periods (80 ms at
+    30 Hz reads as 13.3). None otherwise."""
+    if len(stamps) < 10 or len(frames) < 3:
         return None
-    gap = gap_ns / 1e6
-    if np.count_nonzero(np.abs(gap) < 0.5) > 0.1 * len(gap):
+    k = np.searchsorted(frames, stamps, side="right") - 1
+    ok = k >= 0
+    lag = (stamps[ok] - frames[k[ok]]) / 1e6
+    period = float(np.median(np.diff(frames))) / 1e6
+    if len(lag) < 10 or period <= 0 or np.count_nonzero(lag < 0.5) > 0.1 * len(lag):
         return None
-    median = float(np.median(gap))
-    same_side = np.count_nonzero(np.sign(gap) == np.sign(median)) >= 0.9 * len(gap)
-    return median if same_side and abs(median) >= 1.0 else None
+    median = float(np.median(lag))
+    steady = float(np.percentile(lag, 95) - np.percentile(lag, 5)) <= period / 4
+    return (median, period) if steady and median >= 1.0 else None
 
 
 def detection_topics(bag: Bag) -> list[str]:
