@@ -9,6 +9,7 @@ Ground truth: the `simulate` sidecar (`<bag>.gt.json`, objects with `aabb`), or 
 from __future__ import annotations
 
 import json
+import unicodedata
 from collections import Counter
 from pathlib import Path
 
@@ -92,10 +93,12 @@ def _class_of(o: dict, classes, what: str) -> str:
     the class it gives (its own name, or a class_id into the top-level class_list)."""
     for key in ("class", "class_name", "label"):
         if isinstance(o.get(key), str) and o[key]:
-            return o[key]
+            # one Unicode form (NFC): 'cupé' written decomposed (NFD, as macOS tools and some
+            # annotation exporters write it) is the same class, not a wrong one
+            return unicodedata.normalize("NFC", o[key])
     cid = o.get("class_id")
     if isinstance(classes, list) and _whole(cid) and 0 <= cid < len(classes):
-        return str(classes[cid])
+        return unicodedata.normalize("NFC", str(classes[cid]))
     problems = [
         f"'{key}' must be a non-empty string, got {o[key]!r}"
         for key in ("class", "class_name", "label")
@@ -316,5 +319,9 @@ def load_gt(path: Path) -> list[GtEntry]:
 
 
 def find_gt(bag: Path) -> Path | None:
-    cand = Path(bag).with_name(Path(bag).name + ".gt.json")
+    """`BAG.gt.json` beside a bag (`simulate` writes it), or None."""
+    bag = Path(bag)
+    if bag.name in ("", ".", ".."):  # `.`: the folder it names
+        bag = bag.resolve()
+    cand = bag.with_name(bag.name + ".gt.json")
     return cand if cand.exists() else None

@@ -17,13 +17,13 @@ from objtrack_cli.core.evaluate import GtEntry, MapEntry, omq, pair_quality, sel
 MAP = {"objects": [{"id": 1, "class": "cup", "position": [0.5, 0.5, 0.5], "size": [1, 1]}]}
 
 
-def _eval(tmp_path, gt_objects: list[dict], **extra) -> dict:
+def _eval(tmp_path, gt_objects: list[dict], the_map: dict = MAP, **extra) -> dict:
     """`objtrack eval --json` of a one-cup map against the given ground-truth objects."""
     from typer.testing import CliRunner
 
     from objtrack_cli.cli import app
 
-    (tmp_path / "objects.json").write_text(json.dumps(MAP))
+    (tmp_path / "objects.json").write_text(json.dumps(the_map))
     (tmp_path / "gt.json").write_text(json.dumps({"objects": gt_objects, **extra}))
     res = CliRunner().invoke(
         app, ["eval", str(tmp_path), "--gt", str(tmp_path / "gt.json"), "--json"]
@@ -261,3 +261,14 @@ def test_a_config_files_bad_value_is_named_with_the_file(tmp_path):
     ):
         (tmp_path / name).write_text(text)
         fails(["run", sample, "-o", tmp_path / "o", "--config", tmp_path / name], 2, words)
+
+
+def test_a_class_name_in_another_unicode_form_is_the_same_class(tmp_path):
+    """'cupé' composed in the map, decomposed (NFD, as macOS tools and some annotation
+    exporters write it) in the ground truth: it printed the same and scored as a wrong class."""
+    import unicodedata
+
+    cafe = "cup\u00e9"
+    the_map = {"objects": [{**MAP["objects"][0], "class": cafe}]}
+    got = _eval(tmp_path, [_cup(**{"class": unicodedata.normalize("NFD", cafe)})], the_map)
+    assert got["class_accuracy"] == 1.0 and got["class_f1"] == 1.0

@@ -533,3 +533,51 @@ def test_strict_names_the_bags_whose_drops_make_exit_10(tmp_path):
     assert [(r["ok"], r["exit_code"]) for r in lines] == [(True, 10), (True, 10)]
     assert all(r["frames_dropped"] > 0 for r in lines)
     assert "--strict:" in res.stderr and "frames dropped in 2 of 2 bags (exit 10)" in res.stderr
+
+
+def test_a_json_reader_that_goes_away_does_not_stop_the_batch(tmp_path):
+    """`run A B C --json | head -1`: the pipe closed after the first line, and the bags still
+    to run never ran (exit 1, 'Broken pipe'). Their lines go nowhere; their results are
+    written."""
+    proc = subprocess.Popen(
+        [*objtrack_command(), "run", str(SAMPLE), str(SAMPLE), str(SAMPLE), "-o", str(tmp_path / "o"),
+         "--json", "--no-plot", "-j", "1", "--sync-tolerance-ms", "3"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path,
+    )  # fmt: skip
+    first = proc.stdout.readline()
+    proc.stdout.close()
+    _, err = proc.communicate(timeout=300)
+    assert json.loads(first)["ok"] and proc.returncode == 0, err
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == [
+        "00_room_loop",
+        "01_room_loop",
+        "02_room_loop",
+    ]
+    assert all(
+        (tmp_path / "o" / d / "objects.json").exists() for d in ("01_room_loop", "02_room_loop")
+    )
+
+
+def test_json_mode_still_says_a_bags_warnings_on_stderr(tmp_path):
+    """--json moves the summaries to stdout, but a bag's warnings (here: an MCAP cut short,
+    the rest lost) are what a cluster's log must show: they reach stderr too."""
+    src = SAMPLE / "room_loop.mcap"
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(src.read_bytes()[: int(src.stat().st_size * 0.8)])
+    res = objtrack("run", cut, "-o", tmp_path / "o", "--json", "--no-plot", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    (line,) = [json.loads(x) for x in res.stdout.splitlines()]
+    assert line["warnings"] and "warning: " in res.stderr
+    assert line["warnings"][0][:40] in " ".join(res.stderr.split())
+
+
+def test_run_dot_with_a_plot_from_inside_the_bag(tmp_path):
+    """`run . -o ../out` inside a bag folder looked for ground truth beside '.': internal error
+    (PosixPath('.') has an empty name)."""
+    import shutil
+
+    here = tmp_path / "mybag"
+    shutil.copytree(SAMPLE, here)
+    res = objtrack("run", ".", "-o", tmp_path / "out", "-q", cwd=here)
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "out" / "map.png").exists()

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from collections.abc import Callable
 
 import typer
@@ -42,15 +43,19 @@ def run_batch(
             result["exit_code"] = EXIT_DROPPED  # done, outputs written, but --strict fails it
         results.append(result)
         if json_out:
-            typer.echo(json.dumps(result, sort_keys=True))
-        # Errors always reach stderr as their one line; -q silences only the summaries.
-        if not result["ok"] or not (quiet or json_out):
-            where = f"bag {i}/{n}: " if n > 1 else ""
-            if result["ok"]:
-                typer.echo(line(result, where), err=True)
-            else:
-                err = format_error(result["error"], result.get("internal_error", False), where)
-                typer.echo(err, err=True)
+            _echo_line(json.dumps(result, sort_keys=True))
+        # Errors always reach stderr as their one line; -q silences only the summaries, and
+        # --json moves them to stdout, but not a bag's warnings (data lost, a stream assumed):
+        # stderr is the log a cluster keeps.
+        where = f"bag {i}/{n}: " if n > 1 else ""
+        if not result["ok"]:
+            err = format_error(result["error"], result.get("internal_error", False), where)
+            typer.echo(err, err=True)
+        elif not (quiet or json_out):
+            typer.echo(line(result, where), err=True)
+        elif json_out and not quiet:
+            for w in result.get("warnings") or []:
+                typer.echo(f"objtrack: {where}warning: {w}", err=True)
 
     def lost(i: int, err: Exception) -> dict:
         return failed_result(work[i][0], work[i][1], err)
@@ -83,6 +88,18 @@ def run_batch(
     code = worst(results, strict)
     if code:
         raise typer.Exit(code)
+
+
+def _echo_line(text: str) -> None:
+    """A JSON line on stdout. A reader that goes away mid-batch (`| head -1`, a consumer that
+    died) must not stop the bags still to run: their lines then go nowhere, as when the shell
+    closed stdout before the start."""
+    try:
+        typer.echo(text)
+    except BrokenPipeError:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, sys.stdout.fileno())
+        os.close(null)
 
 
 def failed_result(given: str, out, err: BaseException) -> dict:
