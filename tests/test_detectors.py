@@ -360,3 +360,27 @@ def test_a_yolox_with_a_dynamic_input_is_recognised_and_can_be_named(tmp_path):
     )
     assert load_detector(path).layout == "yolox"
     assert load_detector(path, "yolox").layout == "yolox"
+
+
+def test_a_model_with_other_classes_than_its_names_is_refused(tmp_path):
+    """A custom 2-class YOLOX exported without names: every detection was labelled with
+    COCO-80's first names ('person'), without a word. With --labels of its 2 names it runs."""
+    out = np.zeros((1, 3549, 5 + 2), np.float32)
+    path = _const_model(tmp_path / "c2.onnx", {"output": out}, [1, 3, 416, 416])
+    with pytest.raises(DetectorError, match=r"hold 2 classes.*COCO-80 \(80 names\).*--labels"):
+        load_detector(path, model_format="yolox")
+    labels = tmp_path / "l.txt"
+    labels.write_text("apple\npear\n")
+    assert load_detector(path, model_format="yolox", labels=labels).class_names == ["apple", "pear"]
+    labels.write_text("apple\npear\nplum\n")
+    with pytest.raises(DetectorError, match="--labels has 3 names"):
+        load_detector(path, model_format="yolox", labels=labels)
+
+
+def test_a_format_taken_at_the_users_word_that_does_not_decode_is_refused(tmp_path):
+    """Outputs of no layout objtrack knows, --model-format yolox named: the decoding failed on
+    the first frame as an internal error (IndexError). One blank image at load says so."""
+    out = np.zeros((1, 1600, 85), np.float32)  # one stride level: no YOLOX grid has 1600 cells
+    path = _const_model(tmp_path / "dyn.onnx", {"output": out}, [1, 3, "H", "W"])
+    with pytest.raises(DetectorError, match="do not decode as --model-format yolox"):
+        load_detector(path, model_format="yolox")

@@ -392,6 +392,21 @@ def _stride_for(n: int, hw: tuple[int, int]) -> int:
     raise DetectorError(f"picodet level with {n} cells matches no stride for input {hw}")
 
 
+def _class_count(model_format: str, probe) -> int | None:
+    """How many classes a single-output detector's test run says it has (YOLOX and YOLOv5:
+    [1, N, 5 + classes]; Ultralytics: [1, 4 + classes, N]); None where it does not say."""
+    if not probe or len(probe) != 1:
+        return None
+    shape = np.asarray(probe[0]).shape
+    if len(shape) != 3:
+        return None
+    if model_format in ("yolox", "yolov5") and shape[-1] > 5:
+        return int(shape[-1] - 5)
+    if model_format == "ultralytics" and 4 < shape[1] < shape[2]:
+        return int(shape[1] - 4)
+    return None
+
+
 def _pair_levels(outputs, num_classes: int):
     """Pair class and box heads by shape, not by name (paddle2onnx names are arbitrary)."""
     cls = sorted((o for o in outputs if o.shape[-1] == num_classes), key=lambda o: -o.shape[1])
@@ -537,9 +552,12 @@ def load_detector(
         raise DetectorError(
             f"--model {path}: a test run failed ({str(err).splitlines()[0][:200]}); pick --model-format"
         ) from err
+    at_word = False  # a format named for outputs of no layout objtrack knows
     if model_format == "auto":
         model_format = _sniff_layout(session, probe, shape)
-    elif (fit := _layouts_of(session, probe, shape)) and model_format not in fit:
+    elif not (fit := _layouts_of(session, probe, shape)):
+        at_word = True
+    elif model_format not in fit:
         # outputs of a layout objtrack knows, and another one named: they would not decode
         # (an export of a layout it does not recognise is taken at the user's word)
         looks = f"; its outputs are {fit[0]}'s: pass --model-format {fit[0]} (or auto)"
@@ -553,10 +571,35 @@ def load_detector(
         names = _metadata_names(session, path) or (
             coco91() if model_format == "rcnn" else list(COCO80)
         )
+    classes = _class_count(model_format, probe)
+    if classes is not None and classes != len(names):
+        given = (
+            f"--labels has {len(names)} names"
+            if labels is not None
+            else (
+                f"objtrack would name them from {'the model' if _metadata_names(session, path) else 'COCO-80'} "
+                f"({len(names)} names)"
+            )
+        )
+        raise DetectorError(
+            f"--model {path}: its outputs ({_shapes(session, probe)}) hold {classes} classes, but "
+            f"{given}: every detection would get another class's name; pass --labels FILE with "
+            f"its {classes} class names, one per line"
+        )
     if model_format == "picodet" and probe is not None:
         widths = {np.asarray(o).shape[-1] for o in probe}
         if len(names) not in widths:
             raise DetectorError(
                 f"--model {path}: picodet class heads have widths {sorted(widths)}, labels have {len(names)} names; pass --labels"
             )
-    return LAYOUTS[model_format](session, path, names, score_threshold, nms_iou)
+    det = LAYOUTS[model_format](session, path, names, score_threshold, nms_iou)
+    if at_word:  # one blank image through the whole detector: its decoding must fit too
+        try:
+            det(np.zeros((*det.input_hw((416, 416)), 3), np.uint8))
+        except (IndexError, ValueError, KeyError, *ort_errors()) as err:
+            raise DetectorError(
+                f"--model {path}: its outputs ({_shapes(session, probe)}) do not decode as "
+                f"--model-format {model_format} ({type(err).__name__}: {str(err)[:160]}); "
+                "pick another format"
+            ) from err
+    return det
