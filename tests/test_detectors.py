@@ -384,3 +384,28 @@ def test_a_format_taken_at_the_users_word_that_does_not_decode_is_refused(tmp_pa
     path = _const_model(tmp_path / "dyn.onnx", {"output": out}, [1, 3, "H", "W"])
     with pytest.raises(DetectorError, match="do not decode as --model-format yolox"):
         load_detector(path, model_format="yolox")
+
+
+def test_detect_leaves_no_empty_output_folder_it_made(tmp_path):
+    """Every bag failed (or the command was interrupted): the -o folder detect made stayed,
+    empty, where run removes it."""
+    from typer.testing import CliRunner
+
+    from objtrack_cli.cli import app
+
+    out = np.zeros((1, 3549, 85), np.float32)
+    model = _const_model(tmp_path / "y.onnx", {"output": out}, [1, 3, 416, 416])
+    res = CliRunner().invoke(
+        app,
+        [
+            "detect",
+            str(tmp_path / "no1"),
+            str(tmp_path / "no2"),
+            "-m",
+            str(model),
+            "-o",
+            str(tmp_path / "dk"),
+        ],
+    )
+    assert res.exit_code == 3, res.output
+    assert not (tmp_path / "dk").exists()

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import traceback
+import unicodedata
 from pathlib import Path
 from typing import Annotated
 
@@ -73,34 +75,45 @@ def detect(
         targets = [join(output, f"{bag_stem(bags[0])}.jsonl") if folder else output]
     else:
         names = [bag_stem(b) for b in bags]
-        if len(set(names)) != len(names):
+        # compared as a case-insensitive, normalising file system (macOS, Windows) sees them
+        if len({unicodedata.normalize("NFC", n).casefold() for n in names}) != len(names):
             names = [f"{i:02d}_{n}" for i, n in enumerate(names)]
         targets = [join(output, f"{n}.jsonl") for n in names]
     work = list(zip(bags, targets, strict=True))
+    # the folder of several bags' files: one this command made and no bag wrote into goes
+    # (every bag failed, or the command was interrupted)
+    folder_out = len(bags) > 1 or targets[0] != output
+    root = Path(str(output)).expanduser() if folder_out and "://" not in str(output) else None
+    made = root is not None and not root.exists()
 
     def here(i: int, given: str, target) -> dict:
         return detect_one(given, target, settings, force, debug, quiet or json_out, detector)
 
-    run_batch(
-        work,
-        execution.options(jobs, settings, debug),
-        verb="detect",
-        here=here,
-        remote=detect_one,
-        remote_args=lambda given, target, cwd: (
-            given,
-            target,
-            settings,
-            force,
-            debug,
-            True,
-            detector,
-            cwd,
-        ),
-        line=_line,
-        json_out=json_out,
-        quiet=quiet,
-    )
+    try:
+        run_batch(
+            work,
+            execution.options(jobs, settings, debug),
+            verb="detect",
+            here=here,
+            remote=detect_one,
+            remote_args=lambda given, target, cwd: (
+                given,
+                target,
+                settings,
+                force,
+                debug,
+                True,
+                detector,
+                cwd,
+            ),
+            line=_line,
+            json_out=json_out,
+            quiet=quiet,
+        )
+    finally:
+        if made:
+            with contextlib.suppress(OSError):
+                root.rmdir()
 
 
 def detect_one(
