@@ -128,10 +128,23 @@ def load_toml(path: str | Path) -> dict[str, dict]:
         else:
             section = _section_of(key)
             if section is None:
+                if key.replace("-", "_") in COMMAND_LINE_ONLY:
+                    raise ConfigError(
+                        f"--config {p}: '{key}' is a command-line flag only (--{key.replace('_', '-')}); "
+                        "a config file holds the map, stream and detection settings"
+                    )
                 raise ConfigError(f"--config {p}: unknown key '{key}'")
             out[section][key] = value
     return out
 
+
+# What a config file does not hold: how and where a command runs, not what it computes.
+COMMAND_LINE_ONLY = frozenset(
+    (
+        "jobs", "executor", "strict", "no_plot", "with_images", "out", "output", "format",
+        "force", "quiet", "json", "ray_address", "debug",
+    )
+)  # fmt: skip
 
 # Ranges of the stream and detection settings, checked where a value enters (the map's are
 # MapParams.validate's). Tolerances are milliseconds that must fit int64 nanoseconds.

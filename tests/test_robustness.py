@@ -114,6 +114,7 @@ def test_bad_configs_rejected_before_work(tmp_path):
         ("[map]\nbogus = 1", "bogus"),
         ("k = 'three'", "k"),
         ("not toml = = =", "invalid TOML"),
+        ("strict = true", "'strict' is a command-line flag only (--strict)"),
     ):
         cfg.write_text(text + "\n")
         fails(["run", SAMPLE, "-o", tmp_path / "o", "--config", cfg], 2, word, out=tmp_path / "o")

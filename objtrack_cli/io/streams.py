@@ -387,7 +387,7 @@ class StreamChooser:
                 f"its image topics ({', '.join(sorted(looks)[:3])}) are in {', '.join(other)} "
                 "encoding (Foxglove schemas?): objtrack reads ROS messages (cdr, ros1) only"
             )
-        return "the bag has no Image or CompressedImage topic (objtrack needs colour and depth)"
+        return "the bag has no Image or CompressedImage topic"
 
     def _pick(
         self, what: str, flag: str, given: str | None, kind: str, prefer: tuple[str, ...]
