@@ -184,6 +184,8 @@ def load_map(path: Path) -> list[MapEntry]:
     if path.is_dir():
         path = path / "objects.json"
     data = _read_json(path, "map")
+    # one id for ten objects: the tables named them all alike
+    _refuse_repeated_ids(_objects(data, path, "map"), f"map {path}")
     out = []
     if isinstance(data, dict) and "class_list" in data:
         classes = data["class_list"]
@@ -304,18 +306,52 @@ def load_gt(path: Path) -> list[GtEntry]:
         out.append(GtEntry(gid, label, aabb, difficult, centre, group))
     if not out:
         raise ConfigError(f"--gt {path}: no objects in ground truth")
-    seen: dict = {}
-    for o in objects:  # the ids the file gives (an object without one is numbered, not listed)
-        if isinstance(o, dict) and "id" in o:
-            key = repr(o["id"])
+    # a file listed twice (concatenated): every miss counted twice, recall halved
+    _refuse_repeated_ids(objects, f"--gt {path}")
+    return out
+
+
+def _id_text(value) -> str:
+    """An object id as the tables show it: 1, 1.0 and "1" are one id."""
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    return str(value)
+
+
+def _refuse_repeated_ids(objects: list, what: str) -> None:
+    """Ids the file gives more than once (an object without one is numbered, not listed)."""
+    seen: dict[str, int] = {}
+    for o in objects:
+        if isinstance(o, dict) and "id" in o and not isinstance(o["id"], bool):
+            key = _id_text(o["id"])
             seen[key] = seen.get(key, 0) + 1
     twice = [k for k, n in seen.items() if n > 1]
-    if twice:  # a file listed twice (concatenated): every miss counted twice, recall halved
+    if twice:
         raise ConfigError(
-            f"--gt {path}: {len(twice)} object id(s) appear more than once "
+            f"{what}: {len(twice)} object id(s) appear more than once "
             f"({', '.join(twice[:5])}{' ...' if len(twice) > 5 else ''}); each object once"
         )
-    return out
+
+
+def flat_box_note(objects: list[MapEntry], truth: list[GtEntry]) -> str | None:
+    """Boxes without volume (points annotated as boxes, a map of sizes 0) score 0 in OMQ's
+    3D IoU whatever their place: said, so that an OMQ of 0 is not read as a bad map."""
+    flat = [
+        name
+        for name, boxes in (
+            ("ground-truth", [g.aabb for g in truth]),
+            ("map", [o.aabb for o in objects]),
+        )
+        if boxes
+        and sum(float(np.prod(np.asarray(b)[1] - np.asarray(b)[0])) <= 0 for b in boxes)
+        > len(boxes) / 2
+    ]
+    if not flat:
+        return None
+    return (
+        f"most {' and '.join(flat)} boxes have no volume: OMQ (3D IoU) counts them 0, "
+        "whatever their place; F1 and class scores do not need volume"
+    )
 
 
 def find_gt(bag: Path) -> Path | None:

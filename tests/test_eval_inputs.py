@@ -29,7 +29,7 @@ def _eval(tmp_path, gt_objects: list[dict], the_map: dict = MAP, **extra) -> dic
         app, ["eval", str(tmp_path), "--gt", str(tmp_path / "gt.json"), "--json"]
     )
     assert res.exit_code == 0, res.output
-    return json.loads(res.output)
+    return json.loads(res.stdout)
 
 
 def _cup(**kw) -> dict:
@@ -272,3 +272,24 @@ def test_a_class_name_in_another_unicode_form_is_the_same_class(tmp_path):
     the_map = {"objects": [{**MAP["objects"][0], "class": cafe}]}
     got = _eval(tmp_path, [_cup(**{"class": unicodedata.normalize("NFD", cafe)})], the_map)
     assert got["class_accuracy"] == 1.0 and got["class_f1"] == 1.0
+
+
+def test_repeated_ids_are_refused_in_a_map_as_in_ground_truth(tmp_path):
+    """Ten map objects with id 5 were accepted (the table named them all '#5'); ids 1 and 1.0
+    (or "1") passed the ground truth's check, compared as their repr."""
+    cup = {"class": "cup", "position": [0.5, 0.5, 0.5], "size": [1, 1]}
+    (tmp_path / "m").mkdir()
+    (tmp_path / "m" / "objects.json").write_text(json.dumps({"objects": [{**cup, "id": 5}] * 3}))
+    (tmp_path / "gt.json").write_text(json.dumps({"objects": [_cup()]}))
+    fails(["eval", tmp_path / "m", "--gt", tmp_path / "gt.json"], 2, "appear more than once", "(5)")
+    (tmp_path / "gt2.json").write_text(json.dumps({"objects": [_cup(id=1), _cup(id=1.0)]}))
+    (tmp_path / "m" / "objects.json").write_text(json.dumps(MAP))
+    fails(
+        ["eval", tmp_path / "m", "--gt", tmp_path / "gt2.json"], 2, "appear more than once", "(1)"
+    )
+
+
+def test_boxes_without_volume_are_said_to_score_no_omq(tmp_path):
+    """Point annotations as boxes: OMQ 0 with no word, though F1 was 1."""
+    got = _eval(tmp_path, [_cup(aabb=[[0.5, 0.5, 0.5], [0.5, 0.5, 0.5]])])
+    assert got["f1"] == 1.0 and got["omq"] == 0.0 and "no volume" in got["note"]

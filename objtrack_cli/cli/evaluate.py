@@ -41,14 +41,21 @@ def eval_cmd(
     """
     from objtrack_cli.cli.term import visible
     from objtrack_cli.core.evaluate import evaluate
-    from objtrack_cli.evaluation import foreign_class_note, load_gt, load_map, world_frames
+    from objtrack_cli.evaluation import (
+        flat_box_note,
+        foreign_class_note,
+        load_gt,
+        load_map,
+        world_frames,
+    )
     from objtrack_cli.numbers import BadNumber, number
 
     try:
         number(gate, "--gate", above=0.0)
     except BadNumber as err:
         raise ConfigError(str(err)) from None
-    metrics = evaluate(load_map(map_path), load_gt(gt), gate)
+    objects, truth = load_map(map_path), load_gt(gt)
+    metrics = evaluate(objects, truth, gate)
     notes = []
     ours, theirs = world_frames(map_path, gt)
     if ours and theirs and ours != theirs:
@@ -56,7 +63,7 @@ def eval_cmd(
             f"the map is in frame '{ours}', the ground truth in '{theirs}': scored as if they "
             "were one frame"
         )
-    notes += [n for n in (foreign_class_note(metrics),) if n]
+    notes += [n for n in (foreign_class_note(metrics), flat_box_note(objects, truth)) if n]
     if notes:
         metrics["note"] = "; ".join(notes)
         for note in notes:
