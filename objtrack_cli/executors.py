@@ -15,6 +15,7 @@ and stops the instance started for the command.
 from __future__ import annotations
 
 import contextlib
+import glob
 import itertools
 import os
 import signal
@@ -517,7 +518,7 @@ def settle(outputs: Iterable, deadline: float) -> bool:
     """Wait until no temporary is left beside these output paths (URLs: not seen from here),
     removing those whose process is gone (io/outdir.clean_stale); whether none is left."""
 
-    from objtrack_cli.io.outdir import clean_stale
+    from objtrack_cli.io.outdir import clean_stale, temp_name
     from objtrack_cli.remote import is_url
 
     places = {(Path(o).absolute().parent, Path(o).name) for o in outputs if not is_url(o)}
@@ -525,7 +526,7 @@ def settle(outputs: Iterable, deadline: float) -> bool:
         left = []
         for parent, name in places:
             clean_stale(parent, name)
-            left += list(parent.glob(f".{name}.partial-*"))
+            left += list(parent.glob(f".{glob.escape(temp_name(name))}.partial-*"))
         if not left or time.monotonic() >= deadline:
             return not left
         time.sleep(0.05)

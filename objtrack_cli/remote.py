@@ -28,6 +28,7 @@ from objtrack_cli.io.outdir import (
     refuse_foreign,
     refuse_other_command,
     refuse_overlap,
+    temp_name,
 )
 
 _URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
@@ -288,7 +289,7 @@ def _dead(pid_text: str) -> bool:
 
 
 def _clean_stale_uploads(fs, parent: str, name: str) -> None:
-    prefix = f".{name}.partial-{_HOST}."
+    prefix = f".{temp_name(name)}.partial-{_HOST}."
     with contextlib.suppress(OSError):
         for entry in fs.ls(parent or "/", detail=False):
             base = entry.rstrip("/").rsplit("/", 1)[-1]
@@ -314,8 +315,8 @@ def upload(
     parent, name = path.rsplit("/", 1)
     _clean_stale_uploads(fs, parent, name)
     tag = f"{_HOST}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
-    partial = f"{parent}/.{name}.partial-{tag}"
-    old = f"{parent}/.{name}.old-{tag}"
+    partial = f"{parent}/.{temp_name(name)}.partial-{tag}"
+    old = f"{parent}/.{temp_name(name)}.old-{tag}"
     recursive = kind == "dir"
     done = False
     try:

@@ -627,3 +627,17 @@ def test_a_copy_into_a_mount_point_that_fails_leaves_it_empty(tmp_path, monkeypa
     kept = tmp_path / "mnt.kept-1"
     assert sorted(p.name for p in kept.iterdir()) == [MARKER, "a.json", "b.json", "c.json"]
     assert all((kept / n).read_text() == "x" * 100 for n in ("a.json", "b.json", "c.json"))
+
+
+def test_a_long_output_name_gets_temporaries_the_file_system_takes(tmp_path):
+    """An output named with 240 characters is legal; its temporary beside it
+    (`.NAME.partial-HOST.PID.TOKEN`) was not: exit 6 'File name too long'. The temporary
+    carries a cut name with a hash, and the output its full name."""
+    from objtrack_cli.io.outdir import atomic_output, clean_stale
+
+    name = "b" * 240
+    with atomic_output(tmp_path / name, force=False) as tmp:
+        (tmp / "objects.json").write_text("{}")
+        assert len(tmp.name.encode()) <= 255
+    assert (tmp_path / name / "objects.json").exists()
+    assert clean_stale(tmp_path, name) == []

@@ -27,6 +27,7 @@ import contextlib
 import errno
 import fnmatch
 import glob
+import hashlib
 import json
 import os
 import shutil
@@ -201,7 +202,18 @@ def _empty_folder(p: Path) -> bool:
 
 
 def _temp_prefix(name: str, kind: str) -> str:
-    return f".{name}.{kind}-{_HOST}.{os.getpid()}."
+    return f".{temp_name(name)}.{kind}-{_HOST}.{os.getpid()}."
+
+
+def temp_name(name: str) -> str:
+    """The output's name as its temporaries carry it: cut, with a hash of the whole, where
+    theirs (`.NAME.partial-HOST.PID.TOKEN`, 30 bytes and the host name more) would pass the
+    file system's 255 bytes, which a legal output name of 200 did."""
+    raw = name.encode("utf-8", "surrogateescape")
+    if len(raw) + len(_HOST.encode()) + 40 <= 255:
+        return name
+    digest = hashlib.sha1(raw).hexdigest()[:12]
+    return raw[:100].decode("utf-8", "ignore") + "~" + digest
 
 
 def _alive(pid: int) -> bool:
@@ -224,8 +236,9 @@ def clean_stale(parent: Path, name: str) -> list[Path]:
     removed = []
     for kind in ("partial", "old"):
         # the name escaped: an output named `*` must not match someone's `.thesis.old-draft`
-        for p in parent.glob(f".{glob.escape(name)}.{kind}-*"):
-            rest = p.name[len(f".{name}.{kind}-") :]
+        short = temp_name(name)
+        for p in parent.glob(f".{glob.escape(short)}.{kind}-*"):
+            rest = p.name[len(f".{short}.{kind}-") :]
             host, _, tail = rest.partition(".")
             pid_text, _, token = tail.partition(".")
             # Only names objtrack makes (host.pid.token) of a dead process on this host: a
