@@ -581,3 +581,15 @@ def test_run_dot_with_a_plot_from_inside_the_bag(tmp_path):
     res = objtrack("run", ".", "-o", tmp_path / "out", "-q", cwd=here)
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "out" / "map.png").exists()
+
+
+def test_a_batch_into_one_runs_output_is_refused(tmp_path):
+    """`run c -o Y; run a b -o Y`: the bags' folders went beside c's files, and `run c -o Y
+    --force` then said Y held what objtrack did not write (the folders it wrote)."""
+    out = tmp_path / "Y"
+    assert run_cli("run", SAMPLE, "-o", out, "-q", "--no-plot").exit_code == 0
+    res = run_cli("run", SAMPLE, SAMPLE, "-o", out, "-q", "--no-plot")
+    assert res.exit_code == 6 and "is the output of one objtrack run" in res.output
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == sorted(
+        ["decisions.jsonl", "objects.json", "objtrack.mcap", "run.json"]
+    )

@@ -29,7 +29,8 @@ from objtrack_cli.cli.options import (
     settings_from,
 )
 from objtrack_cli.cli.progress import ProgressBar
-from objtrack_cli.errors import ConfigError
+from objtrack_cli.errors import ConfigError, OutputError
+from objtrack_cli.io.outdir import MARKER
 
 EXPORTS = ("benchbot",)
 
@@ -127,6 +128,13 @@ def run(
         Path(out).expanduser() if out is not None and len(bags) > 1 and "://" not in out else None
     )
     made = root is not None and not root.exists()
+    if root is not None and (root / MARKER).is_file():
+        # one run's output: the bags' folders would go beside its files, and --force on it
+        # later would call them foreign
+        raise OutputError(
+            f"{root} is the output of one objtrack run; several bags write OUT/<bag> folders: "
+            "pass another -o (or move it away)"
+        )
 
     def here(i: int, given: str, target) -> dict:
         """A bag run in this process, with its progress bar over frames."""
