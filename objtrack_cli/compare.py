@@ -195,7 +195,7 @@ def settings_task(frames, params: list[MapParams], class_names, gt, gate, up) ->
 
 def compare(
     bags: list[Path | str],
-    settings: RunSettings,
+    settings: RunSettings | list[RunSettings],
     grid: dict[str, list],
     gt_paths: list[Path | None],
     gate: float,
@@ -211,8 +211,10 @@ def compare(
     else of a local one with `jobs` processes), then its settings are evaluated in chunks
     (pieces too) as soon as its frames are there; the rows come out in the same order
     whatever ran them. `progress(n)` is told of every n (bag, setting) pairs evaluated.
+    `settings` may be one per bag (their own detections files); they differ in nothing else.
     """
-    bases = bases or {settings.preset: settings.params}
+    first = settings[0] if isinstance(settings, list) else settings
+    bases = bases or {first.preset: first.params}
     keys = sorted(grid)
     combos = [
         dict(zip(keys, values, strict=True))
@@ -270,7 +272,8 @@ def _sweep(ex, bags, settings, params, gt_paths, gate, progress=None) -> tuple[d
         while todo and sum(kind == "collect" for kind, *_ in running.values()) < ex.workers:
             b, bag = todo.pop()
             gt = None if gt_paths[b] is None else str(gt_paths[b])
-            task = ex.submit(collect_task, bag, settings, params, gt, cwd, keep=True, detector=True)
+            mine = settings[b] if isinstance(settings, list) else settings
+            task = ex.submit(collect_task, bag, mine, params, gt, cwd, keep=True, detector=True)
             running[task] = ("collect", b)
         task, result = ex.wait_any()
         kind, b, *chunk = running.pop(task)

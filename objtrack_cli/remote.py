@@ -91,6 +91,17 @@ def bag_stem(given: str) -> str:
     return p.name if p.is_dir() else p.stem
 
 
+def bag_names(bags: list[str]) -> list[str]:
+    """The names a batch's bags take in its outputs (OUT/<name>, DIR/<name>.jsonl), numbered
+    when two would be one on a case-insensitive, normalising file system (macOS, Windows)."""
+    import unicodedata
+
+    names = [bag_stem(b) for b in bags]
+    if len({unicodedata.normalize("NFC", n).casefold() for n in names}) != len(names):
+        names = [f"{i:02d}_{n}" for i, n in enumerate(names)]
+    return names
+
+
 def filesystem(url: str):
     """fsspec's file system for `url` and the path inside it; exit 2 when fsspec (or the
     protocol's own package, s3fs for s3://) is not installed."""

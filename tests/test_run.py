@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import subprocess
 import sys
 import threading
@@ -593,3 +594,35 @@ def test_a_batch_into_one_runs_output_is_refused(tmp_path):
     assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == sorted(
         ["decisions.jsonl", "objects.json", "objtrack.mcap", "run.json"]
     )
+
+
+def test_recorded_detections_of_a_batch_come_from_the_folder_detect_wrote(tmp_path):
+    """`detect A B -o DIR` writes DIR/<bag>.jsonl, which `run A B --detections DIR` could not
+    take ('a folder'), while one file for both bags gave the second bag the first one's boxes
+    without a word (simulated and sim-time bags share their stamps)."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    for bag in (a, b):
+        shutil.copytree(SAMPLE, bag)
+    dets = tmp_path / "dets"
+    dets.mkdir()
+    from objtrack_cli.io.bags import Bag  # the sample's recorded detections, as detect writes
+    from objtrack_cli.io.recorded import detection_to_json, from_topic
+
+    with Bag(a) as bag:
+        rec = from_topic(bag, "/detections/sim")
+        lines = [
+            {
+                "stamp_ns": int(s),
+                "detections": [detection_to_json(d) for d in rec.for_stamp(int(s))],
+            }
+            for s in sorted(set(rec._stamps.tolist()))
+        ]
+    for name in ("a", "b"):
+        (dets / f"{name}.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    res = run_cli("run", a, b, "-o", tmp_path / "o", "-q", "--no-plot", "--detections", dets)
+    assert res.exit_code == 0, res.output
+    for name in ("a", "b"):
+        run = json.loads((tmp_path / "o" / name / "run.json").read_text())
+        assert run["parameters"]["detection"]["detections"] == str(dets / f"{name}.jsonl")
+    res = run_cli("run", a, b, "-o", tmp_path / "o2", "--detections", dets / "a.jsonl")
+    assert res.exit_code == 2 and "one detections file for 2 bags" in res.output

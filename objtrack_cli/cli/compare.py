@@ -148,6 +148,7 @@ def compare(
             grid[key] = values
     jobs = jobs_for(jobs, settings_count)
     d = settings.detection
+    from objtrack_cli.cli.run import detections_per_bag
     from objtrack_cli.executors import executor_for
     from objtrack_cli.remote import is_url, local_output, plain
 
@@ -162,11 +163,12 @@ def compare(
         executor_for(execute, pieces) as ex,
     ):
         gts = cmp.gt_for(bags, gt)
+        per_bag = detections_per_bag(settings, bags)  # --detections DIR: each bag its own
         total = settings_count * len(bags)
         with BagsBar(quiet or json_out, f"compare on {ex.kind}", total, "settings") as bar:
             rows = cmp.compare(
                 bags,
-                settings,
+                per_bag,
                 grid,
                 gts,
                 gate,

@@ -6,7 +6,6 @@ import contextlib
 import json
 import os
 import traceback
-import unicodedata
 from pathlib import Path
 from typing import Annotated
 
@@ -60,7 +59,7 @@ def detect(
     execution: ExecutorFlags,
 ) -> None:
     """Run a detector once and save its detections, so that `run` and `compare` can reuse them."""
-    from objtrack_cli.remote import bag_stem, join
+    from objtrack_cli.remote import bag_names, bag_stem, join
 
     if detector.model is None:
         raise ConfigError("detect runs a model: pass --model MODEL.onnx")
@@ -74,11 +73,8 @@ def detect(
         folder = given.endswith(("/", os.sep)) or Path(given).expanduser().is_dir()
         targets = [join(output, f"{bag_stem(bags[0])}.jsonl") if folder else output]
     else:
-        names = [bag_stem(b) for b in bags]
-        # compared as a case-insensitive, normalising file system (macOS, Windows) sees them
-        if len({unicodedata.normalize("NFC", n).casefold() for n in names}) != len(names):
-            names = [f"{i:02d}_{n}" for i, n in enumerate(names)]
-        targets = [join(output, f"{n}.jsonl") for n in names]
+        # the names `run --detections DIR` looks for
+        targets = [join(output, f"{n}.jsonl") for n in bag_names(bags)]
     work = list(zip(bags, targets, strict=True))
     # the folder of several bags' files: one this command made and no bag wrote into goes
     # (every bag failed, or the command was interrupted)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import traceback
 from pathlib import Path
 from typing import Annotated
@@ -122,6 +123,7 @@ def run(
         strict=strict,
     )
     work = list(zip(bags, out_dirs(bags, out), strict=True))
+    each = dict(zip((str(t) for _, t in work), detections_per_bag(settings, bags), strict=True))
     debug = debug_of(ctx)
     # several bags write into OUT/<bag>: an OUT this command made and no bag wrote into goes
     root = (
@@ -141,10 +143,10 @@ def run(
         name = Path(given).name
         what = f"run {name}" if len(work) == 1 else f"run bag {i + 1}/{len(work)} {name}"
         with ProgressBar(quiet or json_out, what, "objects") as tick:
-            return run_one(given, target, settings, outputs, debug, tick)
+            return run_one(given, target, each[str(target)], outputs, debug, tick)
 
     def remote_args(given: str, target, cwd) -> tuple:
-        return given, target, settings, outputs, debug, None, cwd
+        return given, target, each[str(target)], outputs, debug, None, cwd
 
     try:
         run_batch(
@@ -198,20 +200,47 @@ def _summary(result: dict, where: str) -> str:
     return summary_line(result, prefix=where)
 
 
+def detections_per_bag(settings, bags: list[str]) -> list:
+    """Each bag's settings: with `--detections DIR` (the folder `detect A B -o DIR` wrote) its
+    own DIR/<bag>.jsonl. One detections file for several bags is refused: the bags' stamps
+    may match (simulated or sim-time bags all start at 0), and every bag then got the first
+    bag's boxes, with nothing said."""
+    import dataclasses
+
+    from objtrack_cli.remote import bag_names, is_url, join
+
+    given = settings.detection.detections
+    if not given:
+        return [settings] * len(bags)
+    text = str(given)
+    folder = text.endswith(("/", os.sep)) or (not is_url(text) and Path(text).expanduser().is_dir())
+    if not folder:
+        if len(bags) > 1:
+            raise ConfigError(
+                f"--detections {text}: one detections file for {len(bags)} bags; each bag has its "
+                "own: pass the folder `objtrack detect BAG ... -o DIR` wrote (DIR/<bag>.jsonl)"
+            )
+        return [settings]
+    return [
+        dataclasses.replace(
+            settings,
+            detection=dataclasses.replace(
+                settings.detection, detections=str(join(given, f"{n}.jsonl"))
+            ),
+        )
+        for n in bag_names(bags)
+    ]
+
+
 def out_dirs(bags: list[str], out: str | None) -> list[Path | str]:
     """The output of each bag: OUT itself for one bag, OUT/<bag name> for several (a URL
     stays a URL), numbered when two names would be one folder. Names are compared as a
     case-insensitive, normalising file system (macOS, Windows) sees them, whatever this one
     is: `Run.bag` and `run.bag` would otherwise write into one folder there."""
-    import unicodedata
-
-    from objtrack_cli.remote import bag_stem, is_url, join, plain
+    from objtrack_cli.remote import bag_names, is_url, join, plain
 
     out = plain(out)
-    names = [bag_stem(b) for b in bags]
-    folded = {unicodedata.normalize("NFC", n).casefold() for n in names}
-    if len(folded) != len(names):
-        names = [f"{i:02d}_{n}" for i, n in enumerate(names)]
+    names = bag_names(bags)
     if out is None:
         return [Path("objtrack-out") / n for n in names]
     root = out if is_url(out) else Path(out)
