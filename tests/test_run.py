@@ -626,3 +626,15 @@ def test_recorded_detections_of_a_batch_come_from_the_folder_detect_wrote(tmp_pa
         assert run["parameters"]["detection"]["detections"] == str(dets / f"{name}.jsonl")
     res = run_cli("run", a, b, "-o", tmp_path / "o2", "--detections", dets / "a.jsonl")
     assert res.exit_code == 2 and "one detections file for 2 bags" in res.output
+
+
+def test_no_bag_of_a_batch_writes_inside_another_bag(tmp_path):
+    """`run a c -o a/maps`: a's own output was refused, c's written inside bag folder a (whose
+    size and sha256 then changed in every later run.json). Refused before any bag runs."""
+    a, c = tmp_path / "a", tmp_path / "c"
+    shutil.copytree(SAMPLE, a)
+    shutil.copytree(SAMPLE, c)
+    before = sorted(p.name for p in a.rglob("*"))
+    res = run_cli("run", a, c, "-o", a / "maps", "-q", "--no-plot")
+    assert res.exit_code == 6 and "lies inside the input" in res.output
+    assert sorted(p.name for p in a.rglob("*")) == before

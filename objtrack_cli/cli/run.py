@@ -124,6 +124,7 @@ def run(
     )
     work = list(zip(bags, out_dirs(bags, out), strict=True))
     each = dict(zip((str(t) for _, t in work), detections_per_bag(settings, bags), strict=True))
+    refuse_outputs_in_inputs(work)
     debug = debug_of(ctx)
     # several bags write into OUT/<bag>: an OUT this command made and no bag wrote into goes
     root = (
@@ -198,6 +199,20 @@ def _summary(result: dict, where: str) -> str:
     from objtrack_cli.pipeline import summary_line
 
     return summary_line(result, prefix=where)
+
+
+def refuse_outputs_in_inputs(work: list[tuple[str, object]]) -> None:
+    """Every bag's output against every bag of the batch, before any runs: `run a c -o a/maps`
+    refused a's own output but wrote c's inside bag folder a (whose digest then changed)."""
+    from objtrack_cli.io.outdir import check_target
+    from objtrack_cli.remote import is_url, plain
+
+    if len(work) < 2:
+        return  # one bag: its run checks it
+    bags = [Path(plain(g)) for g, _ in work if not is_url(g)]
+    for _, target in work:
+        if not is_url(str(target)):
+            check_target(Path(target), bags)
 
 
 def detections_per_bag(settings, bags: list[str]) -> list:
