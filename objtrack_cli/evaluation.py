@@ -150,7 +150,13 @@ def _objects(data, path: Path, what: str) -> list:
     if isinstance(data, list):
         objs = data
     elif isinstance(data, dict):
-        objs = data.get("objects", [])
+        if "objects" not in data:  # run.json, compare.json...: no map at all, not an empty one
+            keys = ", ".join(sorted(map(str, data))[:6])
+            raise ConfigError(
+                f"{what} {path}: no 'objects' list (its keys: {keys}); give objects.json (or "
+                "the output folder), or BenchBot objects"
+            )
+        objs = data["objects"]
     else:
         raise ConfigError(
             f"{what} {path}: expected a JSON object with 'objects', got {type(data).__name__}"

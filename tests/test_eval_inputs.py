@@ -293,3 +293,10 @@ def test_boxes_without_volume_are_said_to_score_no_omq(tmp_path):
     """Point annotations as boxes: OMQ 0 with no word, though F1 was 1."""
     got = _eval(tmp_path, [_cup(aabb=[[0.5, 0.5, 0.5], [0.5, 0.5, 0.5]])])
     assert got["f1"] == 1.0 and got["omq"] == 0.0 and "no volume" in got["note"]
+
+
+def test_a_json_without_objects_is_no_map(tmp_path):
+    """run.json given as the map scored as an empty map: F1 0, exit 0."""
+    (tmp_path / "run.json").write_text(json.dumps({"summary": {}, "parameters": {}}))
+    (tmp_path / "gt.json").write_text(json.dumps({"objects": [_cup()]}))
+    fails(["eval", tmp_path / "run.json", "--gt", tmp_path / "gt.json"], 2, "no 'objects' list")
