@@ -130,7 +130,7 @@ def build(tmp: Path, frames: int, long: int) -> dict[str, Path]:
 def registration_ms(bag: Path) -> tuple[float, float, bool]:
     """Per 640x480 frame, best of 3 over the bag's depth images: the registration objtrack
     uses, the exact reference; and whether holes are filled (the colour camera magnifies)."""
-    from objtrack_cli.core.geometry import register_depth
+    from objtrack_cli.core.registration import register_depth
     from objtrack_cli.io.bags import Bag
     from objtrack_cli.io.frames import FrameSource
     from objtrack_cli.io.images import decode_depth
