@@ -4,10 +4,12 @@ bag as it finishes, a tally, and the worst exit code."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 import typer
 
@@ -29,10 +31,23 @@ def run_batch(
     json_out: bool,
     quiet: bool,
     strict: bool = False,
+    root: Path | None = None,
 ) -> None:
     """`here(i, bag, out)` runs bag i in this process; `remote(*remote_args(bag, out, cwd))`
     runs it in a pool process or a Ray task (relative paths from `cwd`, the command's folder).
-    `line(result, where)` is a bag's message. Raises typer.Exit with the worst code."""
+    `line(result, where)` is a bag's message. Raises typer.Exit with the worst code. `root`:
+    the folder the bags' outputs go in; made by this command and left empty (every bag
+    failed, or the command was interrupted), it goes."""
+    made = root is not None and not root.exists()
+    try:
+        _run_batch(work, execute, verb, here, remote, remote_args, line, json_out, quiet, strict)
+    finally:
+        if made:
+            with contextlib.suppress(OSError):  # not empty: a bag wrote into it
+                root.rmdir()
+
+
+def _run_batch(work, execute, verb, here, remote, remote_args, line, json_out, quiet, strict):
     from objtrack_cli.executors import SerialExecutor, each, executor_for
 
     results: list[dict] = []

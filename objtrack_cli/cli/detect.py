@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import traceback
@@ -80,36 +79,31 @@ def detect(
     # (every bag failed, or the command was interrupted)
     folder_out = len(bags) > 1 or targets[0] != output
     root = Path(str(output)).expanduser() if folder_out and "://" not in str(output) else None
-    made = root is not None and not root.exists()
 
     def here(i: int, given: str, target) -> dict:
         return detect_one(given, target, settings, force, debug, quiet or json_out, detector)
 
-    try:
-        run_batch(
-            work,
-            execution.options(jobs, settings, debug),
-            verb="detect",
-            here=here,
-            remote=detect_one,
-            remote_args=lambda given, target, cwd: (
-                given,
-                target,
-                settings,
-                force,
-                debug,
-                True,
-                detector,
-                cwd,
-            ),
-            line=_line,
-            json_out=json_out,
-            quiet=quiet,
-        )
-    finally:
-        if made:
-            with contextlib.suppress(OSError):
-                root.rmdir()
+    run_batch(
+        work,
+        execution.options(jobs, settings, debug),
+        verb="detect",
+        here=here,
+        remote=detect_one,
+        remote_args=lambda given, target, cwd: (
+            given,
+            target,
+            settings,
+            force,
+            debug,
+            True,
+            detector,
+            cwd,
+        ),
+        line=_line,
+        json_out=json_out,
+        quiet=quiet,
+        root=root,
+    )
 
 
 def detect_one(

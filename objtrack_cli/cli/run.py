@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 import traceback
 from pathlib import Path
@@ -130,7 +129,6 @@ def run(
     root = (
         Path(out).expanduser() if out is not None and len(bags) > 1 and "://" not in out else None
     )
-    made = root is not None and not root.exists()
     if root is not None and (root / MARKER).is_file():
         # one run's output: the bags' folders would go beside its files, and --force on it
         # later would call them foreign
@@ -149,23 +147,19 @@ def run(
     def remote_args(given: str, target, cwd) -> tuple:
         return given, target, each[str(target)], outputs, debug, None, cwd
 
-    try:
-        run_batch(
-            work,
-            execution.options(jobs, settings, debug),
-            verb="run",
-            here=here,
-            remote=run_one,
-            remote_args=remote_args,
-            line=_summary,
-            json_out=json_out,
-            quiet=quiet,
-            strict=strict,
-        )
-    finally:
-        if made:  # every bag failed (a full disk): no empty OUT left behind
-            with contextlib.suppress(OSError):
-                root.rmdir()
+    run_batch(
+        work,
+        execution.options(jobs, settings, debug),
+        verb="run",
+        here=here,
+        remote=run_one,
+        remote_args=remote_args,
+        line=_summary,
+        json_out=json_out,
+        quiet=quiet,
+        strict=strict,
+        root=root,
+    )
 
 
 def run_one(given: str, out, settings, outputs, debug: bool, tick=None, cwd=None) -> dict:
