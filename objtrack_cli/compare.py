@@ -24,7 +24,7 @@ from objtrack_cli.core.lift import lift_detections, lift_key
 from objtrack_cli.core.objmap import ObjectMap
 from objtrack_cli.core.params import MapParams
 from objtrack_cli.core.types import Camera, Observation
-from objtrack_cli.errors import ConfigError
+from objtrack_cli.errors import ConfigError, ObjtrackError
 from objtrack_cli.evaluation import entry_from_object, find_gt, load_gt
 from objtrack_cli.io.inputs import path_text
 from objtrack_cli.pipeline import frames_with_detections, opened, reader_warnings, settle_up
@@ -203,6 +203,7 @@ def compare(
     bases: dict[str, MapParams] | None = None,
     executor=None,
     progress: Callable[[int], None] | None = None,
+    failures: dict[int, Exception] | None = None,
 ) -> list[dict]:
     """Rows of metrics, one per bag and setting (plus '(all)' rows for several bags).
 
@@ -212,6 +213,8 @@ def compare(
     (pieces too) as soon as its frames are there; the rows come out in the same order
     whatever ran them. `progress(n)` is told of every n (bag, setting) pairs evaluated.
     `settings` may be one per bag (their own detections files); they differ in nothing else.
+    `failures`: where a bag that cannot be read goes (bag index -> its error) while the other
+    bags are swept; without it the first such error stops the comparison.
     """
     first = settings[0] if isinstance(settings, list) else settings
     bases = bases or {first.preset: first.params}
@@ -231,11 +234,20 @@ def compare(
         from objtrack_cli.executors import ExecutorOptions, executor_for
 
         with executor_for(ExecutorOptions(jobs=jobs), max(len(bags), len(param_sets))) as ex:
-            return compare(bags, settings, grid, gt_paths, gate, jobs, bases, ex, progress)
+            return compare(
+                bags, settings, grid, gt_paths, gate, jobs, bases, ex, progress, failures
+            )
     params = [p for _, p in param_sets]
-    results, infos = _sweep(executor, bags, settings, params, gt_paths, gate, progress)
+    lost: dict[int, Exception] = {}
+    results, infos = _sweep(executor, bags, settings, params, gt_paths, gate, progress, lost)
+    if lost and (failures is None or len(lost) == len(bags)):
+        raise lost[min(lost)]
+    if failures is not None:
+        failures.update(lost)
     rows = []
     for b, bag in enumerate(bags):
+        if b in lost:
+            continue
         for j, (name, p) in enumerate(param_sets):
             row = {
                 "bag": path_text(bag),
@@ -253,12 +265,23 @@ def compare(
             # a bag cut short or damaged is scored on what could be read: said with its rows
             row["warnings"] = "; ".join(infos[b]["warnings"])
             rows.append(row)
-    if len(bags) > 1:
+    if len(bags) - len(lost) > 1:
         rows += aggregate(rows)
     return rows
 
 
-def _sweep(ex, bags, settings, params, gt_paths, gate, progress=None) -> tuple[dict, dict]:
+def collect_or_error(*args):
+    """collect_task, or the error that stopped it (a bag that cannot be read, or whose
+    detections cannot be made): one bag's failure is not the comparison's."""
+    try:
+        return collect_task(*args)
+    except ObjtrackError as err:
+        return err
+
+
+def _sweep(
+    ex, bags, settings, params, gt_paths, gate, progress=None, lost=None
+) -> tuple[dict, dict]:
     """Every (bag, setting) result, and each bag's info: bags read at most `ex.workers` at a
     time (their frames held meanwhile), each bag's settings in chunks once it is read."""
     size = max(1, len(params) // (4 * ex.workers))
@@ -273,11 +296,16 @@ def _sweep(ex, bags, settings, params, gt_paths, gate, progress=None) -> tuple[d
             b, bag = todo.pop()
             gt = None if gt_paths[b] is None else str(gt_paths[b])
             mine = settings[b] if isinstance(settings, list) else settings
-            task = ex.submit(collect_task, bag, mine, params, gt, cwd, keep=True, detector=True)
+            task = ex.submit(collect_or_error, bag, mine, params, gt, cwd, keep=True, detector=True)
             running[task] = ("collect", b)
         task, result = ex.wait_any()
         kind, b, *chunk = running.pop(task)
         if kind == "collect":
+            if isinstance(result, ObjtrackError):
+                if lost is None:
+                    raise result
+                lost[b] = result
+                continue
             frames, (names, info, gt) = result
             infos[b] = info
             for c in chunks:

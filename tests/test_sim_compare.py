@@ -314,3 +314,23 @@ def test_a_sweep_value_given_twice_is_one_setting():
     assert _names("--label-policy", "vote,,vote,bayes") == ["vote", "bayes"]
     with pytest.raises(ConfigError, match="names nothing"):
         _names("--label-policy", ",,")
+
+
+def test_compare_goes_on_past_a_bag_it_cannot_read(tmp_path):
+    """One unreadable bag threw away every other bag's sweep (exit 3, no output): it is said
+    as its error line, the others' rows are written, and the exit is its code."""
+    sample = Path(__file__).resolve().parents[1] / "sample_data" / "room_loop"
+    bad = tmp_path / "bad.mcap"
+    bad.write_text("not a bag")
+    out = tmp_path / "cmp"
+    res = runner.invoke(
+        app, ["compare", str(sample), str(bad), "--alpha", "0,1", "-o", str(out), "-q"]
+    )
+    assert res.exit_code == 3 and "bag 2/2: " in res.output and "bad.mcap" in res.output
+    with (out / "compare.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert {r["bag"] for r in rows} == {str(sample)} and len(rows) == 2
+    res = runner.invoke(
+        app, ["compare", str(bad), str(bad), "--alpha", "0,1", "-o", str(tmp_path / "none")]
+    )
+    assert res.exit_code == 3 and not (tmp_path / "none").exists()

@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from objtrack_cli.cli.app import command, debug_of
+from objtrack_cli.cli.app import command, debug_of, error_message, exit_code_of, format_error
 from objtrack_cli.cli.options import (
     Config,
     DetectorFlags,
@@ -165,6 +165,7 @@ def compare(
         gts = cmp.gt_for(bags, gt)
         per_bag = detections_per_bag(settings, bags)  # --detections DIR: each bag its own
         total = settings_count * len(bags)
+        failures: dict = {}  # a bag that cannot be read: said, the others swept
         with BagsBar(quiet or json_out, f"compare on {ex.kind}", total, "settings") as bar:
             rows = cmp.compare(
                 bags,
@@ -175,6 +176,7 @@ def compare(
                 bases=bases,
                 executor=ex,
                 progress=lambda n: bar.advance(n=n),
+                failures=failures if len(bags) > 1 else None,
             )
         best = cmp.mark_best(rows)
         cmp.write_outputs(tmp, rows)
@@ -184,13 +186,15 @@ def compare(
         said = {r["bag"]: r["warnings"] for r in rows if r.get("warnings")}
         for bag, text in said.items():
             typer.echo(f"objtrack: warning: {visible(bag)}: {visible(text)}", err=True)
+    for b, err in sorted(failures.items()):  # errors always reach stderr, -q or not
+        typer.echo(format_error(error_message(err), False, f"bag {b + 1}/{len(bags)}: "), err=True)
     if json_out:
         typer.echo(json.dumps(rows, indent=1))
-        return
-    if quiet:
-        return
-    swept = ["bag"] * (len(bags) > 1) + ["preset"] * (len(bases) > 1) + sorted(grid)
-    _print_compare(rows, best, cmp.best_metric(rows), out, swept)
+    elif not quiet:
+        swept = ["bag"] * (len(bags) > 1) + ["preset"] * (len(bases) > 1) + sorted(grid)
+        _print_compare(rows, best, cmp.best_metric(rows), out, swept)
+    if failures:  # the rows of the other bags are written; the exit says one failed
+        raise typer.Exit(max(exit_code_of(err) for err in failures.values()))
 
 
 def _duration(seconds: float) -> str:
