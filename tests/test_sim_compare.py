@@ -334,3 +334,22 @@ def test_compare_goes_on_past_a_bag_it_cannot_read(tmp_path):
         app, ["compare", str(bad), str(bad), "--alpha", "0,1", "-o", str(tmp_path / "none")]
     )
     assert res.exit_code == 3 and not (tmp_path / "none").exists()
+
+
+def test_compare_says_which_bags_the_all_rows_do_not_score(tmp_path):
+    """A bag without ground truth beside one with it: the (all) rows' F1 was the other bag's
+    alone, and nothing said so."""
+    import shutil
+
+    sample = Path(__file__).resolve().parents[1] / "sample_data" / "room_loop"
+    scored = tmp_path / "scored"
+    shutil.copytree(sample, scored)
+    gt = [{"id": "tv_1", "class": "tv", "aabb": [[1.9, 1.0, 0.0], [2.3, 1.9, 1.2]]}]
+    (tmp_path / "scored.gt.json").write_text(json.dumps({"objects": gt}))
+    plain = tmp_path / "plain"
+    shutil.copytree(sample, plain)
+    res = runner.invoke(
+        app, ["compare", str(scored), str(plain), "--alpha", "0.4", "-o", str(tmp_path / "c")]
+    )
+    assert res.exit_code == 0, res.output
+    assert "1 of 2 bags have no ground truth (plain)" in " ".join(res.output.split())

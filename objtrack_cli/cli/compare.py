@@ -186,6 +186,15 @@ def compare(
         said = {r["bag"]: r["warnings"] for r in rows if r.get("warnings")}
         for bag, text in said.items():
             typer.echo(f"objtrack: warning: {visible(bag)}: {visible(text)}", err=True)
+        unscored = [bags[b] for b, g in enumerate(gts) if g is None and b not in failures]
+        if unscored and len(unscored) < len(bags) - len(failures):
+            names = ", ".join(visible(_shown_name(b)) for b in unscored[:3])
+            typer.echo(
+                f"objtrack: note: {len(unscored)} of {len(bags) - len(failures)} bags have no "
+                f"ground truth ({names}{' ...' if len(unscored) > 3 else ''}): the (all) rows' "
+                "scores are the other bags'",
+                err=True,
+            )
     for b, err in sorted(failures.items()):  # errors always reach stderr, -q or not
         typer.echo(format_error(error_message(err), False, f"bag {b + 1}/{len(bags)}: "), err=True)
     if json_out:
