@@ -409,3 +409,20 @@ def test_detect_leaves_no_empty_output_folder_it_made(tmp_path):
     )
     assert res.exit_code == 3, res.output
     assert not (tmp_path / "dk").exists()
+
+
+def test_labels_beside_a_detections_file_that_names_its_classes_is_said(tmp_path):
+    """--labels with detect's own output (its lines name their classes): the labels named
+    nothing, without a word."""
+    from objtrack_cli.io.recorded import from_jsonl
+
+    path = tmp_path / "d.jsonl"
+    det = {"box": [1, 2, 30, 40], "class_id": 3, "class": "car", "score": 0.9}
+    path.write_text(
+        "".join(json.dumps({"stamp_ns": k, "detections": [det]}) + "\n" for k in range(3))
+    )
+    rec = from_jsonl(path, ["a", "b", "c", "d"])
+    assert rec.problems == {
+        "lines whose detections name their class: --labels names only those without one": 3
+    }
+    assert not from_jsonl(path).problems

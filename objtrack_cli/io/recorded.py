@@ -480,7 +480,7 @@ def from_jsonl(path: str | Path, labels: list[str] | None = None) -> RecordedDet
     problems: Counter = Counter()
     sizes: Counter = Counter()
     stamps, starts, lengths = array("q"), array("q"), array("q")
-    lines = 0
+    lines = named = 0
     try:
         check_input(path, "--detections", DetectorError)  # read again per frame: no pipe
         # Kept open for the run and read again through this one descriptor: a file replaced
@@ -507,6 +507,8 @@ def from_jsonl(path: str | Path, labels: list[str] | None = None) -> RecordedDet
                     continue
                 lines += 1
                 got = _jsonl_line(line, names, problems)
+                if labels and got is not None and got[1] and b'"class"' in line:
+                    named += 1  # a detection's own class name wins over --labels
                 if got is not None:
                     if got[2] is not None:
                         sizes[got[2]] += 1
@@ -522,6 +524,10 @@ def from_jsonl(path: str | Path, labels: list[str] | None = None) -> RecordedDet
     except OSError as err:
         raise DetectorError(f"--detections {path}: cannot read ({err.strerror or err})") from err
 
+    if named:
+        problems[
+            "lines whose detections name their class: --labels names only those without one"
+        ] += named
     repeated = len(stamps) - len(np.unique(np.frombuffer(stamps, dtype=np.int64)))
     if repeated:  # two detectors, or a file appended to itself: said, not silently doubled
         problems["lines whose stamp_ns an earlier line has (their detections joined)"] += repeated
