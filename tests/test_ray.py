@@ -171,10 +171,16 @@ def test_detect_on_ray_writes_what_detect_writes_locally(cluster, bags, tmp_path
 
 
 def test_more_gpus_or_cpus_than_a_node_has_is_exit_2(cluster, bags, tmp_path):
-    res = cli("run", bags[0], "-o", tmp_path / "o", "--executor", "ray", "--ray-gpus-per-task", "1")
+    # a replay of recorded detections runs no network: --ray-gpus-per-task asks nothing of it
+    # (a config shared by detect and replay runs is usable on a CPU cluster)
+    res = cli("run", bags[0], "-o", tmp_path / "r", "--executor", "ray", "--ray-gpus-per-task", "1")
+    assert res.exit_code == 0, res.output
+    model = need(YOLOX)
+    gpus = ("--ray-gpus-per-task", "1")
+    res = cli("run", bags[0], "-o", tmp_path / "o", "--executor", "ray", "-m", model, *gpus)
     assert res.exit_code == 2 and "no node of the Ray cluster" in res.output, res.output
     assert "the most: 0" in res.output
-    model = need(YOLOX)  # a detector's --threads are the CPUs its tasks ask for
+    # a detector's --threads are the CPUs its tasks ask for
     res = cli(
         "run", bags[0], "-o", tmp_path / "o", "--executor", "ray", "-m", model, "--threads", "3"
     )

@@ -413,11 +413,15 @@ class ExecutorFlags(OptionGroup):
         from objtrack_cli.executors import ExecutorOptions
 
         model = settings.detection.model is not None
+        # a replay of recorded detections runs no network: it asks for no GPU (a config shared
+        # by detect and replay runs was refused on a CPU cluster); with the local pool the
+        # flag stays a mistake to say
+        gpus = self.ray_gpus_per_task if model or self.executor != "ray" else 0.0
         return ExecutorOptions(
             kind=self.executor,
             jobs=jobs,
             address=self.ray_address,
-            gpus_per_task=self.ray_gpus_per_task,
+            gpus_per_task=gpus,
             cpus_per_task=max(1, settings.detection.threads or 1) if model else 1,
             debug=debug,
         )
