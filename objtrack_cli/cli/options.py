@@ -416,7 +416,9 @@ class ExecutorFlags(OptionGroup):
         # a replay of recorded detections runs no network: it asks for no GPU (a config shared
         # by detect and replay runs was refused on a CPU cluster); with the local pool the
         # flag stays a mistake to say
-        gpus = self.ray_gpus_per_task if model or self.executor != "ray" else 0.0
+        gpus = self.ray_gpus_per_task
+        if not model and self.executor == "ray" and 0 <= gpus < float("inf"):  # a bad value
+            gpus = 0.0  # is still refused
         return ExecutorOptions(
             kind=self.executor,
             jobs=jobs,
