@@ -271,19 +271,19 @@ def compare(
 
 
 def collect_or_error(*args):
-    """collect_task, or the error that stopped it (a bag that cannot be read, or whose
-    detections cannot be made): one bag's failure is not the comparison's."""
+    """collect_task, or (None, the error that stopped it: a bag that cannot be read, or whose
+    detections cannot be made): one bag's failure is not the comparison's. The pair keeps
+    collect_task's (frames, small) shape, which a Ray task returns as two objects."""
     try:
         return collect_task(*args)
     except ObjtrackError as err:
-        return err
+        return None, err
 
 
-def _sweep(
-    ex, bags, settings, params, gt_paths, gate, progress=None, lost=None
-) -> tuple[dict, dict]:
+def _sweep(ex, bags, settings, params, gt_paths, gate, progress, lost) -> tuple[dict, dict]:
     """Every (bag, setting) result, and each bag's info: bags read at most `ex.workers` at a
-    time (their frames held meanwhile), each bag's settings in chunks once it is read."""
+    time (their frames held meanwhile), each bag's settings in chunks once it is read; the
+    bags that could not be read go into `lost` (index -> error)."""
     size = max(1, len(params) // (4 * ex.workers))
     chunks = [list(range(i, min(i + size, len(params)))) for i in range(0, len(params), size)]
     todo = list(enumerate(bags))[::-1]
@@ -301,12 +301,11 @@ def _sweep(
         task, result = ex.wait_any()
         kind, b, *chunk = running.pop(task)
         if kind == "collect":
-            if isinstance(result, ObjtrackError):
-                if lost is None:
-                    raise result
-                lost[b] = result
+            frames, small = result
+            if isinstance(small, ObjtrackError):
+                lost[b] = small
                 continue
-            frames, (names, info, gt) = result
+            names, info, gt = small
             infos[b] = info
             for c in chunks:
                 part = [params[j] for j in c]

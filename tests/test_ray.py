@@ -158,6 +158,20 @@ def test_compare_on_ray_writes_what_compare_writes_locally(cluster, bags, tmp_pa
     assert len(rows) == 3 * 12 and "class_f1" in rows[0]  # 2 bags and (all); ground truth used
 
 
+def test_compare_on_ray_goes_on_past_a_bag_it_cannot_read(cluster, bags, tmp_path):
+    """As locally: the unreadable bag's error line, the other bag's rows, exit 3 (a Ray task
+    returns collect's result as two objects: the error keeps that shape)."""
+    bad = tmp_path / "bad.mcap"
+    bad.write_text("not a bag")
+    args = [bags[0], bad, "--alpha", "0,1", "--json"]
+    local = cli("compare", *args, "-o", tmp_path / "local")
+    res = cli("compare", *args, "-o", tmp_path / "ray", "--executor", "ray")
+    assert local.exit_code == res.exit_code == 3, res.output
+    assert "bag 2/2: " in res.output and "bad.mcap" in res.output
+    for f in ("compare.csv", "compare.json"):
+        assert (tmp_path / "ray" / f).read_bytes() == (tmp_path / "local" / f).read_bytes(), f
+
+
 def test_detect_on_ray_writes_what_detect_writes_locally(cluster, bags, tmp_path):
     model = need(YOLOX)
     two = bags[:2]
