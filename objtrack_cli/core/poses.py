@@ -11,6 +11,8 @@ from itertools import pairwise
 
 import numpy as np
 
+from objtrack_cli.core.sync import median_step
+
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """(N, 4) xyzw unit quaternions to (N, 3, 3) rotation matrices."""
@@ -130,7 +132,7 @@ class PoseSeries:
 
     def period_ns(self) -> int:
         """The median time between samples (0 with fewer than 3)."""
-        return int(np.median(np.diff(self.stamps))) if len(self.stamps) > 2 else 0
+        return int(median_step(self.stamps))
 
     def at(
         self, query: np.ndarray, max_gap_ns: int, slack_ns: int

@@ -30,6 +30,12 @@ class Pairing:
     unmatched: int
 
 
+def median_step(stamps: np.ndarray) -> float:
+    """The median time between sorted, distinct stamps (a stream's period), in their unit;
+    0 with fewer than 3."""
+    return float(np.median(np.diff(stamps))) if len(stamps) > 2 else 0.0
+
+
 def _stamps(name: str, a) -> np.ndarray:
     arr = np.asarray(a)
     if arr.ndim != 1 or (arr.size and not np.issubdtype(arr.dtype, np.integer)):

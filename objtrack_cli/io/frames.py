@@ -22,7 +22,7 @@ import numpy as np
 
 from objtrack_cli.core.poses import NO_POSE, POSE_GAP, PoseSeries, TfTree, make_transform
 from objtrack_cli.core.registration import DepthRegistration
-from objtrack_cli.core.sync import pair_nearest
+from objtrack_cli.core.sync import median_step, pair_nearest
 from objtrack_cli.core.types import Camera, Detection
 from objtrack_cli.errors import DecodeError, StreamError
 from objtrack_cli.io.bags import Bag
@@ -339,16 +339,14 @@ class FrameSource:
             self.drops[f"no depth within {o.sync_tolerance_ms:g} ms"] += pairing.unmatched
         ok_rgb = rgb_ok[pairing.rgb_index]
         ok_depth = dep_ok[pairing.depth_index]
-        self.depth_gap = depth_gap(rgb[ok_rgb], dep[ok_depth], self.colour_stamps)
+        colour_period = median_step(self.colour_stamps)
+        self.depth_gap = depth_gap(rgb[ok_rgb], dep[ok_depth], colour_period)
         if offset and self.depth_gap:
             self.depth_gap["paired_with_offset"] = o.depth_offset_ms
         # depth recorded at a lower rate than colour (every depth image paired): the colour
         # images between depth images have none, by design
-        periods = [
-            np.median(np.diff(np.unique(x))) if len(x) > 2 else 0
-            for x in (rgb[rgb_ok], dep[dep_ok])
-        ]
-        self.depth_slower = bool(periods[0] and periods[1] >= 1.5 * periods[0])
+        depth_period = median_step(np.unique(dep[dep_ok]))
+        self.depth_slower = bool(colour_period and depth_period >= 1.5 * colour_period)
         if self.depth_gap.get("steady") and not offset:
             s.notes.append(steady_gap_note(self.depth_gap))
         stamps = rgb[ok_rgb]
@@ -637,12 +635,17 @@ class FrameSource:
         self.depth_extrinsic: tuple[np.ndarray, np.ndarray] | None = None
         self._registration_cache: tuple | None = None
         msg = bag.decode(first_depth.topic, first_depth.data)
-        self._depth_unit_check(msg)
-        self._first_depth_size = self._depth_size(msg)
+        try:  # decoded once: for its unit, and for its size where the message does not say
+            z = decode_depth(bag.topics[s.depth].msgtype, msg, self._pixel_limit(self.size))
+        except (DecodeError, ValueError):
+            z = None  # pass 2 counts it where it is read
+        self._first_depth_size = _depth_size(msg, z)
+        if z is not None:
+            self._depth_unit_check(z)
         depth_frame = msg.header.frame_id.lstrip("/")
         self._depth_frame = depth_frame
         if not depth_frame or depth_frame == s.camera_frame:
-            self._unnamed_depth_check(msg, depth_frame)
+            self._unnamed_depth_check(depth_frame)
         if depth_frame and depth_frame != s.camera_frame:
             path = self.tf.path(s.camera_frame, depth_frame)
             dinfo = self._depth_info_topics()
@@ -653,7 +656,7 @@ class FrameSource:
                     f"frame {depth_frame!r} is taken as the colour camera's"
                 )
                 return
-            got = self._depth_k(dinfo[0], msg) if path is not None and dinfo else None
+            got = self._depth_k(dinfo[0]) if path is not None and dinfo else None
             Kd, Dd, size = got if isinstance(got, tuple) else (None, None, None)
             if Kd is not None and size == self.size and np.allclose(Kd, self.K, rtol=1e-6):
                 # OpenNI's hardware registration (TUM RGB-D's bags, Xtion) publishes depth in
@@ -731,15 +734,11 @@ class FrameSource:
                 "placed off; record the depth CameraInfo and its tf to have it registered"
             )
 
-    def _depth_unit_check(self, msg) -> None:
+    def _depth_unit_check(self, z: np.ndarray) -> None:
         """Depth in another unit than its encoding says reads as no depth at all (1500 m) or
         as everything at the camera (0.002 m): an empty map and nothing else to show for it.
         cv_bridge's toCvCopy(msg, "32FC1") of 16UC1 millimetres (no scaling) is the classic."""
         s, topic = self.streams, self.streams.depth
-        try:
-            z = decode_depth(self.bag.topics[topic].msgtype, msg, self._pixel_limit(self.size))
-        except (DecodeError, ValueError):
-            return  # pass 2 counts it where it is read
         valid = z[np.isfinite(z) & (z > 0)]
         if valid.size < 100:
             return
@@ -755,7 +754,7 @@ class FrameSource:
                 "they metres in an integer image? depth below min_depth is not used"
             )
 
-    def _unnamed_depth_check(self, msg, depth_frame: str) -> None:
+    def _unnamed_depth_check(self, depth_frame: str) -> None:
         """Depth images that name no frame, or the colour camera's, are taken as registered; a
         CameraInfo beside them that describes another camera says they are not (usb or OpenCV
         bridges, hand-written republishers leave frame_id empty; some drivers stamp every
@@ -764,7 +763,7 @@ class FrameSource:
         infos = self._depth_info_topics()
         if not infos or registered_by_name(s.depth):
             return
-        got = self._depth_k(infos[0], msg)
+        got = self._depth_k(infos[0])
         if not isinstance(got, tuple):
             return
         Kd, _, size = got
@@ -778,7 +777,7 @@ class FrameSource:
             "frame_id (and its tf) to have it registered"
         )
 
-    def _depth_k(self, topic: str, first_depth) -> tuple | str | None:
+    def _depth_k(self, topic: str) -> tuple | str | None:
         """(K, D, (width, height)) of the depth camera from the first usable message of its
         CameraInfo topic, K for the depth images' own size (None: none usable). A CameraInfo
         of another resolution (a binned or decimated republish) is scaled as the colour
@@ -797,7 +796,7 @@ class FrameSource:
             return None
         if note:
             s.notes.append(f"{topic}: {note}")
-        w, h = self._depth_size(first_depth)
+        w, h = self._first_depth_size
         if iw > 0 and ih > 0 and w and (iw, ih) != (w, h):
             if not same_aspect((iw, ih), (w, h)):
                 return f"{topic} describes {iw}x{ih}, the depth images are {w}x{h} (another aspect ratio)"
@@ -807,18 +806,6 @@ class FrameSource:
                 f"scaled by {w / iw:g}"
             )
         return Kd, Dd, (w, h) if w else (iw, ih)
-
-    def _depth_size(self, msg) -> tuple[int, int]:
-        """(width, height) of a depth message: from the message, else by decoding it ((0, 0)
-        when it does not decode: the registration then keeps the CameraInfo's size)."""
-        w, h = int(getattr(msg, "width", 0)), int(getattr(msg, "height", 0))
-        if w > 0 and h > 0:
-            return w, h
-        try:
-            d = decode_depth(self.bag.topics[self.streams.depth].msgtype, msg, None)
-        except DecodeError:
-            return 0, 0
-        return d.shape[1], d.shape[0]
 
     # ------------------------------------------------------------ pass 2
     def __len__(self) -> int:
@@ -995,6 +982,15 @@ class FrameSource:
         }
 
 
+def _depth_size(msg, z: np.ndarray | None) -> tuple[int, int]:
+    """(width, height) of a depth message: from the message, else from its decoded image
+    `z` ((0, 0) when it does not decode: the registration then keeps the CameraInfo's size)."""
+    w, h = int(getattr(msg, "width", 0)), int(getattr(msg, "height", 0))
+    if w > 0 and h > 0:
+        return w, h
+    return (z.shape[1], z.shape[0]) if z is not None else (0, 0)
+
+
 def _same_camera(Kd: np.ndarray, dsize, K: np.ndarray, size) -> bool:
     """Whether a camera matrix for images of `dsize` is `K`'s for `size`, scaled (registered
     depth at a lower resolution: QVGA registered mode, a decimated republish): the same focal
@@ -1053,9 +1049,9 @@ def _stamps_going_back(topic: str, stamps: np.ndarray) -> str | None:
     )
 
 
-def depth_gap(colour: np.ndarray, depth: np.ndarray, all_colour: np.ndarray) -> dict:
+def depth_gap(colour: np.ndarray, depth: np.ndarray, period_ns: float) -> dict:
     """The paired depth stamps' signed distance from their colour stamps (ms: median, min,
-    max), the colour period, and whether the gap is steady (90 % of it within an eighth of the
+    max), the colour period (`period_ns`, 0: unknown), and whether the gap is steady (90 % of it within an eighth of the
     period) and near half the period (at least 0.4 of it): one camera taking both images at
     once and stamping one of them late pairs each colour image with its neighbour's depth when
     the lag passes half a period (the nearest stamp is then the neighbour's, nearly as near as
@@ -1068,8 +1064,8 @@ def depth_gap(colour: np.ndarray, depth: np.ndarray, all_colour: np.ndarray) -> 
         "min": round(float(gap.min()), 3),
         "max": round(float(gap.max()), 3),
     }
-    if len(all_colour) > 2 and len(gap) > 10:
-        period = float(np.median(np.diff(all_colour))) / 1e6
+    if period_ns and len(gap) > 10:
+        period = period_ns / 1e6
         out["colour_period"] = round(period, 3)
         spread = float(np.percentile(gap, 95) - np.percentile(gap, 5))
         out["steady"] = bool(

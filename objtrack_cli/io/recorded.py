@@ -153,12 +153,14 @@ def _steady_lag(stamps: np.ndarray, frames: np.ndarray) -> tuple[float, float] |
     with now(), not with the image's header.stamp. A detection cannot come before its image,
     so the lag is taken from the image before; it is known only up to whole periods (80 ms at
     30 Hz reads as 13.3). None otherwise."""
+    from objtrack_cli.core.sync import median_step
+
     if len(stamps) < 10 or len(frames) < 3:
         return None
     k = np.searchsorted(frames, stamps, side="right") - 1
     ok = k >= 0
     lag = (stamps[ok] - frames[k[ok]]) / 1e6
-    period = float(np.median(np.diff(frames))) / 1e6
+    period = median_step(frames) / 1e6
     if len(lag) < 10 or period <= 0 or np.count_nonzero(lag < 0.5) > 0.1 * len(lag):
         return None
     median = float(np.median(lag))
@@ -225,12 +227,11 @@ def from_topic(
         # The same bytes again among the last messages, stamp included: a second publisher
         # (a node launched twice, a relay recorded beside its source) would double every
         # detection. Unstamped messages repeat whenever the scene does: not compared.
-        stamped = (bag.header_stamp(topic, raw.data) or 0) > 0
-        data = bytes(raw.data) if stamped else b""
-        if stamped and data in recent:
-            problems["detection messages repeated exactly (two publishers?): used once"] += 1
-            continue
-        if stamped:
+        if (bag.header_stamp(topic, raw.data) or 0) > 0:
+            data = bytes(raw.data)
+            if data in recent:
+                problems["detection messages repeated exactly (two publishers?): used once"] += 1
+                continue
             recent[data] = None
             if len(recent) > 64:  # a window, not the whole topic in memory
                 del recent[next(iter(recent))]
