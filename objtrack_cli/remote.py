@@ -91,6 +91,13 @@ def bag_stem(given: str) -> str:
     return p.name if p.is_dir() else p.stem
 
 
+def names_folder(given) -> bool:
+    """Whether an output or input path names a folder: it ends in a slash (a folder to be),
+    or is one already (a URL only by its slash)."""
+    text = str(given)
+    return text.endswith(("/", os.sep)) or (not is_url(text) and Path(text).expanduser().is_dir())
+
+
 def bag_names(bags: list[str]) -> list[str]:
     """The names a batch's bags take in its outputs (OUT/<name>, DIR/<name>.jsonl), numbered
     when two would be one on a case-insensitive, normalising file system (macOS, Windows)."""

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import traceback
 from pathlib import Path
 from typing import Annotated
@@ -58,7 +57,7 @@ def detect(
     execution: ExecutorFlags,
 ) -> None:
     """Run a detector once and save its detections, so that `run` and `compare` can reuse them."""
-    from objtrack_cli.remote import bag_names, bag_stem, join
+    from objtrack_cli.remote import bag_names, bag_stem, join, names_folder
 
     if detector.model is None:
         raise ConfigError("detect runs a model: pass --model MODEL.onnx")
@@ -68,8 +67,7 @@ def detect(
     if len(bags) == 1:
         # a name ending in a slash is a folder: one bag's detections go in it as <bag>.jsonl
         # (a file named like the folder was written)
-        given = str(output)
-        folder = given.endswith(("/", os.sep)) or Path(given).expanduser().is_dir()
+        folder = names_folder(output)
         targets = [join(output, f"{bag_stem(bags[0])}.jsonl") if folder else output]
     else:
         # the names `run --detections DIR` looks for

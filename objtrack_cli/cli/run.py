@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import traceback
 from pathlib import Path
 from typing import Annotated
@@ -216,17 +215,15 @@ def detections_per_bag(settings, bags: list[str]) -> list:
     bag's boxes, with nothing said."""
     import dataclasses
 
-    from objtrack_cli.remote import bag_names, is_url, join
+    from objtrack_cli.remote import bag_names, join, names_folder
 
     given = settings.detection.detections
     if not given:
         return [settings] * len(bags)
-    text = str(given)
-    folder = text.endswith(("/", os.sep)) or (not is_url(text) and Path(text).expanduser().is_dir())
-    if not folder:
+    if not names_folder(given):
         if len(bags) > 1:
             raise ConfigError(
-                f"--detections {text}: one detections file for {len(bags)} bags; each bag has its "
+                f"--detections {given}: one detections file for {len(bags)} bags; each bag has its "
                 "own: pass the folder `objtrack detect BAG ... -o DIR` wrote (DIR/<bag>.jsonl)"
             )
         return [settings]

@@ -565,19 +565,18 @@ def load_detector(
             f"--model {path}: --model-format {model_format} does not fit the model's outputs "
             f"({_shapes(session, probe)}){looks}"
         )
+    from_model = _metadata_names(session, path) if labels is None else None
     if labels is not None:
         names = read_labels(labels)
     else:
-        names = _metadata_names(session, path) or (
-            coco91() if model_format == "rcnn" else list(COCO80)
-        )
+        names = from_model or (coco91() if model_format == "rcnn" else list(COCO80))
     classes = _class_count(model_format, probe)
     if classes is not None and classes != len(names):
         given = (
             f"--labels has {len(names)} names"
             if labels is not None
             else (
-                f"objtrack would name them from {'the model' if _metadata_names(session, path) else 'COCO-80'} "
+                f"objtrack would name them from {'the model' if from_model else 'COCO-80'} "
                 f"({len(names)} names)"
             )
         )
