@@ -469,9 +469,9 @@ def test_batch_names_differing_in_case_only_are_numbered():
     assert [p.name for p in out_dirs(["a/one.bag", "b/two.bag"], "out")] == ["one", "two"]
 
 
-def test_run_json_reused_from_another_folder_reads_the_same_detections(tmp_path, monkeypatch):
-    """run.json keeps the detections file's absolute path: `--config OUT/run.json` from another
-    folder read `det.jsonl` there (another file of that name, or none), as typed relative."""
+def _write_sample_detections(path) -> list[dict]:
+    """The sample bag's recorded detections as a JSON Lines file, as `objtrack detect` writes
+    it; its lines."""
     from objtrack_cli.io.bags import Bag
     from objtrack_cli.io.recorded import detection_to_json, from_topic
 
@@ -484,7 +484,14 @@ def test_run_json_reused_from_another_folder_reads_the_same_detections(tmp_path,
             }
             for s in sorted(set(rec._stamps.tolist()))
         ]
-    (tmp_path / "det.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    path.write_text("".join(json.dumps(line) + "\n" for line in lines))
+    return lines
+
+
+def test_run_json_reused_from_another_folder_reads_the_same_detections(tmp_path, monkeypatch):
+    """run.json keeps the detections file's absolute path: `--config OUT/run.json` from another
+    folder read `det.jsonl` there (another file of that name, or none), as typed relative."""
+    lines = _write_sample_detections(tmp_path / "det.jsonl")
     monkeypatch.chdir(tmp_path)
     assert run_cli("run", SAMPLE, "--detections", "det.jsonl", "-o", "a", "-q").exit_code == 0
     params = json.loads((tmp_path / "a" / "run.json").read_text())["parameters"]
@@ -605,20 +612,8 @@ def test_recorded_detections_of_a_batch_come_from_the_folder_detect_wrote(tmp_pa
         shutil.copytree(SAMPLE, bag)
     dets = tmp_path / "dets"
     dets.mkdir()
-    from objtrack_cli.io.bags import Bag  # the sample's recorded detections, as detect writes
-    from objtrack_cli.io.recorded import detection_to_json, from_topic
-
-    with Bag(a) as bag:
-        rec = from_topic(bag, "/detections/sim")
-        lines = [
-            {
-                "stamp_ns": int(s),
-                "detections": [detection_to_json(d) for d in rec.for_stamp(int(s))],
-            }
-            for s in sorted(set(rec._stamps.tolist()))
-        ]
     for name in ("a", "b"):
-        (dets / f"{name}.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+        _write_sample_detections(dets / f"{name}.jsonl")
     res = run_cli("run", a, b, "-o", tmp_path / "o", "-q", "--no-plot", "--detections", dets)
     assert res.exit_code == 0, res.output
     for name in ("a", "b"):
