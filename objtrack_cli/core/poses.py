@@ -319,11 +319,10 @@ class TfTree:
         stamps = np.asarray(stamps, dtype=np.int64)
         T = np.tile(np.eye(4), (len(stamps), 1, 1))
         code = np.zeros(len(stamps), dtype=np.int8)
-        moving = [e for e, _ in path if not (e in self.static and e not in self.dynamic)]
-        periods = {e: self.series(e).period_ns() for e in moving}
+        periods = {e: self.series(e).period_ns() for e, _ in path if e in self.dynamic}
         fastest = min((p for p in periods.values() if p), default=0)
         for edge, fwd in path:
-            if edge in self.static and edge not in self.dynamic:
+            if edge not in periods:  # a fixed transform
                 E = np.broadcast_to(self.static[edge], T.shape)
             else:
                 gap, period = max_gap_ns, periods[edge]
